@@ -1,0 +1,22 @@
+"""Meshes as NumPy arrays: container, checks, generators and meshio I/O (no Taichi)."""
+
+from .generate import FACE_NAMES, box_hex, box_tet, distort
+from .mesh import CELL_FACES, CELL_NODES, FACET_NODES, ElementBlock, Mesh, MeshError, Surface, merge_coincident_nodes
+from .validate import element_volumes, validate_mesh
+
+__all__ = [
+    "CELL_FACES",
+    "CELL_NODES",
+    "FACET_NODES",
+    "FACE_NAMES",
+    "ElementBlock",
+    "Mesh",
+    "MeshError",
+    "Surface",
+    "box_hex",
+    "box_tet",
+    "distort",
+    "element_volumes",
+    "merge_coincident_nodes",
+    "validate_mesh",
+]

@@ -1,0 +1,84 @@
+"""One part's elements of one type and one material, with their constant reference data."""
+
+from __future__ import annotations
+
+import numpy as np
+import taichi as ti
+
+from . import hex8, tet4
+from .types import int_array, mat3_array, real_array, vec3_array
+
+ELEMENT_MODULES = {"tetra": tet4, "hexahedron": hex8}
+
+
+class ElementGroup:
+    """Constant device data of one part and the calls of its (shared, cached) kernels.
+
+    Attributes
+    ----------
+    part : str
+    cell_type : str  ("tetra" or "hexahedron")
+    material : a material dataclass of :mod:`tiknee.materials`
+    n_elem, nodes_per_elem : int
+    conn : ndarray i32 (n_elem, k), node ids
+    data : list of reference-data ndarrays in kernel order (tet: Dm_inv (n_elem, 3x3), vol (n_elem,)
+        mm^3; hex: Jinv (n_elem, 8, 3x3), wdet (n_elem, 8) mm^3, J0inv (n_elem, 3x3), dn (64, vec3))
+    slot_offset : int, first slot of this group in the model's slot-force array
+    params : ndarray (n_params,), material parameters, settable between steps
+    fibre : ndarray vec3 (n_elem,) unit fibre axes ((1,) placeholder for isotropic laws)
+    elem_energy (mJ), elem_J : ndarray (n_elem,), filled on demand by :meth:`energies`
+    ref : dict of the NumPy reference data (volumes, lengths, lumped node volumes)
+    """
+
+    def __init__(self, part: str, cell_type: str, conn: np.ndarray, nodes: np.ndarray, material,
+                 slot_offset: int, fibre: np.ndarray | None = None):
+        module = ELEMENT_MODULES[cell_type]
+        self.part, self.cell_type, self.material = part, cell_type, material
+        self.n_elem, self.nodes_per_elem = conn.shape
+        self.slot_offset = slot_offset
+        self.ref = module.reference_data(nodes, conn)
+        self.conn = int_array(np.asarray(conn))
+        # names ending in "inv" are 3x3 matrices, "dn" holds vectors, the rest are scalars
+        self.data = [mat3_array(self.ref[k]) if k.endswith("inv") else
+                     vec3_array(self.ref[k]) if k == "dn" else real_array(self.ref[k])
+                     for k in module.DEVICE_FIELDS]
+        self.params = real_array(np.asarray(material.params(), dtype=float))
+        self.fibre = vec3_array(self._checked_fibre(fibre) if material.needs_fibre else np.array([[1.0, 0.0, 0.0]]))
+        self.elem_energy = ti.ndarray(float, self.n_elem)
+        self.elem_J = ti.ndarray(float, self.n_elem)
+        self._forces, self._energies = module.kernels_for(type(material))
+
+    def _checked_fibre(self, fibre: np.ndarray | None) -> np.ndarray:
+        name = type(self.material).__name__
+        if fibre is None:
+            raise ValueError(f"part '{self.part}': material {name} needs a fibre axis per element; "
+                             f"pass fibres={{'{self.part}': ({self.n_elem}, 3) array}}")
+        fibre = np.asarray(fibre, dtype=float)
+        if fibre.shape != (self.n_elem, 3):
+            raise ValueError(f"part '{self.part}': fibre array has shape {fibre.shape}; expected ({self.n_elem}, 3)")
+        norm = np.linalg.norm(fibre, axis=1)
+        bad = np.flatnonzero(~np.isfinite(norm) | (norm < 1e-12))
+        if bad.size:
+            raise ValueError(f"part '{self.part}': fibre of elements {bad[:10].tolist()} is zero or NaN")
+        return fibre / norm[:, None]
+
+    @property
+    def n_slots(self) -> int:
+        return self.n_elem * self.nodes_per_elem
+
+    def compute_forces(self, u, slot) -> None:
+        """Internal nodal forces (N) of every element into ``slot`` (from ``slot_offset``)."""
+        self._forces(self.conn, *self.data, self.params, self.fibre, u, slot, self.slot_offset)
+
+    def set_material(self, material) -> None:
+        """Replace the material parameters (same law) between steps, e.g. moment-dependent moduli."""
+        if type(material) is not type(self.material):
+            raise TypeError(f"part '{self.part}': cannot change the law from {type(self.material).__name__} "
+                            f"to {type(material).__name__} after the model is built")
+        self.material = material
+        self.params.from_numpy(np.asarray(material.params(), dtype=float))
+
+    def energies(self, u) -> np.ndarray:
+        """Strain energy per element (n_elem,) in mJ; also refreshes ``elem_J`` (J at the centre)."""
+        self._energies(self.conn, *self.data, self.params, self.fibre, u, self.elem_energy, self.elem_J)
+        return self.elem_energy.to_numpy()

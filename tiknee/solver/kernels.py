@@ -1,0 +1,85 @@
+"""Per-step node kernels of the explicit integrator: gather, sums, central-difference update.
+
+Sums are taken block by block in a fixed order (a parallel loop over blocks, a serial loop inside
+each, then a serial loop over blocks), so every result is identical from run to run, unlike float
+atomics.
+
+``glob`` (ndarray float (N_GLOB,)) holds, per step: G_MV2 = sum m v.v (tonne mm^2/s^2),
+G_VDF = sum v.(f_int - f_int_prev), G_R2 = sum of squared residuals on free DOFs (N^2),
+G_KE = kinetic energy (mJ), G_C = damping coefficient (1/s), G_RESET = 1 to zero velocities,
+G_KE_PREV = kinetic energy of the previous step (kinetic damping).
+"""
+
+import taichi as ti
+
+from .types import INT, REAL, VEC3
+
+G_MV2, G_VDF, G_R2, G_KE, G_C, G_RESET, G_KE_PREV = range(7)
+N_GLOB = 8
+BLOCK = 128
+
+
+@ti.kernel
+def gather_residual(n_nodes: ti.i32, lam: float, slot: VEC3, adj_start: INT, adj: INT, f: VEC3, fprev: VEC3,
+                    r: VEC3, fext_a: VEC3, fext_b: VEC3, v: VEC3, mass: REAL, free: VEC3, body: INT,
+                    block_sums: VEC3, glob: REAL):
+    n_blocks = (n_nodes + BLOCK - 1) // BLOCK
+    for blk in range(n_blocks):
+        mv2 = 0.0
+        vdf = 0.0
+        r2 = 0.0
+        for i in range(blk * BLOCK, ti.min((blk + 1) * BLOCK, n_nodes)):
+            fi = ti.Vector([0.0, 0.0, 0.0])
+            for j in range(adj_start[i], adj_start[i + 1]):
+                fi += slot[adj[j]]
+            ri = fext_a[i] + lam * (fext_b[i] - fext_a[i]) - fi
+            vi = v[i]
+            mv2 += mass[i] * vi.dot(vi)
+            vdf += vi.dot(fi - fprev[i])
+            if body[i] < 0:
+                rf = ri * free[i]
+                r2 += rf.dot(rf)
+            f[i] = fi
+            fprev[i] = fi
+            r[i] = ri
+        block_sums[blk] = ti.Vector([mv2, vdf, r2])
+    # serial, fixed-order total over blocks
+    ti.loop_config(serialize=True)
+    for _ in range(1):
+        t = ti.Vector([0.0, 0.0, 0.0])
+        for blk in range(n_blocks):
+            t += block_sums[blk]
+        glob[G_MV2] = t[0]
+        glob[G_VDF] = t[1]
+        glob[G_R2] = t[2]
+        glob[G_KE] = 0.5 * t[0]
+
+
+@ti.kernel
+def update_nodes(n_nodes: ti.i32, dt: float, lam_next: float, u: VEC3, v: VEC3, r: VEC3, minv: REAL,
+                 free: VEC3, body: INT, up_a: VEC3, up_b: VEC3, glob: REAL):
+    h = 0.5 * glob[G_C] * dt
+    reset = glob[G_RESET]
+    for i in range(n_nodes):
+        if body[i] < 0:
+            vi = v[i] * (1.0 - reset)
+            # after a reset, a half step from rest (kinetic damping)
+            vn = ((1.0 - h) * vi + (1.0 - 0.5 * reset) * dt * minv[i] * r[i]) / (1.0 + h)
+            un = u[i] + dt * vn
+            target = up_a[i] + lam_next * (up_b[i] - up_a[i])
+            for k in ti.static(range(3)):
+                if free[i][k] == 0.0:
+                    vn[k] = (target[k] - u[i][k]) / dt
+                    un[k] = target[k]
+            v[i] = vn
+            u[i] = un
+
+
+@ti.kernel
+def nodal_sum(slot: VEC3, adj_start: INT, adj: INT, f: VEC3):
+    """f_i = sum of node i's slot forces (the gather alone, for diagnostics)."""
+    for i in range(f.shape[0]):
+        fi = ti.Vector([0.0, 0.0, 0.0])
+        for j in range(adj_start[i], adj_start[i + 1]):
+            fi += slot[adj[j]]
+        f[i] = fi

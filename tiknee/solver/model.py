@@ -1,0 +1,260 @@
+"""The Model: everything constant after it is built (connectivity, reference data, masses, constraints)."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+import taichi as ti
+
+from .constraints import FixedDofs, RigidBody, Springs
+from .control import Control
+from .element_group import ELEMENT_MODULES, ElementGroup
+from .rigid import BodyData
+from .springs import SpringData
+from .timestep import TimeStepReport, density_scale_to, element_time_steps, max_frequency
+from .types import int_array, real_array, vec3_array
+
+
+class Model:
+    """Constant device data of a finite-element model; build it with :meth:`from_mesh`.
+
+    Node fields (n_nodes): node_X (vec3, mm) reference positions; node_mass (tonne) lumped,
+    mass-scaled; node_minv (1/tonne, 0 on slaved nodes); node_free (vec3, 1 free / 0 fixed);
+    node_body (i32, the rigid body a node is slaved to, -1 if none).
+    Force slots: slot_node (NumPy, node of each slot), adj_start / adj (CSR node -> slots).
+    """
+
+    def __init__(self):  # use from_mesh
+        self.groups: list[ElementGroup] = []
+
+    @classmethod
+    def from_mesh(cls, mesh, materials: Mapping[str, object], *, fibres: Mapping[str, np.ndarray] | None = None,
+                  fixed: Sequence[FixedDofs] = (), bodies: Sequence[RigidBody] = (),
+                  springs: Sequence[Springs] = (), dt_target: float | None = None, dt_safety: float = 0.9,
+                  validate: bool = True) -> "Model":
+        """Build the model.
+
+        Parameters
+        ----------
+        mesh : tiknee.mesh.Mesh
+        materials : part name -> material; every deformable part needs one. A rigid part may
+            have one too (its density gives the part's mass).
+        fibres : part name -> (n_elem, 3) fibre axes, for transversely isotropic parts.
+        fixed, bodies, springs : constraint specifications (:mod:`tiknee.solver.constraints`).
+        dt_target : s, mass-scale elements whose stable step is below it (None: no scaling).
+        dt_safety : fraction of the element estimate L / c used as the time step.
+        """
+        if validate:
+            mesh.validate()
+        if not 0.0 < dt_safety <= 1.0:
+            raise ValueError(f"dt_safety = {dt_safety}: expected 0 < dt_safety <= 1")
+        self = cls()
+        self.mesh = mesh
+        fibres = dict(fibres or {})
+        n = mesh.n_nodes
+        nodes = np.asarray(mesh.nodes, float)
+        self.n_nodes = n
+        rigid_parts = {b.part: b for b in bodies if b.part is not None}
+        unknown = [p for p in list(materials) + list(rigid_parts) if p not in mesh.blocks]
+        if unknown:
+            raise KeyError(f"parts {unknown} are not in the mesh; its parts are {sorted(mesh.blocks)}")
+        missing = [p for p in mesh.blocks if p not in materials and p not in rigid_parts]
+        if missing:
+            raise KeyError(f"parts {missing} have no material; give materials={{part: material}} or make them rigid")
+
+        # Element groups, stable time step and mass scaling.
+        dt_min, ctrl, ctrl_len, ctrl_c = np.inf, "nothing", 0.0, 0.0
+        per_part = {}
+        offset = 0
+        for part, block in mesh.blocks.items():
+            if part in rigid_parts:
+                continue
+            g = ElementGroup(part, block.cell_type, np.asarray(block.conn), nodes, materials[part], offset,
+                             fibres.get(part))
+            dt_e, c = element_time_steps(g.ref["length"], materials[part].p_wave_modulus(),
+                                         materials[part].density)
+            per_part[part] = (g, dt_e)
+            k = int(np.argmin(dt_e))
+            if dt_e[k] < dt_min:
+                dt_min, ctrl, ctrl_len, ctrl_c = dt_e[k], f"part '{part}' element {k}", g.ref["length"][k], c
+            self.groups.append(g)
+            offset += g.n_slots
+        self.springs = SpringData(springs, nodes, offset)
+        self.node_X = vec3_array(nodes)
+        self._rigid_mass = np.zeros(n)
+        for part, spec in rigid_parts.items():
+            density = spec.density if spec.density is not None else getattr(materials.get(part), "density", None)
+            if density is None:
+                raise ValueError(f"rigid part '{part}' (body '{spec.name}') needs density= or a material")
+            block = mesh.blocks[part]
+            vol = ELEMENT_MODULES[block.cell_type].reference_data(nodes, np.asarray(block.conn))["node_volume"]
+            np.add.at(self._rigid_mass, np.asarray(block.conn), density * vol)
+        self._build_slots(n)
+        free_all = np.ones((n, 3))
+        for fx in fixed:
+            free_all[np.ix_(self._node_ids(fx.nodes, "FixedDofs"), list(fx.dofs))] = 0.0
+        # The element estimate L / c ranks the elements; the model's own largest frequency (power
+        # iteration) calibrates it, since L / c is not conservative for fully integrated hexahedra.
+        factor = {part: np.ones(g.n_elem) for part, (g, _) in per_part.items()}
+        node_mass = self._lumped_mass(per_part, factor)
+        omega, mode = self._max_frequency(node_mass, free_all)
+        dt_stable = dt_safety * 2.0 / omega if omega > 0 else dt_safety * dt_min
+        kappa = (2.0 / omega) / dt_min if omega > 0 else 1.0
+        ctrl = self._controlling(mode) or ctrl
+        dt = dt_stable
+        if dt_target is not None and dt_target > dt_stable:
+            factor = {part: density_scale_to(kappa * dt_e, dt_safety, dt_target) for part, (g, dt_e) in per_part.items()}
+            node_mass = self._lumped_mass(per_part, factor)
+            omega, _ = self._max_frequency(node_mass, free_all)
+            dt = min(dt_target, dt_safety * 2.0 / omega) if omega > 0 else dt_target
+        mass, added, scaled = {}, {}, {}
+        for part, (g, dt_e) in per_part.items():
+            m_e = g.material.density * g.ref["node_volume"]
+            mass[part] = float(m_e.sum())
+            added[part] = float((m_e * (factor[part][:, None] - 1.0)).sum())
+            scaled[part] = int(np.count_nonzero(factor[part] > 1.0))
+        for part in rigid_parts:
+            mass[part] = float(self._rigid_mass[mesh.part_nodes(part)].sum())
+        self.omega_max = omega
+
+        # Springs are in the power iteration; their own limit is kept as a check (and for the report).
+        if self.springs.n:
+            na, nb = self.springs.node_a, self.springs.node_b
+            inv_m = 1.0 / np.maximum(node_mass[na], 1e-300) + np.where(nb >= 0, 1.0 / np.maximum(node_mass[nb], 1e-300), 0.0)
+            dt_s = 2.0 / np.sqrt(np.maximum(self.springs.stiffness * inv_m, 1e-300))
+            k = int(np.argmin(dt_s))
+            if dt_safety * dt_s[k] < dt:
+                dt = dt_safety * dt_s[k]
+                name = next(nm for nm, (a, b) in self.springs.ranges.items() if a <= k < b)
+                ctrl = f"spring {k - self.springs.ranges[name][0]} of set '{name}' (mass scaling does not reach springs)"
+                dt_stable = min(dt_stable, dt)
+        self.dt = float(dt)
+        self.time_step = TimeStepReport(self.dt, float(dt_stable), dt_safety, ctrl, float(ctrl_len),
+                                        float(ctrl_c), mass, added, scaled)
+
+        # Rigid bodies.
+        free = free_all
+        node_body = -np.ones(n, dtype=np.int64)
+        names, slaves, refs, masses, inertias, rb_free = [], [], [], [], [], []
+        for b_idx, spec in enumerate(bodies):
+            ids = mesh.part_nodes(spec.part) if spec.part is not None else np.unique(self._node_ids(spec.nodes, spec.name))
+            taken = ids[node_body[ids] >= 0]
+            if taken.size:
+                raise ValueError(f"rigid body '{spec.name}': nodes {taken[:10].tolist()} already belong to body "
+                                 f"'{names[node_body[taken[0]]]}'; a node can follow one body only")
+            clash = ids[(free[ids] == 0.0).any(axis=1)]
+            if clash.size:
+                raise ValueError(f"rigid body '{spec.name}': nodes {clash[:10].tolist()} also have fixed DOFs; "
+                                 "fix the body's reference node instead (fixed_dofs=...)")
+            node_body[ids] = b_idx
+            ref = nodes[ids].mean(axis=0) if spec.ref_point is None else np.asarray(spec.ref_point, float)
+            m = node_mass[ids]
+            r0 = nodes[ids] - ref
+            I0 = np.einsum("i,ij,ik->jk", m, r0, r0)
+            I0 = np.trace(I0) * np.eye(3) - I0 + spec.ref_inertia * np.eye(3)
+            eig = np.linalg.eigvalsh(I0)
+            if eig.min() <= 1e-10 * max(eig.max(), 1e-300):
+                raise ValueError(f"rigid body '{spec.name}': its rotational inertia is singular (nodes collinear or "
+                                 "one node); give ref_inertia= (tonne mm^2)")
+            total = m.sum() + spec.ref_mass
+            if total <= 0.0:
+                raise ValueError(f"rigid body '{spec.name}' has no mass; give ref_mass= or densities")
+            names.append(spec.name)
+            slaves.append(ids)
+            refs.append(ref)
+            masses.append(total)
+            inertias.append(I0)
+            f6 = np.ones(6)
+            f6[list(spec.fixed_dofs)] = 0.0
+            rb_free.append(f6)
+        self.bodies = BodyData(names, slaves, refs, masses, inertias, rb_free)
+        self.body_names = names
+        unmassed = np.flatnonzero((node_mass <= 0.0) & (node_body < 0))
+        if unmassed.size:
+            raise ValueError(f"nodes {unmassed[:10].tolist()} ({unmassed.size} in all) have no mass and follow no body")
+
+        # Device fields.
+        self.node_mass_np, self.node_free_np, self.node_body_np = node_mass, free, node_body
+        self.node_mass = real_array(node_mass)
+        self.node_minv = real_array(np.where((node_body < 0) & (node_mass > 0), 1.0 / np.maximum(node_mass, 1e-300), 0.0))
+        self.node_free = vec3_array(free)
+        self.node_body = int_array(node_body)
+        self.bodies.set_r0(nodes)
+
+        return self
+
+    def _build_slots(self, n: int) -> None:
+        """Slots (element and spring force vectors) and the node -> slot CSR for the deterministic gather."""
+        slot_node = [np.asarray(self.mesh.blocks[g.part].conn).ravel() for g in self.groups]
+        self.slot_node = np.concatenate(slot_node + [self.springs.slot_nodes()])
+        self.n_slots = len(self.slot_node)
+        valid = np.flatnonzero(self.slot_node >= 0)
+        order = valid[np.argsort(self.slot_node[valid], kind="stable")]
+        start = np.searchsorted(self.slot_node[order], np.arange(n + 1))
+        self.slot_f = ti.Vector.ndarray(3, float, max(self.n_slots, 1))
+        self.adj_start = int_array(start)
+        self.adj = int_array(order if len(order) else np.zeros(1, np.int64))
+
+    def _lumped_mass(self, per_part, factor) -> np.ndarray:
+        """Row-sum lumped nodal mass (tonne) with per-element density factors, plus rigid parts' mass."""
+        m = self._rigid_mass.copy()
+        for part, (g, _) in per_part.items():
+            np.add.at(m, np.asarray(self.mesh.blocks[part].conn),
+                      g.material.density * g.ref["node_volume"] * factor[part][:, None])
+        return m
+
+    def internal_force_np(self, u: np.ndarray) -> np.ndarray:
+        """Internal nodal forces (n, 3) N of a displacement field (n, 3) mm, through the device kernels."""
+        from .kernels import nodal_sum
+        u_dev = vec3_array(np.ascontiguousarray(u, dtype=float))
+        f_dev = ti.Vector.ndarray(3, float, self.n_nodes)
+        self.compute_internal_forces(u_dev)
+        nodal_sum(self.slot_f, self.adj_start, self.adj, f_dev)
+        return f_dev.to_numpy()
+
+    def _max_frequency(self, node_mass: np.ndarray, free: np.ndarray) -> tuple[float, np.ndarray]:
+        lengths = np.concatenate([g.ref["length"] for g in self.groups]) if self.groups else np.ones(1)
+        return max_frequency(self.internal_force_np, node_mass, free, 1e-4 * float(lengths.min()))
+
+    def _controlling(self, mode: np.ndarray) -> str | None:
+        """The element holding most strain energy in the highest mode: the one that sets the time step."""
+        best, where = -1.0, None
+        u = vec3_array(np.ascontiguousarray(mode))
+        for g in self.groups:
+            e = g.energies(u)
+            k = int(np.argmax(e))
+            if e[k] > best:
+                best, where = float(e[k]), f"part '{g.part}' element {k}"
+        return where
+
+    def _node_ids(self, nodes, owner: str) -> np.ndarray:
+        if isinstance(nodes, str):
+            if nodes not in self.mesh.node_sets:
+                raise KeyError(f"{owner}: node set '{nodes}' is not in the mesh; known: {sorted(self.mesh.node_sets)}")
+            return np.asarray(self.mesh.node_sets[nodes], dtype=np.int64)
+        ids = np.asarray(nodes, dtype=np.int64).ravel()
+        bad = ids[(ids < 0) | (ids >= self.n_nodes)]
+        if bad.size:
+            raise IndexError(f"{owner}: node ids {bad[:10].tolist()} out of range 0..{self.n_nodes - 1}")
+        return ids
+
+    def control(self) -> Control:
+        """A zero Control (no loads, fixed DOFs at zero) to fill for a load step."""
+        return Control.zeros(self.n_nodes, self.body_names, self.mesh.node_sets)
+
+    def group(self, part: str) -> ElementGroup:
+        for g in self.groups:
+            if g.part == part:
+                return g
+        raise KeyError(f"part '{part}' has no element group (rigid or unknown); groups: {[g.part for g in self.groups]}")
+
+    def compute_internal_forces(self, u) -> None:
+        """Element and spring forces into the slot array (the first terms of the residual)."""
+        for g in self.groups:
+            g.compute_forces(u, self.slot_f)
+        self.springs.compute_forces(self.node_X, u, self.slot_f)
+
+    @property
+    def n_elements(self) -> int:
+        return sum(g.n_elem for g in self.groups)

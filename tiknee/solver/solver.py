@@ -1,0 +1,202 @@
+"""Explicit dynamic relaxation to quasi-static equilibrium over a path of load steps.
+
+Each step ramps the loads and prescribed motions smoothly (lambda = 3 s^2 - 2 s^3) from the
+previous step's Control to its own, then holds them until equilibrium: the residual norm on the
+free DOFs (and on the free DOFs of every rigid body) below ``tol_force`` times a force scale
+(the largest of the external, reaction and internal force norms), the moment residual of every
+rigid body below ``tol_force`` times a moment scale, and the largest displacement change over the
+last ``check_every`` steps below ``tol_disp`` times the largest displacement.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import taichi as ti
+
+from .control import Control
+from .damping import AdaptiveDamping
+from .errors import DivergenceError, NotConvergedError
+from .kernels import BLOCK, G_C, G_KE, G_R2, N_GLOB, gather_residual, update_nodes
+from .state import State
+
+
+@dataclass(frozen=True)
+class LoadStep:
+    """One step of the load path: ramp to ``control`` over ``ramp_steps`` increments, then relax."""
+
+    name: str
+    control: Control
+    ramp_steps: int = 500
+    max_steps: int = 200_000
+    tol_force: float = 1e-6
+    tol_disp: float = 1e-6
+    check_every: int = 50
+
+    def __post_init__(self) -> None:
+        for k in ("ramp_steps", "max_steps", "check_every"):
+            if int(getattr(self, k)) < 1:
+                raise ValueError(f"LoadStep '{self.name}'.{k} = {getattr(self, k)}: expected an integer >= 1")
+        for k in ("tol_force", "tol_disp"):
+            if not getattr(self, k) > 0.0:
+                raise ValueError(f"LoadStep '{self.name}'.{k} = {getattr(self, k)}: expected > 0")
+
+
+@dataclass
+class StepResult:
+    """A converged step: solver statistics and host copies of the fields (units: mm, N, N mm, mJ, s)."""
+
+    name: str
+    n_steps: int
+    time: float
+    residual: float
+    disp_change: float
+    kinetic_energy: float
+    internal_energy: float
+    wall_s: float
+    u: np.ndarray
+    reactions: np.ndarray
+    body: dict = field(default_factory=dict)
+    spring_force: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    damping_c: float = 0.0
+
+    @property
+    def ke_ie_ratio(self) -> float:
+        return self.kinetic_energy / self.internal_energy if self.internal_energy > 0 else 0.0
+
+
+class Solver:
+    """Damped central-difference integrator that relaxes a :class:`Model` through load steps."""
+
+    def __init__(self, model, damping=None):
+        self.model = model
+        self.damping = damping if damping is not None else AdaptiveDamping()
+        self.state = State(model.n_nodes)
+        self.glob = ti.ndarray(float, N_GLOB)
+        self.block_sums = ti.Vector.ndarray(3, float, (model.n_nodes + BLOCK - 1) // BLOCK)
+        self.dt = model.dt * self.damping.dt_fraction
+        self.time = 0.0
+        self.results: list[StepResult] = []
+        self._control = model.control()
+        self._diag = float(np.linalg.norm(np.ptp(np.asarray(model.mesh.nodes), axis=0)))
+
+    # -- one increment -------------------------------------------------------------------------
+    def _increment(self, lam: float, lam_next: float) -> None:
+        m, s, dt = self.model, self.state, self.dt
+        m.compute_internal_forces(s.node_u)
+        gather_residual(m.n_nodes, lam, m.slot_f, m.adj_start, m.adj, s.node_f, s.node_fprev, s.node_r,
+                        s.fext_a, s.fext_b, s.node_v, m.node_mass, m.node_free, m.node_body, self.block_sums,
+                        self.glob)
+        self.damping.update(self.glob, dt)
+        m.bodies.step(m.node_X, s.node_u, s.node_v, s.node_r, dt, lam, lam_next, self.glob)
+        update_nodes(m.n_nodes, dt, lam_next, s.node_u, s.node_v, s.node_r, m.node_minv, m.node_free,
+                     m.node_body, s.up_a, s.up_b, self.glob)
+        self.time += dt
+
+    def _set_control(self, target: Control) -> None:
+        a, s, b = self._control, self.state, self.model.bodies
+        s.fext_a.from_numpy(a.node_force)
+        s.fext_b.from_numpy(target.node_force)
+        s.up_a.from_numpy(a.node_u)
+        s.up_b.from_numpy(target.node_u)
+        if b.n:
+            for fa, fb, va, vb in ((b.load_a, b.load_b, a.body_load, target.body_load),
+                                   (b.up_a, b.up_b, a.body_u, target.body_u)):
+                fa.from_numpy(va.astype(float))
+                fb.from_numpy(vb.astype(float))
+
+    # -- checks --------------------------------------------------------------------------------
+    def _energies(self) -> tuple[float, tuple[str, int, float] | None]:
+        """Internal energy (mJ) and the worst element (part, index, centre J) if one is NaN or inverted."""
+        total, worst = 0.0, None
+        for g in self.model.groups:
+            total += float(g.energies(self.state.node_u).sum())
+            J = g.elem_J.to_numpy()
+            bad = np.flatnonzero(~np.isfinite(J))
+            k = int(bad[0]) if bad.size else int(np.argmin(J))
+            if bad.size or J[k] <= 0.0:
+                if worst is None or not np.isfinite(J[k]) or J[k] < worst[2]:
+                    worst = (g.part, k, float(J[k]))
+        sp = self.model.springs
+        if sp.n:
+            t = sp.spr_force.to_numpy()[: sp.n]
+            k = np.maximum(sp.stiffness, 1e-300)
+            total += float(0.5 * np.sum(t * t / k))
+        return total, worst
+
+    def _measure(self, target: Control, u_last: np.ndarray):
+        m = self.model
+        host = self.state.to_numpy()
+        u, r, f = host["u"], host["residual"], host["f_int"]
+        own = m.node_body_np < 0
+        fixed = (m.node_free_np == 0.0) & own[:, None]
+        reac = np.where(fixed, -r, 0.0)
+        body = m.bodies.to_numpy()
+        free6 = m.bodies.rb_free.to_numpy()[: m.bodies.n] if m.bodies.n else np.zeros((0, 6))
+        res_b = body["residual"]
+        bf_free = np.linalg.norm(res_b[:, :3] * free6[:, :3])
+        bm_free = np.linalg.norm(res_b[:, 3:] * free6[:, 3:]) if m.bodies.n else 0.0
+        f_scale = max(np.linalg.norm(target.node_force), np.linalg.norm(reac), np.linalg.norm(f[own]),
+                      np.linalg.norm(target.body_load[:, :3]), np.linalg.norm(res_b[:, :3] * (1 - free6[:, :3])))
+        m_scale = max(np.linalg.norm(target.body_load[:, 3:]), np.linalg.norm(res_b[:, 3:] * (1 - free6[:, 3:])),
+                      f_scale * self._diag)
+        r_abs = np.sqrt(float(self.glob[G_R2]) + bf_free ** 2)
+        residual = r_abs / f_scale if f_scale > 0 else (0.0 if r_abs == 0 else np.inf)
+        m_res = bm_free / m_scale if m_scale > 0 else (0.0 if bm_free == 0 else np.inf)
+        umax = float(np.abs(u).max(initial=0.0))
+        du = float(np.abs(u - u_last).max(initial=0.0))
+        disp_change = du / umax if umax > 0 else (0.0 if du == 0 else np.inf)
+        return residual, m_res, disp_change, u, reac, body
+
+    # -- the step ------------------------------------------------------------------------------
+    def solve_step(self, step: LoadStep) -> StepResult:
+        """Ramp to ``step.control`` and relax to equilibrium; raise on divergence or non-convergence."""
+        t0 = time.perf_counter()
+        self._set_control(step.control)
+        self.glob.fill(0.0)
+        u_last = self.state.node_u.to_numpy()
+        lam_of = lambda i: (lambda s: s * s * (3.0 - 2.0 * s))(min(i / step.ramp_steps, 1.0))  # noqa: E731
+        ke_prev = None
+        for it in range(step.max_steps):
+            self._increment(lam_of(it), lam_of(it + 1))
+            if (it + 1) % step.check_every:
+                continue
+            ke = float(self.glob[G_KE])
+            ie, worst = self._energies()
+            if not np.isfinite(ke) or not np.isfinite(float(self.glob[G_R2])) or worst is not None:
+                where = (f"worst element: part '{worst[0]}' element {worst[1]} (J = {worst[2]:.4g})"
+                         if worst else "no element is inverted")
+                raise DivergenceError(
+                    f"step '{step.name}' diverged at increment {it + 1}, time {self.time:.6g} s: kinetic energy "
+                    f"{ke:.4g} mJ, internal energy {ie:.4g} mJ; {where}. Time step {self.dt:.4g} s "
+                    f"({self.model.time_step.controlling}); {len(self.results)} converged steps are kept.",
+                    self.results)
+            ke_prev = ke
+            if it + 1 < step.ramp_steps:
+                u_last = self.state.node_u.to_numpy()
+                continue
+            residual, m_res, disp_change, u, reac, body = self._measure(step.control, u_last)
+            u_last = u
+            if residual <= step.tol_force and m_res <= step.tol_force and disp_change <= step.tol_disp:
+                spr = self.model.springs
+                result = StepResult(step.name, it + 1, self.time, max(residual, m_res), disp_change, ke_prev, ie,
+                                    time.perf_counter() - t0, u, reac, body,
+                                    spr.spr_force.to_numpy()[: spr.n], float(self.glob[G_C]))
+                self._control = step.control.copy()
+                self.results.append(result)
+                return result
+        residual, m_res, disp_change, *_ = self._measure(step.control, u_last)
+        raise NotConvergedError(
+            f"step '{step.name}' did not converge in {step.max_steps} increments: residual {residual:.3g} "
+            f"(moment {m_res:.3g}, tolerance {step.tol_force:.3g}), displacement change {disp_change:.3g} "
+            f"(tolerance {step.tol_disp:.3g}); {len(self.results)} converged steps are kept.", self.results)
+
+    def run(self, steps, on_step=None) -> list[StepResult]:
+        """Solve the steps in order; ``on_step(result)`` is called as each converges (e.g. to write it)."""
+        for step in steps:
+            result = self.solve_step(step)
+            if on_step is not None:
+                on_step(result)
+        return self.results

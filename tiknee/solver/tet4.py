@@ -1,0 +1,74 @@
+"""Linear tetrahedron (T4), one integration point, total Lagrangian.
+
+Reference data: Dm^-1 with Dm = [X1-X0, X2-X0, X3-X0] (columns) and the volume V; then
+F = I + [u1-u0, u2-u0, u3-u0] Dm^-1 and the internal nodal forces are the columns of
+V P Dm^-T for nodes 1..3, node 0 taking minus their sum.
+"""
+
+
+import functools
+
+import numpy as np
+import taichi as ti
+
+from .element_funcs import fibre_of, param_vector
+from .types import INT_2D, MAT3, REAL, VEC3
+
+NODES = 4
+DEVICE_FIELDS = ("Dm_inv", "vol")
+
+
+def reference_data(nodes: np.ndarray, conn: np.ndarray) -> dict[str, np.ndarray]:
+    """Dm_inv (n_elem, 3, 3), vol (n_elem,) mm^3, node_volume (n_elem, 4) mm^3 (lumped), length (n_elem,) mm.
+
+    ``length`` is the smallest altitude 3V / A_max, the element's characteristic length for the
+    stable time step.
+    """
+    X = nodes[conn]  # (n_elem, 4, 3)
+    Dm = np.stack([X[:, 1] - X[:, 0], X[:, 2] - X[:, 0], X[:, 3] - X[:, 0]], axis=2)
+    vol = np.linalg.det(Dm) / 6.0
+    faces = ((1, 2, 3), (0, 2, 3), (0, 1, 3), (0, 1, 2))
+    area = np.stack([0.5 * np.linalg.norm(np.cross(X[:, b] - X[:, a], X[:, c] - X[:, a]), axis=1)
+                     for a, b, c in faces], axis=1)
+    return {"Dm_inv": np.linalg.inv(Dm), "vol": vol,
+            "node_volume": np.repeat(vol[:, None] / 4.0, 4, axis=1),
+            "length": 3.0 * vol / area.max(axis=1)}
+
+
+@functools.cache
+def kernels_for(material_cls):
+    """(forces, energies) kernels of T4 elements of a material class, compiled once per process."""
+    pk1, energy = material_cls.ti_pk1, material_cls.ti_energy
+    fib, n_par = material_cls.needs_fibre, material_cls.n_params
+
+    @ti.func
+    def deformation(conn: ti.template(), Dm_inv: ti.template(), u: ti.template(), e):
+        u0 = u[conn[e, 0]]
+        Du = ti.Matrix.cols([u[conn[e, 1]] - u0, u[conn[e, 2]] - u0, u[conn[e, 3]] - u0])
+        return ti.Matrix.identity(float, 3) + Du @ Dm_inv[e]
+
+    @ti.kernel
+    def forces(conn: INT_2D, Dm_inv: MAT3, vol: REAL, params: REAL, fibre: VEC3, u: VEC3, slot: VEC3,
+               off: ti.i32):
+        for e in range(conn.shape[0]):
+            F = deformation(conn, Dm_inv, u, e)
+            a = fibre_of(fibre, e, fib)
+            H = vol[e] * pk1(F, a, param_vector(params, n_par)) @ Dm_inv[e].transpose()  # (3, 3): nodes 1..3
+            f1 = ti.Vector([H[0, 0], H[1, 0], H[2, 0]])
+            f2 = ti.Vector([H[0, 1], H[1, 1], H[2, 1]])
+            f3 = ti.Vector([H[0, 2], H[1, 2], H[2, 2]])
+            base = off + 4 * e
+            slot[base] = -(f1 + f2 + f3)
+            slot[base + 1] = f1
+            slot[base + 2] = f2
+            slot[base + 3] = f3
+
+    @ti.kernel
+    def energies(conn: INT_2D, Dm_inv: MAT3, vol: REAL, params: REAL, fibre: VEC3, u: VEC3, out: REAL,
+                 out_J: REAL):
+        for e in range(conn.shape[0]):
+            F = deformation(conn, Dm_inv, u, e)
+            out[e] = vol[e] * energy(F, fibre_of(fibre, e, fib), param_vector(params, n_par))
+            out_J[e] = F.determinant()
+
+    return forces, energies

@@ -1,0 +1,75 @@
+"""Stable time step, mass scaling and their report (NumPy only)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class TimeStepReport:
+    """What sets the time step.
+
+    dt : s, the step used; dt_stable : s, safety x the smallest element (or spring) limit before
+    mass scaling; controlling : which element or spring sets dt_stable; length : mm and
+    wave_speed : mm/s of that element; mass : tonne per part; added_mass : tonne per part from
+    mass scaling (zero without it); scaled_elements : count per part.
+    """
+
+    dt: float
+    dt_stable: float
+    safety: float
+    controlling: str
+    length: float
+    wave_speed: float
+    mass: dict[str, float] = field(default_factory=dict)
+    added_mass: dict[str, float] = field(default_factory=dict)
+    scaled_elements: dict[str, int] = field(default_factory=dict)
+
+    def summary(self) -> str:
+        lines = [f"time step {self.dt:.4g} s (stable {self.dt_stable:.4g} s at safety {self.safety}, "
+                 f"set by {self.controlling}: length {self.length:.4g} mm, wave speed {self.wave_speed:.4g} mm/s)"]
+        for part, m in self.mass.items():
+            add = self.added_mass.get(part, 0.0)
+            lines.append(f"  part '{part}': mass {m:.4g} t, added by mass scaling {add:.4g} t "
+                         f"({100 * add / m if m else 0:.3g} %), {self.scaled_elements.get(part, 0)} elements scaled")
+        return "\n".join(lines)
+
+
+def element_time_steps(length: np.ndarray, p_wave_modulus: float, density: float) -> tuple[np.ndarray, float]:
+    """Per-element critical steps L / c with c = sqrt(M / rho) the dilatational wave speed (mm/s)."""
+    c = float(np.sqrt(p_wave_modulus / density))
+    return length / c, c
+
+
+def density_scale_to(dt_elem: np.ndarray, safety: float, dt_target: float) -> np.ndarray:
+    """Per-element density factors that raise safety * dt_e to dt_target where it is below (>= 1)."""
+    return np.maximum(1.0, (dt_target / (safety * dt_elem)) ** 2)
+
+
+def max_frequency(apply_k, mass: np.ndarray, free: np.ndarray, scale: float, iterations: int = 200,
+                  rtol: float = 1e-5, seed: int = 0) -> tuple[float, np.ndarray]:
+    """Largest circular frequency (rad/s) of the lumped-mass system by power iteration.
+
+    Iterates x <- M^-1/2 K M^-1/2 x on the free DOFs, with K x taken from the model's own
+    internal-force kernel, linearised about the reference state by a displacement of size
+    ``scale`` (mm). Returns omega_max = sqrt(Rayleigh quotient) and the mode shape (n, 3) as a
+    displacement. The Rayleigh quotient approaches the top eigenvalue from below, so the caller's
+    safety factor must cover the last iterations' shortfall (checked in the tests by running at it).
+    """
+    rng = np.random.default_rng(seed)
+    w = 1.0 / np.sqrt(np.where(mass > 0, mass, np.inf))[:, None] * free
+    x = rng.standard_normal(mass.shape + (3,)) * free
+    rq_old = 0.0
+    for _ in range(iterations):
+        x /= np.linalg.norm(x)
+        u = w * x
+        eps = scale / max(np.abs(u).max(), 1e-300)
+        y = w * apply_k(eps * u) / eps
+        rq = float(np.sum(x * y))
+        x = y
+        if abs(rq - rq_old) <= rtol * abs(rq):
+            break
+        rq_old = rq
+    return float(np.sqrt(max(rq, 0.0))), w * x / np.linalg.norm(x)

@@ -1,0 +1,40 @@
+"""Kernel argument types: Taichi ndarrays, so that each kernel compiles once per process (and is
+reused by the offline cache across processes) whatever model it runs on. Fields passed as
+templates would recompile every kernel for every new model."""
+
+import taichi as ti
+
+VEC3 = ti.types.ndarray(dtype=ti.types.vector(3, float), ndim=1)
+VEC6 = ti.types.ndarray(dtype=ti.types.vector(6, float), ndim=1)
+MAT3 = ti.types.ndarray(dtype=ti.types.matrix(3, 3, float), ndim=1)
+MAT3_2D = ti.types.ndarray(dtype=ti.types.matrix(3, 3, float), ndim=2)
+REAL = ti.types.ndarray(dtype=float, ndim=1)
+REAL_2D = ti.types.ndarray(dtype=float, ndim=2)
+INT = ti.types.ndarray(dtype=ti.i32, ndim=1)
+INT_2D = ti.types.ndarray(dtype=ti.i32, ndim=2)
+
+
+def vec3_array(values) -> "ti.Ndarray":
+    """A (n,) vec3 ndarray from a NumPy (n, 3) array."""
+    a = ti.Vector.ndarray(3, float, values.shape[0])
+    a.from_numpy(values)
+    return a
+
+
+def real_array(values) -> "ti.Ndarray":
+    a = ti.ndarray(float, values.shape)
+    a.from_numpy(values)
+    return a
+
+
+def int_array(values) -> "ti.Ndarray":
+    a = ti.ndarray(ti.i32, values.shape)
+    a.from_numpy(values.astype("int32"))
+    return a
+
+
+def mat3_array(values) -> "ti.Ndarray":
+    """A (...) 3x3-matrix ndarray from a NumPy (..., 3, 3) array."""
+    a = ti.Matrix.ndarray(3, 3, float, values.shape[:-2])
+    a.from_numpy(values)
+    return a
