@@ -1,13 +1,15 @@
-"""Trilinear hexahedron (H8), 2x2x2 Gauss points, F-bar, total Lagrangian.
+"""Trilinear hexahedron (H8), 2x2x2 Gauss points, F-bar with the mean dilatation, total Lagrangian.
 
 F-bar (de Souza Neto et al. 1996, Int. J. Solids Struct. 33:3277) replaces the deformation
-gradient at each Gauss point by Fbar = (J0/J)^(1/3) F, with J0 = det F at the element centre,
-so the volumetric response is that of one point and the element does not lock as nu -> 0.5,
-while the deviatoric part keeps full integration (no hourglass modes). It works with any
-material law. The consistent nodal force follows from P(Fbar) : dFbar:
-f_a = sum_g w_g detJ_g [ alpha P grad N_a + (alpha/3)(P:F)(F0^-T grad0 N_a - F^-T grad N_a) ],
-alpha = (J0/J)^(1/3), grad N_a = J^-T dN_a/dxi (reference gradients). At small strain this is
-the B-bar element of Hughes (1980).
+gradient at each Gauss point by Fbar = (Jbar/J)^(1/3) F, so the volumetric response is that of
+one value per element and the element does not lock as nu -> 0.5, while the deviatoric part keeps
+full integration (no hourglass modes); it works with any material law. Jbar is the element's mean
+dilatation, Jbar = (1/V) sum_g w_g J_g (Nagtegaal et al. 1974), not J at the centre: with the
+centre value the element fails the patch test on distorted meshes. The consistent nodal force,
+from P(Fbar) : dFbar, with alpha = (Jbar/J)^(1/3) and grad N_a = J_ref^-T dN_a/dxi, is
+f_a = sum_g w_g [alpha P grad N_a - (alpha/3)(P:F) F^-T grad N_a]
+      + [sum_g w_g (alpha/3)(P:F)] / (V Jbar) * sum_h w_h J_h F_h^-T grad N_a(h).
+At small strain this is the mean-dilatation B-bar element of Hughes (1980).
 """
 
 
@@ -18,10 +20,10 @@ import numpy as np
 import taichi as ti
 
 from .element_funcs import fibre_of, param_vector
-from .types import INT_2D, MAT3, MAT3_2D, REAL, REAL_2D, VEC3
+from .types import INT_2D, MAT3_2D, REAL, REAL_2D, VEC3
 
 NODES = 8
-DEVICE_FIELDS = ("Jinv", "wdet", "J0inv", "dn")
+DEVICE_FIELDS = ("Jinv", "wdet", "dn")
 CORNERS = np.array([[-1, -1, -1], [1, -1, -1], [1, 1, -1], [-1, 1, -1],
                     [-1, -1, 1], [1, -1, 1], [1, 1, 1], [-1, 1, 1]], dtype=float)
 GAUSS = CORNERS / np.sqrt(3.0)
@@ -43,13 +45,12 @@ def shape_gradient(xi: np.ndarray) -> np.ndarray:
     return out
 
 
-# Compile-time constants for the kernels: dN/dxi at the Gauss points and at the centre.
+# dN/dxi at the Gauss points, uploaded once per group (row 8 g + a).
 DN_GAUSS = [shape_gradient(g).tolist() for g in GAUSS]  # [8][8][3]
-DN_CENTRE = shape_gradient(np.zeros(3)).tolist()  # [8][3]
 
 
 def reference_data(nodes: np.ndarray, conn: np.ndarray) -> dict[str, np.ndarray]:
-    """Jinv (n_elem, 8, 3, 3), wdet (n_elem, 8) mm^3, J0inv (n_elem, 3, 3), vol, node_volume, length, dn.
+    """Jinv (n_elem, 8, 3, 3), wdet (n_elem, 8) mm^3, vol, node_volume, length, dn.
 
     dn (64, 3) holds dN_a/dxi at Gauss point g in row 8 g + a (the same for every element).
 
@@ -60,7 +61,6 @@ def reference_data(nodes: np.ndarray, conn: np.ndarray) -> dict[str, np.ndarray]
     dN = np.array(DN_GAUSS)  # (8 gp, 8 nodes, 3)
     J = np.einsum("eai,gaj->egij", X, dN)
     detJ = np.linalg.det(J)
-    J0 = np.einsum("eai,aj->eij", X, np.array(DN_CENTRE))
     N = shape(GAUSS)  # (8 gp, 8 nodes)
     vol = detJ.sum(axis=1)
     face_area = []
@@ -68,7 +68,7 @@ def reference_data(nodes: np.ndarray, conn: np.ndarray) -> dict[str, np.ndarray]
         d1 = X[:, f[2]] - X[:, f[0]]
         d2 = X[:, f[3]] - X[:, f[1]]
         face_area.append(0.5 * np.linalg.norm(np.cross(d1, d2), axis=1))
-    return {"Jinv": np.linalg.inv(J), "wdet": detJ, "J0inv": np.linalg.inv(J0), "vol": vol,
+    return {"Jinv": np.linalg.inv(J), "wdet": detJ, "vol": vol,
             "dn": dN.reshape(64, 3),
             "node_volume": np.einsum("eg,ga->ea", detJ, N),
             "length": vol / np.max(face_area, axis=0)}
@@ -90,49 +90,59 @@ def kernels_for(material_cls):
         # (8, 3): dN_a/dxi at Gauss point gp
         return ti.Matrix.rows([dn[gp * 8 + a] for a in ti.static(range(8))])
 
+    @ti.func
+    def mean_dilatation(Ut, Jinv: ti.template(), wdet: ti.template(), dn: ti.template(), e):
+        vol = 0.0
+        vj = 0.0
+        for gp in range(8):
+            F = ti.Matrix.identity(float, 3) + (Ut @ gauss_gradients(dn, gp)) @ Jinv[e, gp]
+            vol += wdet[e, gp]
+            vj += wdet[e, gp] * F.determinant()
+        return vj / vol, vol
+
     @ti.kernel
-    def forces(conn: INT_2D, Jinv: MAT3_2D, wdet: REAL_2D, J0inv: MAT3, dn: VEC3, params: REAL, fibre: VEC3,
-               u: VEC3, slot: VEC3, off: ti.i32):
+    def forces(conn: INT_2D, Jinv: MAT3_2D, wdet: REAL_2D, dn: VEC3, params: REAL, fibre: VEC3, u: VEC3,
+               slot: VEC3, off: ti.i32):
         for e in range(conn.shape[0]):
             p = param_vector(params, n_par)
             a_fib = fibre_of(fibre, e, fib)
             Ut = nodal_u(conn, u, e).transpose()  # (3, 8)
-            I = ti.Matrix.identity(float, 3)
-            D0 = ti.Matrix(DN_CENTRE)
-            F0 = I + (Ut @ D0) @ J0inv[e]
-            J0 = F0.determinant()
+            Jbar, vol = mean_dilatation(Ut, Jinv, wdet, dn, e)
             fm = ti.Matrix.zero(float, 3, 8)  # nodal forces as columns
+            bm = ti.Matrix.zero(float, 3, 8)  # sum_h w_h J_h F_h^-T grad N_a(h)
             s = 0.0
             for gp in range(8):
                 D = gauss_gradients(dn, gp)
                 Ji = Jinv[e, gp]
-                F = I + (Ut @ D) @ Ji
-                alpha = ti.pow(J0 / F.determinant(), 1.0 / 3.0)
+                F = ti.Matrix.identity(float, 3) + (Ut @ D) @ Ji
+                J = F.determinant()
+                alpha = ti.pow(Jbar / J, 1.0 / 3.0)
                 P = pk1(alpha * F, a_fib, p)
                 PF = (P * F).sum()
-                G = alpha * P - (alpha / 3.0) * PF * F.inverse().transpose()
-                fm += (wdet[e, gp] * G @ Ji.transpose()) @ D.transpose()
-                s += wdet[e, gp] * alpha / 3.0 * PF
-            fm += (s * F0.inverse().transpose() @ J0inv[e].transpose()) @ D0.transpose()
+                FinvT = F.inverse().transpose()
+                w = wdet[e, gp]
+                fm += (w * (alpha * P - (alpha / 3.0) * PF * FinvT) @ Ji.transpose()) @ D.transpose()
+                bm += (w * J * FinvT @ Ji.transpose()) @ D.transpose()
+                s += w * alpha / 3.0 * PF
+            fm += (s / (vol * Jbar)) * bm
             base = off + 8 * e
             for a in ti.static(range(8)):
                 slot[base + a] = ti.Vector([fm[0, a], fm[1, a], fm[2, a]])
 
     @ti.kernel
-    def energies(conn: INT_2D, Jinv: MAT3_2D, wdet: REAL_2D, J0inv: MAT3, dn: VEC3, params: REAL,
-                 fibre: VEC3, u: VEC3, out: REAL, out_J: REAL):
+    def energies(conn: INT_2D, Jinv: MAT3_2D, wdet: REAL_2D, dn: VEC3, params: REAL, fibre: VEC3, u: VEC3,
+                 out: REAL, out_J: REAL):
         for e in range(conn.shape[0]):
             p = param_vector(params, n_par)
             a_fib = fibre_of(fibre, e, fib)
             Ut = nodal_u(conn, u, e).transpose()
-            I = ti.Matrix.identity(float, 3)
-            J0 = (I + (Ut @ ti.Matrix(DN_CENTRE)) @ J0inv[e]).determinant()
+            Jbar, _ = mean_dilatation(Ut, Jinv, wdet, dn, e)
             w = 0.0
             for gp in range(8):
-                F = I + (Ut @ gauss_gradients(dn, gp)) @ Jinv[e, gp]
-                w += wdet[e, gp] * energy(ti.pow(J0 / F.determinant(), 1.0 / 3.0) * F, a_fib, p)
+                F = ti.Matrix.identity(float, 3) + (Ut @ gauss_gradients(dn, gp)) @ Jinv[e, gp]
+                w += wdet[e, gp] * energy(ti.pow(Jbar / F.determinant(), 1.0 / 3.0) * F, a_fib, p)
             out[e] = w
-            out_J[e] = J0
+            out_J[e] = Jbar
 
     return forces, energies
 

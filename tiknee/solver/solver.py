@@ -193,6 +193,31 @@ class Solver:
             f"(moment {m_res:.3g}, tolerance {step.tol_force:.3g}), displacement change {disp_change:.3g} "
             f"(tolerance {step.tol_disp:.3g}); {len(self.results)} converged steps are kept.", self.results)
 
+    def set_initial_state(self, u: np.ndarray | None = None, v: np.ndarray | None = None) -> None:
+        """Start from displacements u (n, 3) mm and half-step velocities v (n, 3) mm/s."""
+        if u is not None:
+            self.state.node_u.from_numpy(np.ascontiguousarray(u, dtype=float))
+        if v is not None:
+            self.state.node_v.from_numpy(np.ascontiguousarray(v, dtype=float))
+
+    def advance(self, n_increments: int, probe=None, every: int = 1) -> list:
+        """Integrate n increments at the current Control (no ramp, no convergence test).
+
+        ``probe(solver)`` is called every ``every`` increments and its values are returned: for
+        transient checks such as free vibration. The damping scheme applies as in a step.
+        """
+        self._set_control(self._control)
+        out = []
+        for it in range(n_increments):
+            self._increment(1.0, 1.0)
+            if probe is not None and (it + 1) % every == 0:
+                out.append(probe(self))
+        return out
+
+    def internal_energy(self) -> float:
+        """Strain energy of all elements and springs (mJ) at the current displacements."""
+        return self._energies()[0]
+
     def run(self, steps, on_step=None) -> list[StepResult]:
         """Solve the steps in order; ``on_step(result)`` is called as each converges (e.g. to write it)."""
         for step in steps:

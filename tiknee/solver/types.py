@@ -4,15 +4,17 @@ templates would recompile every kernel for every new model."""
 
 import taichi as ti
 
-VEC3 = ti.types.ndarray(dtype=ti.types.vector(3, float), ndim=1)
-VEC6 = ti.types.ndarray(dtype=ti.types.vector(6, float), ndim=1)
-MAT3 = ti.types.ndarray(dtype=ti.types.matrix(3, 3, float), ndim=1)
-MAT3_2D = ti.types.ndarray(dtype=ti.types.matrix(3, 3, float), ndim=2)
-REAL = ti.types.ndarray(dtype=float, ndim=1)
-REAL_2D = ti.types.ndarray(dtype=float, ndim=2)
-INT = ti.types.ndarray(dtype=ti.i32, ndim=1)
-INT_2D = ti.types.ndarray(dtype=ti.i32, ndim=2)
-
+# The element dtype is left to the array passed in: Taichi then compiles one instance per dtype
+# (f32 or f64, fixed by ti.init's default_fp), whereas a dtype written here would be frozen at
+# import time, before ti.init. The names say what each argument holds.
+VEC3 = ti.types.ndarray(ndim=1)
+VEC6 = ti.types.ndarray(ndim=1)
+MAT3 = ti.types.ndarray(ndim=1)
+MAT3_2D = ti.types.ndarray(ndim=2)
+REAL = ti.types.ndarray(ndim=1)
+REAL_2D = ti.types.ndarray(ndim=2)
+INT = ti.types.ndarray(ndim=1)
+INT_2D = ti.types.ndarray(ndim=2)
 
 def vec3_array(values) -> "ti.Ndarray":
     """A (n,) vec3 ndarray from a NumPy (n, 3) array."""

@@ -1,0 +1,126 @@
+"""Material laws: Taichi functions against their NumPy twins, energies against stresses, and the
+small-strain limit against Hooke's law (the independent linear reference)."""
+
+import numpy as np
+import pytest
+import taichi as ti
+
+from tiknee.materials import (NeoHookean, StVenantKirchhoff, TransverselyIsotropic, c10_d1_from_e_nu,
+                              circumferential_fibres)
+from tiknee.verify.linear_reference import isotropic_voigt, transversely_isotropic_voigt
+
+MATERIALS = [NeoHookean(25.0, 0.45, 1e-9), StVenantKirchhoff(1000.0, 0.3, 2e-9), TransverselyIsotropic(1e-9)]
+FIBRE = np.array([0.36, 0.48, 0.8])
+
+
+def _random_F(n, rng, size=0.2):
+    F = np.eye(3) + size * rng.uniform(-1, 1, (n, 3, 3))
+    return F[np.linalg.det(F) > 0.3]
+
+
+def _taichi_pk1_energy(mat, F, a):
+    n = len(F)
+    Fin = ti.Matrix.ndarray(3, 3, float, n)
+    Fin.from_numpy(F)
+    P = ti.Matrix.ndarray(3, 3, float, n)
+    W = ti.ndarray(float, n)
+    p = ti.ndarray(float, mat.n_params)
+    p.from_numpy(mat.params())
+    pk1, energy = mat.ti_pk1, mat.ti_energy
+    npar = mat.n_params
+
+    @ti.kernel
+    def run(Fin: ti.types.ndarray(dtype=ti.types.matrix(3, 3, float), ndim=1),
+            P: ti.types.ndarray(dtype=ti.types.matrix(3, 3, float), ndim=1),
+            W: ti.types.ndarray(dtype=float, ndim=1), p: ti.types.ndarray(dtype=float, ndim=1),
+            a0: float, a1: float, a2: float):
+        for i in range(Fin.shape[0]):
+            pv = ti.Vector([p[k] for k in ti.static(range(npar))])
+            av = ti.Vector([a0, a1, a2])
+            P[i] = pk1(Fin[i], av, pv)
+            W[i] = energy(Fin[i], av, pv)
+
+    run(Fin, P, W, p, *a)
+    return P.to_numpy(), W.to_numpy()
+
+
+@pytest.mark.parametrize("mat", MATERIALS, ids=lambda m: type(m).__name__)
+def test_taichi_matches_numpy_twin(mat):
+    F = _random_F(200, np.random.default_rng(1))
+    a = FIBRE / np.linalg.norm(FIBRE)
+    P_ti, W_ti = _taichi_pk1_energy(mat, F, a)
+    P_np, W_np = mat.pk1_np(F, a), mat.energy_np(F, a)
+    assert np.allclose(P_ti, P_np, rtol=1e-12, atol=1e-12 * np.abs(P_np).max())
+    assert np.allclose(W_ti, W_np, rtol=1e-12, atol=1e-14)
+
+
+@pytest.mark.parametrize("mat", MATERIALS, ids=lambda m: type(m).__name__)
+def test_pk1_is_energy_derivative_and_objective(mat):
+    rng = np.random.default_rng(2)
+    a = FIBRE / np.linalg.norm(FIBRE)
+    F = _random_F(5, rng)
+    h = 1e-6
+    for Fi in F:
+        P = mat.pk1_np(Fi, a)
+        dW = np.zeros((3, 3))
+        for i in range(3):
+            for j in range(3):
+                E = np.zeros((3, 3))
+                E[i, j] = h
+                dW[i, j] = (mat.energy_np(Fi + E, a) - mat.energy_np(Fi - E, a)) / (2 * h)
+        assert np.allclose(dW, P, rtol=1e-6, atol=1e-7 * np.abs(P).max())
+        # frame indifference: P(QF) = Q P(F) for any rotation Q
+        Q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+        Q *= np.sign(np.linalg.det(Q))
+        assert np.allclose(mat.pk1_np(Q @ Fi, a), Q @ P, atol=1e-10 * np.abs(P).max())
+
+
+def test_neo_hooke_coefficients_follow_paper_equations():
+    # Mootanah 2014 Eqs. 1-4 for cartilage-like E = 25 MPa, nu = 0.45
+    c10, d1 = c10_d1_from_e_nu(25.0, 0.45)
+    K0 = 25.0 / (3 * (1 - 2 * 0.45))
+    mu0 = 25.0 / (2 * 1.45)
+    assert c10 == pytest.approx(mu0 / 2, rel=1e-15)
+    assert d1 == pytest.approx(2 / K0, rel=1e-15)
+
+
+def _tangent_voigt(mat, a, h=1e-7):
+    """Small-strain tangent (6x6, engineering shear) by central differences of the NumPy twin."""
+    pairs = ((0, 0), (1, 1), (2, 2), (1, 2), (0, 2), (0, 1))
+    C = np.zeros((6, 6))
+    for col, (k, l) in enumerate(pairs):
+        eps = np.zeros((3, 3))
+        g = h if k == l else h / 2  # engineering shear strain h
+        eps[k, l] += g
+        eps[l, k] += g if k != l else 0.0
+        dP = (mat.pk1_np(np.eye(3) + eps, a) - mat.pk1_np(np.eye(3) - eps, a)) / (2 * h)
+        C[:, col] = [dP[i, j] for i, j in pairs]
+    return C
+
+
+def test_small_strain_limit_is_hooke():
+    a = FIBRE / np.linalg.norm(FIBRE)
+    for mat, C_ref in [(NeoHookean(25.0, 0.45, 1e-9), isotropic_voigt(25.0, 0.45)),
+                       (StVenantKirchhoff(1000.0, 0.3, 1e-9), isotropic_voigt(1000.0, 0.3)),
+                       (TransverselyIsotropic(1e-9), transversely_isotropic_voigt(120.0, 20.0, 57.7, 20.0 / 2.4, 0.3, 0.2, a))]:
+        if isinstance(mat, TransverselyIsotropic):
+            mat = TransverselyIsotropic(1e-9, G23=20.0 / 2.4)
+        C = _tangent_voigt(mat, a)
+        assert np.allclose(C, C_ref, rtol=1e-6, atol=1e-6 * np.abs(C_ref).max())
+
+
+def test_bad_parameters_name_the_field():
+    with pytest.raises(ValueError, match=r"NeoHookean\.nu"):
+        NeoHookean(25.0, 0.5, 1e-9)
+    with pytest.raises(ValueError, match=r"StVenantKirchhoff\.E"):
+        StVenantKirchhoff(-1.0, 0.3, 1e-9)
+    with pytest.raises(ValueError, match="not positive definite"):
+        TransverselyIsotropic(1e-9, nu23=0.99)
+
+
+def test_circumferential_fibres():
+    pts = np.array([[1.0, 0, 0], [0, 2.0, 0], [-1.0, 0, 5.0]])
+    f = circumferential_fibres(pts, np.zeros(3), np.array([0, 0, 1.0]))
+    assert np.allclose(f, [[0, 1, 0], [-1, 0, 0], [0, -1, 0]])
+    with pytest.raises(ValueError, match="on the axis"):
+        circumferential_fibres(np.array([[0, 0, 3.0]]), np.zeros(3), np.array([0, 0, 1.0]))
