@@ -104,10 +104,16 @@ class Model:
         ctrl = self._controlling(mode) or ctrl
         dt = dt_stable
         if dt_target is not None and dt_target > dt_stable:
-            factor = {part: density_scale_to(kappa * dt_e, dt_safety, dt_target) for part, (g, dt_e) in per_part.items()}
-            node_mass = self._lumped_mass(per_part, factor)
-            omega, _ = self._max_frequency(node_mass, free_all)
-            dt = min(dt_target, dt_safety * 2.0 / omega) if omega > 0 else dt_target
+            # Scale the densities of the elements below the target, check the scaled model's own
+            # largest frequency, and scale further where the element estimate was optimistic.
+            for _ in range(6):
+                factor = {part: density_scale_to(kappa * dt_e, dt_safety, dt_target) for part, (g, dt_e) in per_part.items()}
+                node_mass = self._lumped_mass(per_part, factor)
+                omega, _ = self._max_frequency(node_mass, free_all)
+                dt = min(dt_target, dt_safety * 2.0 / omega)
+                if dt >= dt_target * (1.0 - 1e-9):
+                    break
+                kappa *= dt / dt_target
         mass, added, scaled = {}, {}, {}
         for part, (g, dt_e) in per_part.items():
             m_e = g.material.density * g.ref["node_volume"]
@@ -214,8 +220,13 @@ class Model:
         return f_dev.to_numpy()
 
     def _max_frequency(self, node_mass: np.ndarray, free: np.ndarray) -> tuple[float, np.ndarray]:
+        return max_frequency(self.internal_force_np, node_mass, free, self.power_iteration_scale)
+
+    @property
+    def power_iteration_scale(self) -> float:
+        """Displacement size (mm) of the power iteration's linearisation: 1e-4 of the smallest element."""
         lengths = np.concatenate([g.ref["length"] for g in self.groups]) if self.groups else np.ones(1)
-        return max_frequency(self.internal_force_np, node_mass, free, 1e-4 * float(lengths.min()))
+        return 1e-4 * float(lengths.min())
 
     def _controlling(self, mode: np.ndarray) -> str | None:
         """The element holding most strain energy in the highest mode: the one that sets the time step."""

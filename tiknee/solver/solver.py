@@ -21,6 +21,7 @@ from .damping import AdaptiveDamping
 from .errors import DivergenceError, NotConvergedError
 from .kernels import BLOCK, G_C, G_KE, G_R2, N_GLOB, gather_residual, update_nodes
 from .state import State
+from .timestep import max_frequency
 
 
 @dataclass(frozen=True)
@@ -61,6 +62,7 @@ class StepResult:
     body: dict = field(default_factory=dict)
     spring_force: np.ndarray = field(default_factory=lambda: np.zeros(0))
     damping_c: float = 0.0
+    dt: float = 0.0
 
     @property
     def ke_ie_ratio(self) -> float:
@@ -77,6 +79,7 @@ class Solver:
         self.glob = ti.ndarray(float, N_GLOB)
         self.block_sums = ti.Vector.ndarray(3, float, (model.n_nodes + BLOCK - 1) // BLOCK)
         self.dt = model.dt * self.damping.dt_fraction
+        self.dt_history: list[tuple[float, float, float]] = []  # (time, new dt, omega) when dt shrank
         self.time = 0.0
         self.results: list[StepResult] = []
         self._control = model.control()
@@ -96,6 +99,13 @@ class Solver:
         self.time += dt
 
     def _set_control(self, target: Control) -> None:
+        for name in ("node_force", "node_u", "body_load", "body_u"):
+            arr = getattr(target, name)
+            bad = np.flatnonzero(~np.isfinite(arr).all(axis=1))
+            if bad.size:
+                what = "nodes" if name.startswith("node") else "bodies"
+                raise ValueError(f"Control.{name} is NaN or infinite at {what} {bad[:10].tolist()} "
+                                 f"({bad.size} in all); nothing was run")
         a, s, b = self._control, self.state, self.model.bodies
         s.fext_a.from_numpy(a.node_force)
         s.fext_b.from_numpy(target.node_force)
@@ -159,10 +169,14 @@ class Solver:
         u_last = self.state.node_u.to_numpy()
         lam_of = lambda i: (lambda s: s * s * (3.0 - 2.0 * s))(min(i / step.ramp_steps, 1.0))  # noqa: E731
         ke_prev = None
+        n_check = 0
         for it in range(step.max_steps):
             self._increment(lam_of(it), lam_of(it + 1))
             if (it + 1) % step.check_every:
                 continue
+            n_check += 1
+            if it + 1 >= step.ramp_steps and n_check % 20 == 1:
+                self._check_time_step()
             ke = float(self.glob[G_KE])
             ie, worst = self._energies()
             if not np.isfinite(ke) or not np.isfinite(float(self.glob[G_R2])) or worst is not None:
@@ -183,7 +197,7 @@ class Solver:
                 spr = self.model.springs
                 result = StepResult(step.name, it + 1, self.time, max(residual, m_res), disp_change, ke_prev, ie,
                                     time.perf_counter() - t0, u, reac, body,
-                                    spr.spr_force.to_numpy()[: spr.n], float(self.glob[G_C]))
+                                    spr.spr_force.to_numpy()[: spr.n], float(self.glob[G_C]), self.dt)
                 self._control = step.control.copy()
                 self.results.append(result)
                 return result
@@ -192,6 +206,23 @@ class Solver:
             f"step '{step.name}' did not converge in {step.max_steps} increments: residual {residual:.3g} "
             f"(moment {m_res:.3g}, tolerance {step.tol_force:.3g}), displacement change {disp_change:.3g} "
             f"(tolerance {step.tol_disp:.3g}); {len(self.results)} converged steps are kept.", self.results)
+
+    def _check_time_step(self) -> None:
+        """Re-estimate the largest frequency at the current deformation and shorten dt if it grew.
+
+        Stiffening laws (neo-Hookean near incompressibility, stretched ligaments) raise omega_max
+        above its reference value; a step that was stable at the start would then oscillate
+        without converging. The power iteration is linearised about the current displacements.
+        """
+        m = self.model
+        u = self.state.node_u.to_numpy()
+        f0 = m.internal_force_np(u)
+        omega, _ = max_frequency(lambda du: m.internal_force_np(u + du) - f0, m.node_mass_np + 0.0,
+                                 m.node_free_np, m.power_iteration_scale, iterations=60, rtol=1e-4)
+        dt_max = m.time_step.safety * 2.0 / omega * self.damping.dt_fraction if omega > 0 else self.dt
+        if dt_max < self.dt:
+            self.dt_history.append((self.time, dt_max, omega))
+            self.dt = dt_max
 
     def set_initial_state(self, u: np.ndarray | None = None, v: np.ndarray | None = None) -> None:
         """Start from displacements u (n, 3) mm and half-step velocities v (n, 3) mm/s."""

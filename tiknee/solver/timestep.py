@@ -48,28 +48,29 @@ def density_scale_to(dt_elem: np.ndarray, safety: float, dt_target: float) -> np
     return np.maximum(1.0, (dt_target / (safety * dt_elem)) ** 2)
 
 
-def max_frequency(apply_k, mass: np.ndarray, free: np.ndarray, scale: float, iterations: int = 200,
-                  rtol: float = 1e-5, seed: int = 0) -> tuple[float, np.ndarray]:
+def max_frequency(apply_k, mass: np.ndarray, free: np.ndarray, scale: float, iterations: int = 300,
+                  rtol: float = 1e-6, seed: int = 0, min_iterations: int = 50) -> tuple[float, np.ndarray]:
     """Largest circular frequency (rad/s) of the lumped-mass system by power iteration.
 
     Iterates x <- M^-1/2 K M^-1/2 x on the free DOFs, with K x taken from the model's own
     internal-force kernel, linearised about the reference state by a displacement of size
     ``scale`` (mm). Returns omega_max = sqrt(Rayleigh quotient) and the mode shape (n, 3) as a
-    displacement. The Rayleigh quotient approaches the top eigenvalue from below, so the caller's
+    displacement. At least ``min_iterations`` are taken, since a slowly rising quotient can look
+    settled early. The Rayleigh quotient approaches the top eigenvalue from below, so the caller's
     safety factor must cover the last iterations' shortfall (checked in the tests by running at it).
     """
     rng = np.random.default_rng(seed)
     w = 1.0 / np.sqrt(np.where(mass > 0, mass, np.inf))[:, None] * free
     x = rng.standard_normal(mass.shape + (3,)) * free
     rq_old = 0.0
-    for _ in range(iterations):
+    for it in range(iterations):
         x /= np.linalg.norm(x)
         u = w * x
         eps = scale / max(np.abs(u).max(), 1e-300)
         y = w * apply_k(eps * u) / eps
         rq = float(np.sum(x * y))
         x = y
-        if abs(rq - rq_old) <= rtol * abs(rq):
+        if it >= min_iterations and abs(rq - rq_old) <= rtol * abs(rq):
             break
         rq_old = rq
     return float(np.sqrt(max(rq, 0.0))), w * x / np.linalg.norm(x)

@@ -1,0 +1,110 @@
+"""Couplings, rigid bodies, springs and prescribed motion: balance and rigidity checks."""
+
+import numpy as np
+import pytest
+
+from helpers import box
+from tiknee.materials import StVenantKirchhoff
+from tiknee.solver import FixedDofs, LoadStep, Model, RigidBody, Solver, Springs
+
+MAT = StVenantKirchhoff(100.0, 0.3, 1e-9)
+
+
+def test_moment_through_coupling_is_balanced_by_reactions():
+    mesh = box("hexahedron", (2, 2, 4), (4.0, 4.0, 8.0))
+    ref = np.array([2.0, 2.0, 9.0])  # reference node above the top face
+    body = RigidBody("top", nodes="zmax", ref_point=tuple(ref))
+    model = Model.from_mesh(mesh, {"block": MAT}, fixed=[FixedDofs("zmin")], bodies=[body])
+    F = np.array([0.5, -0.3, -2.0])
+    M = np.array([3.0, -2.0, 1.5])  # N mm
+    ctrl = model.control().set_body_load("top", force=F, moment=M)
+    res = Solver(model).solve_step(LoadStep("load", ctrl, ramp_steps=200, tol_force=1e-9, tol_disp=1e-9))
+    x = mesh.nodes + res.u
+    reac = res.reactions
+    ref_now = ref + res.body["u"][0]
+    f_sum = reac.sum(0) + F
+    m_sum = np.cross(x - ref_now, reac).sum(0) + M
+    assert np.abs(f_sum).max() <= 1e-6 * np.abs(F).max()
+    assert np.abs(m_sum).max() <= 1e-6 * np.abs(M).max()
+    assert np.abs(res.body["rotation"][0]).max() > 0  # the reference node reports its motion
+
+
+def test_rigid_part_moves_as_one_and_carries_the_load():
+    from tiknee.mesh import Mesh, ElementBlock
+    base = box("hexahedron", (2, 2, 2), (2.0, 2.0, 2.0))
+    top = box("hexahedron", (2, 2, 2), (2.0, 2.0, 2.0))
+    # stack 'top' on 'base', sharing the interface nodes (a merged-node tie)
+    nodes = np.vstack([base.nodes, top.nodes + [0, 0, 2.0]])
+    conn_top = top.blocks["block"].conn + base.n_nodes
+    shared = {}
+    for i in top.node_sets["zmin"]:
+        j = base.node_sets["zmax"][np.argmin(np.linalg.norm(base.nodes[base.node_sets["zmax"]] - top.nodes[i], axis=1))]
+        shared[i + base.n_nodes] = j
+    conn_top = np.vectorize(lambda k: shared.get(k, k))(conn_top)
+    used = np.unique(np.concatenate([base.blocks["block"].conn.ravel(), conn_top.ravel()]))
+    remap = -np.ones(len(nodes), int)
+    remap[used] = np.arange(len(used))
+    mesh = Mesh(nodes[used], {"base": ElementBlock("base", "hexahedron", remap[base.blocks["block"].conn]),
+                              "bone": ElementBlock("bone", "hexahedron", remap[conn_top])},
+                {"bottom": remap[base.node_sets["zmin"]]})
+    model = Model.from_mesh(mesh, {"base": MAT, "bone": StVenantKirchhoff(1000.0, 0.3, 2e-9)},
+                            fixed=[FixedDofs("bottom")], bodies=[RigidBody("bone", part="bone")])
+    ctrl = model.control().set_body_load("bone", force=(0.2, 0.1, -1.0), moment=(0.3, 0.0, 0.2))
+    res = Solver(model).solve_step(LoadStep("load", ctrl, ramp_steps=200, tol_force=1e-9, tol_disp=1e-9))
+    ids = mesh.part_nodes("bone")
+    X, x = mesh.nodes[ids], mesh.nodes[ids] + res.u[ids]
+    d0 = np.linalg.norm(X[:, None] - X[None], axis=2)
+    d1 = np.linalg.norm(x[:, None] - x[None], axis=2)
+    assert np.abs(d1 - d0).max() <= 1e-12 * d0.max()
+    assert np.abs(res.u[ids]).max() > 1e-4  # it did move
+    assert np.allclose(res.reactions.sum(0), [-0.2, -0.1, 1.0], rtol=1e-6)
+
+
+def test_springs_to_ground_and_tension_only():
+    mesh = box("hexahedron", (1, 1, 1), (1.0, 1.0, 1.0))
+    top = mesh.node_sets["zmax"]
+    k = 5.0
+    grounded = Springs("ground", nodes_a=top, stiffness=k, rest_length=0.0)
+    model = Model.from_mesh(mesh, {"block": StVenantKirchhoff(1e3, 0.3, 1e-9)}, fixed=[FixedDofs("zmin")],
+                            springs=[grounded])
+    F = np.array([0.0, 0.0, 0.4])
+    ctrl = model.control().add_total_force("zmax", F)
+    res = Solver(model).solve_step(LoadStep("pull", ctrl, ramp_steps=100, tol_force=1e-10, tol_disp=1e-10))
+    # springs and the block share the load; the spring forces are k * displacement exactly
+    assert np.allclose(res.spring_force, k * np.linalg.norm(res.u[top], axis=1), rtol=1e-9)
+    assert np.allclose(res.reactions.sum(0) - k * res.u[top].sum(0), -F, rtol=1e-6, atol=1e-9)
+    # tension-only node-to-node springs across the block carry nothing in compression
+    bottom = mesh.node_sets["zmin"]
+    order_t = top[np.lexsort(mesh.nodes[top, :2].T)]
+    order_b = bottom[np.lexsort(mesh.nodes[bottom, :2].T)]
+    ties = Springs("ties", nodes_a=order_b, nodes_b=order_t, stiffness=50.0, tension_only=True)
+    model = Model.from_mesh(mesh, {"block": StVenantKirchhoff(1e3, 0.3, 1e-9)}, fixed=[FixedDofs("zmin")],
+                            springs=[ties])
+    push = Solver(model).solve_step(LoadStep("push", model.control().add_total_force("zmax", -F), ramp_steps=100,
+                                             tol_force=1e-10, tol_disp=1e-10))
+    assert np.all(push.spring_force == 0.0)
+    pull = Solver(model).solve_step(LoadStep("pull", model.control().add_total_force("zmax", F), ramp_steps=100,
+                                             tol_force=1e-10, tol_disp=1e-10))
+    assert np.all(pull.spring_force > 0.0)
+
+
+def test_prescribed_displacement_is_reached_and_reported_as_reaction():
+    mesh = box("tetra", (2, 2, 2), (2.0, 2.0, 2.0))
+    model = Model.from_mesh(mesh, {"block": MAT}, fixed=[FixedDofs("zmin"), FixedDofs("zmax", (2,))])
+    ctrl = model.control().prescribe("zmax", 2, -0.01)
+    res = Solver(model).solve_step(LoadStep("press", ctrl, ramp_steps=100, tol_force=1e-9, tol_disp=1e-9))
+    assert np.allclose(res.u[mesh.node_sets["zmax"], 2], -0.01, rtol=1e-12)
+    top, bot = res.reactions[mesh.node_sets["zmax"], 2].sum(), res.reactions[mesh.node_sets["zmin"], 2].sum()
+    assert top < 0 and top == pytest.approx(-bot, rel=1e-6)
+
+
+def test_constraint_errors_name_the_culprit():
+    mesh = box("hexahedron", (1, 1, 1), (1.0, 1.0, 1.0))
+    with pytest.raises(ValueError, match="also have fixed DOFs"):
+        Model.from_mesh(mesh, {"block": MAT}, fixed=[FixedDofs("zmax")], bodies=[RigidBody("b", nodes="zmax")])
+    with pytest.raises(KeyError, match="node set 'nope'"):
+        Model.from_mesh(mesh, {"block": MAT}, fixed=[FixedDofs("nope")])
+    with pytest.raises(KeyError, match=r"parts \['block'\] have no material"):
+        Model.from_mesh(mesh, {})
+    with pytest.raises(ValueError, match="exactly one of part= or nodes="):
+        RigidBody("b")

@@ -1,0 +1,163 @@
+"""Relaxation against independent solutions: a sparse direct linear solve (scipy), beam theory,
+the analytic bar frequency, and uniaxial closed forms."""
+
+import numpy as np
+import pytest
+from scipy.optimize import brentq
+
+import verify_cantilever
+from helpers import box
+from tiknee.materials import NeoHookean, StVenantKirchhoff, TransverselyIsotropic
+from tiknee.solver import FixedDamping, FixedDofs, LoadStep, Model, Solver
+from tiknee.verify import linear_reference as lr
+
+E, NU, RHO = 100.0, 0.3, 1e-9
+
+
+def _block_problem(cell_type):
+    mesh = box(cell_type, (4, 3, 3), (8.0, 5.0, 5.0), distort_amplitude=0.2, seed=5)
+    traction = np.array([0.002, -0.001, -0.004])  # MPa on zmax: strains ~1e-4
+    return mesh, traction
+
+
+@pytest.mark.parametrize("cell_type", ["tetra", "hexahedron"])
+def test_relaxation_equals_sparse_direct_solve_and_mass_scaling_does_not_change_it(cell_type):
+    mesh, traction = _block_problem(cell_type)
+    fixed = mesh.node_sets["zmin"]
+    f = np.zeros((mesh.n_nodes, 3))
+    surf = mesh.surfaces["zmax"]
+    np.add.at(f, surf.nodes, np.outer(surf.node_areas(mesh.nodes), traction))
+    K = lr.stiffness_matrix(mesh.nodes, [(cell_type, mesh.blocks["block"].conn, lr.isotropic_voigt(E, NU))])
+    dofs = (3 * fixed[:, None] + np.arange(3)).ravel()
+    u_ref = lr.solve_linear(K, f, dofs)
+
+    results = {}
+    for label, dt_target in (("unscaled", None), ("scaled", "x5")):
+        base = Model.from_mesh(mesh, {"block": StVenantKirchhoff(E, NU, RHO)}, fixed=[FixedDofs("zmin")])
+        model = base if dt_target is None else Model.from_mesh(
+            mesh, {"block": StVenantKirchhoff(E, NU, RHO)}, fixed=[FixedDofs("zmin")], dt_target=5 * base.dt)
+        ctrl = model.control().add_traction(surf, mesh.nodes, traction)
+        # two steps: half the load, then all of it from that equilibrium
+        half = model.control().add_traction(surf, mesh.nodes, 0.5 * traction)
+        solver = Solver(model)
+        solver.run([LoadStep("half", half, ramp_steps=100, tol_force=1e-9, tol_disp=1e-9),
+                    LoadStep("full", ctrl, ramp_steps=100, tol_force=1e-9, tol_disp=1e-9)])
+        results[label] = (model, solver.results[-1])
+    u = results["unscaled"][1].u
+    err = np.abs(u - u_ref).max() / np.abs(u_ref).max()
+    assert err < 5e-3, f"relaxed vs direct solve: {err:.2e}"
+    # reactions balance the applied load
+    assert np.allclose(results["unscaled"][1].reactions.sum(0), -f.sum(0), rtol=1e-6, atol=1e-9)
+    model_s, res_s = results["scaled"]
+    assert model_s.dt == pytest.approx(5 * results["unscaled"][0].dt, rel=1e-12)
+    assert model_s.time_step.added_mass["block"] > 0
+    assert np.abs(res_s.u - u).max() / np.abs(u).max() < 5e-3
+
+
+def test_power_iteration_frequency_matches_eigensolver():
+    from scipy.sparse import diags
+    from scipy.sparse.linalg import eigsh
+    mesh = box("hexahedron", (4, 3, 2), (4.0, 3.0, 2.0), distort_amplitude=0.2)
+    model = Model.from_mesh(mesh, {"block": StVenantKirchhoff(E, NU, RHO)})
+    K = lr.stiffness_matrix(mesh.nodes, [("hexahedron", mesh.blocks["block"].conn, lr.isotropic_voigt(E, NU))])
+    m = np.repeat(lr.lumped_mass(mesh.nodes, [("hexahedron", mesh.blocks["block"].conn, RHO)]), 3)
+    w = diags(1 / np.sqrt(m))
+    lam = eigsh(w @ K @ w, k=1, which="LA", return_eigenvectors=False)[0]
+    omega = np.sqrt(lam)
+    # the Rayleigh quotient approaches from below; the 0.9 safety factor covers it with margin
+    assert 0.97 * omega <= model.omega_max <= omega * (1 + 1e-9)
+    assert model.dt <= 2.0 / omega
+
+
+def test_cantilever_converges_to_timoshenko():
+    exact = lr.timoshenko_cantilever_tip_deflection(0.01, 10.0, 1000.0, 0.3, 1.0, 1.0)
+    hs, errs = [], []
+    for m in (2, 3, 4):
+        d, res, _ = verify_cantilever.deflection(m)
+        hs.append(1.0 / m)
+        errs.append(abs(d - exact) / exact)
+    rate = np.polyfit(np.log(hs), np.log(errs), 1)[0]
+    assert rate >= 1.5, f"errors {errs}, fitted rate {rate:.2f}"
+    assert errs[-1] < 0.01, f"finest-mesh error {errs[-1]:.3%}"
+
+
+def test_undamped_bar_vibration_frequency_and_energy():
+    L, n_el = 40.0, 20
+    mesh = box("hexahedron", (n_el, 1, 1), (L, 2.0, 2.0))
+    mat = StVenantKirchhoff(1000.0, 0.0, 1e-9)
+    model = Model.from_mesh(mesh, {"block": mat}, fixed=[FixedDofs("xmin", (0,))])
+    solver = Solver(model, FixedDamping(0.0))
+    amp = 1e-4 * L
+    u0 = np.zeros((mesh.n_nodes, 3))
+    u0[:, 0] = amp * np.sin(np.pi * mesh.nodes[:, 0] / (2 * L))
+    solver.set_initial_state(u=u0)
+    tip = mesh.node_sets["xmax"]
+    f1 = np.sqrt(1000.0 / 1e-9) / (4 * L)
+    n_steps = int(12 / f1 / model.dt)
+    hist = solver.advance(n_steps, probe=lambda s: (s.state.node_u.to_numpy()[tip, 0].mean(),
+                                                    s.state.node_v.to_numpy(), s.internal_energy()))
+    x = np.array([h[0] for h in hist])
+    t = model.dt * np.arange(1, n_steps + 1)
+    up = np.flatnonzero((x[:-1] < 0) & (x[1:] >= 0))
+    tc = t[up] - x[up] * (t[up + 1] - t[up]) / (x[up + 1] - x[up])  # interpolated upward crossings
+    period = np.diff(tc).mean()
+    assert len(tc) >= 10
+    assert abs(1 / period - f1) / f1 < 0.01
+    m = model.node_mass_np[:, None]
+    v = np.array([h[1] for h in hist])
+    ke = 0.5 * np.sum(m * (0.5 * (v[:-1] + v[1:])) ** 2, axis=(1, 2))  # at the integer steps
+    total = ke + np.array([h[2] for h in hist])[:-1]
+    e0 = total[0]
+    assert np.abs(total - e0).max() / e0 < 0.01
+
+
+def _uniaxial(cell_type, mat, stretch, axis, fibres=None):
+    """A block stretched along `axis` by prescribed displacement, symmetry planes, lateral faces free."""
+    mesh = box(cell_type, (2, 2, 2), (2.0, 2.0, 2.0))
+    names = ("xmin", "ymin", "zmin")
+    fixed = [FixedDofs(names[k], (k,)) for k in range(3)] + [FixedDofs(("xmax", "ymax", "zmax")[axis], (axis,))]
+    model = Model.from_mesh(mesh, {"block": mat}, fixed=fixed,
+                            fibres=None if fibres is None else {"block": np.tile(fibres, (mesh.n_elements, 1))})
+    ctrl = model.control().prescribe(("xmax", "ymax", "zmax")[axis], axis, 2.0 * (stretch - 1.0))
+    res = Solver(model).solve_step(LoadStep("stretch", ctrl, ramp_steps=300, tol_force=1e-9, tol_disp=1e-9))
+    end = mesh.node_sets[("xmax", "ymax", "zmax")[axis]]
+    force = res.reactions[end, axis].sum()
+    lateral = [(1.0 + res.u[mesh.node_sets[("xmax", "ymax", "zmax")[k]], k].mean() / 2.0) for k in range(3)]
+    return force, lateral
+
+
+def test_neo_hooke_uniaxial_stress_closed_form():
+    mat = NeoHookean(25.0, 0.45, 1e-9)
+    c10, d1 = mat.params()
+    lam = 1.2
+    for cell_type in ("tetra", "hexahedron"):
+        force, stretches = _uniaxial(cell_type, mat, lam, 0)
+
+        def lateral_stress(lt):
+            J = lam * lt ** 2
+            return 2 * c10 / J * J ** (-2 / 3) * (lt ** 2 - (lam ** 2 + 2 * lt ** 2) / 3) + 2 / d1 * (J - 1)
+
+        lt = brentq(lateral_stress, 0.5, 1.0)
+        J = lam * lt ** 2
+        sigma = 2 * c10 / J * J ** (-2 / 3) * (lam ** 2 - lt ** 2)  # Cauchy, axial
+        assert stretches[1] == pytest.approx(lt, rel=1e-6)
+        assert force == pytest.approx(sigma * (2.0 * lt) ** 2, rel=1e-6)  # current area
+
+
+@pytest.mark.parametrize("axis,along", [(0, True), (1, False)])
+def test_transversely_isotropic_uniaxial_closed_form(axis, along):
+    mat = TransverselyIsotropic(1e-9, G23=20.0 / 2.4)
+    lam = 1.05
+    E11 = 0.5 * (lam ** 2 - 1)
+    force, stretches = _uniaxial("hexahedron", mat, lam, axis, fibres=np.array([1.0, 0.0, 0.0]))
+    if along:  # fibre along the load: S = E1 E, lateral E22 = E33 = -nu12 E11
+        S = mat.E1 * E11
+        lat = [np.sqrt(1 - 2 * mat.nu12 * E11)] * 2
+        got = stretches[1:]
+    else:  # across: S = E2 E, E11 = -nu21 E22 (nu21 = nu12 E2/E1), E33 = -nu23 E22
+        S = mat.E2 * E11
+        lat = [np.sqrt(1 - 2 * mat.nu12 * mat.E2 / mat.E1 * E11), np.sqrt(1 - 2 * mat.nu23 * E11)]
+        got = [stretches[0], stretches[2]]
+    # P11 = lam S acting on the reference area 2 x 2 mm
+    assert force == pytest.approx(lam * S * 4.0, rel=1e-6)
+    assert got == pytest.approx(lat, rel=1e-6)

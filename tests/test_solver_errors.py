@@ -1,0 +1,67 @@
+"""A diverging or non-converging run stops with a message naming the step and the worst element,
+and keeps the steps that had converged."""
+
+import numpy as np
+import pytest
+
+from helpers import box
+from tiknee.materials import NeoHookean, TransverselyIsotropic
+from tiknee.solver import DivergenceError, FixedDofs, LoadStep, Model, NotConvergedError, Solver
+
+
+def _model():
+    mesh = box("hexahedron", (2, 2, 2), (2.0, 2.0, 2.0))
+    return mesh, Model.from_mesh(mesh, {"block": NeoHookean(10.0, 0.3, 1e-9)}, fixed=[FixedDofs("zmin")])
+
+
+def test_divergence_names_step_and_element_and_keeps_converged_steps():
+    mesh, model = _model()
+    solver = Solver(model)
+    ok = solver.solve_step(LoadStep("small", model.control().add_total_force("zmax", [0, 0, -0.1]), ramp_steps=50))
+    solver.dt = 3.0 * model.dt  # beyond the stability limit
+    with pytest.raises(DivergenceError) as info:
+        solver.solve_step(LoadStep("unstable", model.control().add_total_force("zmax", [0, 0, -0.2]), ramp_steps=50))
+    msg = str(info.value)
+    assert "step 'unstable'" in msg and "part 'block' element" in msg and "time" in msg
+    assert [r.name for r in info.value.results] == ["small"]
+    assert info.value.results[0] is ok
+
+
+def test_non_convergence_reports_residual_and_keeps_converged_steps():
+    mesh, model = _model()
+    solver = Solver(model)
+    solver.solve_step(LoadStep("first", model.control().add_total_force("zmax", [0, 0, -0.1]), ramp_steps=50))
+    with pytest.raises(NotConvergedError, match=r"step 'second' did not converge in 60 increments: residual") as info:
+        solver.solve_step(LoadStep("second", model.control().add_total_force("zmax", [0, 0, -0.2]), ramp_steps=50,
+                                   max_steps=60))
+    assert [r.name for r in info.value.results] == ["first"]
+
+
+def test_fibre_and_step_input_errors():
+    mesh = box("hexahedron", (1, 1, 1), (1.0, 1.0, 1.0))
+    with pytest.raises(ValueError, match="part 'block': material TransverselyIsotropic needs a fibre"):
+        Model.from_mesh(mesh, {"block": TransverselyIsotropic(1e-9)})
+    with pytest.raises(ValueError, match=r"fibre of elements \[0\] is zero or NaN"):
+        Model.from_mesh(mesh, {"block": TransverselyIsotropic(1e-9)}, fibres={"block": np.full((1, 3), np.nan)})
+    _, model = _model()
+    with pytest.raises(ValueError, match=r"LoadStep 'x'.tol_force"):
+        LoadStep("x", model.control(), tol_force=0.0)
+
+
+def test_results_are_identical_run_to_run():
+    mesh, model = _model()
+    ctrl = model.control().add_total_force("zmax", [0.05, 0, -0.1])
+    a = Solver(model).solve_step(LoadStep("a", ctrl, ramp_steps=50))
+    b = Solver(model).solve_step(LoadStep("a", ctrl, ramp_steps=50))
+    assert a.n_steps == b.n_steps
+    assert np.array_equal(a.u, b.u)
+
+
+def test_nan_load_is_refused_before_running():
+    mesh, model = _model()
+    ctrl = model.control()
+    ctrl.node_force[3, 1] = np.nan
+    solver = Solver(model)
+    with pytest.raises(ValueError, match=r"Control.node_force is NaN or infinite at nodes \[3\]"):
+        solver.solve_step(LoadStep("bad", ctrl))
+    assert solver.results == []
