@@ -37,10 +37,11 @@ def build(m: int, P: float = 0.01, L: float = 10.0, E: float = 1000.0, nu: float
     mesh = box_hex((int(round(L * m)), m, m), (L, 1.0, 1.0))
     root = mesh.node_sets["xmin"]
     centre = root[np.argmin(np.linalg.norm(mesh.nodes[root] - [0.0, 0.5, 0.5], axis=1))]
-    # a second root node at another height stops the rotation about the beam axis
-    other = root[~np.isclose(mesh.nodes[root, 2], mesh.nodes[centre, 2])]
-    edge = other[np.argmin(np.abs(mesh.nodes[other, 1] - mesh.nodes[centre, 1]))]
-    fixed = [FixedDofs("xmin", (0,)), FixedDofs(np.array([centre]), (1, 2)), FixedDofs(np.array([edge]), (1,))]
+    # u_z at a second root node, level with the centre but on the edge, stops the rotation about
+    # the beam axis without restraining the shear (y) deformation of the root face
+    level = root[np.isclose(mesh.nodes[root, 2], mesh.nodes[centre, 2]) & (root != centre)]
+    edge = level[np.argmax(np.abs(mesh.nodes[level, 1] - mesh.nodes[centre, 1]))]
+    fixed = [FixedDofs("xmin", (0,)), FixedDofs(np.array([centre]), (1, 2)), FixedDofs(np.array([edge]), (2,))]
     model = Model.from_mesh(mesh, {"block": StVenantKirchhoff(E, nu, 1e-9)}, fixed=fixed)
     ctrl = model.control()
     for name, sign in (("xmin", -1.0), ("xmax", 1.0)):

@@ -70,10 +70,13 @@ def test_power_iteration_frequency_matches_eigensolver():
 
 
 def test_cantilever_converges_to_timoshenko():
-    exact = lr.timoshenko_cantilever_tip_deflection(0.01, 10.0, 1000.0, 0.3, 1.0, 1.0)
+    # L = 5 mm (shear is 2.4 % of the deflection) and m = 3, 4, 6 elements across: past the
+    # pre-asymptotic m = 2, within the suite's time; the finest error bound of 1 % is about 3x the
+    # measured 0.33 % and well below the 2.4 % shear term that Euler-Bernoulli would miss.
+    exact = lr.timoshenko_cantilever_tip_deflection(0.01, 5.0, 1000.0, 0.3, 1.0, 1.0)
     hs, errs = [], []
-    for m in (2, 3, 4):
-        d, res, _ = verify_cantilever.deflection(m)
+    for m in (3, 4, 6):
+        d, res, _ = verify_cantilever.deflection(m, L=5.0)
         hs.append(1.0 / m)
         errs.append(abs(d - exact) / exact)
     rate = np.polyfit(np.log(hs), np.log(errs), 1)[0]
