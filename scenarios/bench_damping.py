@@ -4,8 +4,9 @@ Physics: a 10 mm cube of St Venant-Kirchhoff material (E = 10 MPa, nu = 0.3, den
 tonne/mm^3: round soft-tissue-like values, no source), meshed with n x n x n F-bar hexahedra
 (n = 4, 8, 16), base ``zmin`` fixed in x, y, z, and a uniform dead traction of 0.05 MPa pressing
 on ``zmax`` (-z), lumped by tributary area: about 0.5 % axial strain, so the response is nearly
-linear. One load step, ramped over ``RAMP_STEPS`` = 50 increments so that the relaxation, not
-the ramp, sets the count, then held until the solver's equilibrium test passes
+linear. One load step, ramped over ``RAMP_STEPS`` = 50 increments (short, so that most of the count
+is relaxation; every count includes them, the "relax" ratios leave them out), then held until the
+solver's equilibrium test passes
 (``tol_force`` = 1e-6 on the residual norm relative to the force scale, ``tol_disp`` = 1e-6 on the
 displacement change over ``check_every`` = 10 increments relative to the largest displacement).
 Every scheme runs at the model's time step (0.9 x 2 / omega_max) with the same LoadStep.
@@ -14,7 +15,9 @@ Schemes compared (``tiknee.solver.damping``): AdaptiveDamping (the default; c = 
 Rayleigh quotient of the motion, Underwood 1983), KineticDamping (Cundall 1976; Topping and Khan
 1996), and FixedDamping at the c that minimises the steps for that mesh. For mass-proportional
 damping the lowest mode is critically damped at c = 2 omega_min and the slowest decay rate of all
-modes is then largest, so the search starts from that theory value. omega_min (and omega_max, to
+modes is then largest, so the search starts from that theory value. The pressure is symmetric,
+though, and excites no sway or torsion mode, so the slowest mode that matters is the lowest one the
+load excites (omega_load, reported beside omega_min). omega_min, omega_load (and omega_max, to
 check the model's power iteration) come from ``scipy.sparse.linalg.eigsh`` on
 M^-1/2 K M^-1/2 over the free DOFs, K and the lumped M from the independent small-strain reference
 (``tiknee.verify.linear_reference.stiffness_matrix``, B-bar H8 = the F-bar element at small strain,
@@ -24,6 +27,10 @@ value, then refined by golden-section search on log c; steps come in multiples o
 Candidates that need more than ``SEARCH_CAP`` x the theory value's steps are stopped (they cannot
 be the optimum) and recorded as not converged.
 
+The solver may shorten its time step after re-checking omega_max at the deformed state; each solve
+records its final dt and the number of such changes. The JSON's meta records the commit, a hash of
+uncommitted tiknee edits and the CPU time other processes used (``bench_env``).
+
 Target (issue): AdaptiveDamping within 1.3 x the fixed optimum's steps, at every size.
 
 Run: ``python scenarios/bench_damping.py [--quick] [--arch cpu|cuda] [--out output/bench_damping/]``;
@@ -32,22 +39,28 @@ Run: ``python scenarios/bench_damping.py [--quick] [--arch cpu|cuda] [--out outp
 
 from __future__ import annotations
 
-import argparse
-import json
-import math
 import os
-import time
-from pathlib import Path
 
-import numpy as np
-import scipy.sparse.linalg as spla
-import taichi as ti
+# Before NumPy loads OpenBLAS: its threads turn each small np.linalg.norm of the solver's checks into
+# milliseconds when the two cores are busy (measured 0.9-8 ms instead of 4 us for 15k entries).
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-from tiknee.materials import StVenantKirchhoff
-from tiknee.mesh import box_hex
-from tiknee.solver import (AdaptiveDamping, DivergenceError, FixedDamping, FixedDofs, KineticDamping, LoadStep,
-                           Model, NotConvergedError, Solver)
-from tiknee.verify.linear_reference import isotropic_voigt, lumped_mass, stiffness_matrix
+import argparse  # noqa: E402
+import json  # noqa: E402
+import math  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+import scipy.sparse.linalg as spla  # noqa: E402
+import taichi as ti  # noqa: E402
+
+from bench_env import OtherLoad, code_version  # noqa: E402
+from tiknee.materials import StVenantKirchhoff  # noqa: E402
+from tiknee.mesh import box_hex  # noqa: E402
+from tiknee.solver import (AdaptiveDamping, DivergenceError, FixedDamping, FixedDofs, KineticDamping,  # noqa: E402
+                           LoadStep, Model, NotConvergedError, Solver)
+from tiknee.verify.linear_reference import isotropic_voigt, lumped_mass, stiffness_matrix  # noqa: E402
 
 EDGE_MM = 10.0
 E_MPA, NU, DENSITY = 10.0, 0.3, 1e-9
@@ -64,6 +77,8 @@ QUICK_GOLDEN_ITERS = 6
 SEARCH_CAP = 4.0  # candidates stop at this multiple of the theory value's steps
 SCHEME_CAP = 50.0  # adaptive and kinetic stop at this multiple
 TARGET_RATIO = 1.3
+N_MODES = 12  # lowest modes searched for the first one the load excites
+MIN_PARTICIPATION = 1e-6
 INV_PHI = (math.sqrt(5.0) - 1.0) / 2.0
 
 
@@ -84,8 +99,13 @@ def load_step(ctrl, max_steps: int) -> LoadStep:
                     tol_disp=TOL_DISP, check_every=CHECK_EVERY)
 
 
-def frequency_range(model) -> tuple[float, float]:
-    """(omega_min, omega_max) rad/s of the free DOFs from the linear reference K and lumped M."""
+def frequencies(model, ctrl, n_modes: int = N_MODES) -> dict:
+    """Circular frequencies (rad/s) of the free DOFs from the linear reference K and lumped M.
+
+    omega_min, omega_max: the extreme ones; omega_load: the lowest of the ``n_modes`` lowest modes
+    that the load excites (participation |phi . M^-1/2 f| / |M^-1/2 f| above ``MIN_PARTICIPATION``;
+    by symmetry the pressure on the cube excites no sway or torsion mode), None if none does.
+    """
     mesh = model.mesh
     nodes, conn = np.asarray(mesh.nodes, float), np.asarray(mesh.blocks["block"].conn)
     K = stiffness_matrix(nodes, [("hexahedron", conn, isotropic_voigt(E_MPA, NU))])
@@ -95,27 +115,42 @@ def frequency_range(model) -> tuple[float, float]:
     dofs = np.flatnonzero(free.ravel())
     d = 1.0 / np.sqrt(m[dofs // 3])
     A = K[dofs][:, dofs].multiply(d[:, None]).multiply(d[None, :]).tocsc()
-    lo = spla.eigsh(A, k=1, sigma=0.0, which="LM", return_eigenvectors=False)[0]
+    lam, phi = spla.eigsh(A, k=min(n_modes, len(dofs) - 1), sigma=0.0, which="LM")
+    order = np.argsort(lam)
+    lam, phi = lam[order], phi[:, order]
+    g = d * ctrl.node_force.ravel()[dofs]
+    part = np.abs(phi.T @ g) / np.linalg.norm(g)
+    excited = np.flatnonzero(part > MIN_PARTICIPATION)
     hi = spla.eigsh(A, k=1, which="LA", return_eigenvectors=False, tol=1e-8)[0]
-    return float(np.sqrt(lo)), float(np.sqrt(hi))
+    return {"omega_min": float(np.sqrt(lam[0])), "omega_max": float(np.sqrt(hi)),
+            "omega_load": float(np.sqrt(lam[excited[0]])) if excited.size else None,
+            "load_mode_index": int(excited[0]) if excited.size else None,
+            "lowest_omegas": np.sqrt(lam).tolist(), "participation": part.tolist()}
 
 
 def solve(model, ctrl, damping, max_steps: int) -> dict:
-    """One relaxation from rest; steps is None when it did not converge within max_steps (or diverged)."""
+    """One relaxation from rest; steps is None when it did not converge within max_steps (or diverged).
+
+    dt_end / dt_changes record the solver's own time-step re-checks (a shorter step means more steps).
+    """
     t0 = time.perf_counter()
+    solver = Solver(model, damping)
     try:
-        r = Solver(model, damping).solve_step(load_step(ctrl, max_steps))
+        r = solver.solve_step(load_step(ctrl, max_steps))
     except (NotConvergedError, DivergenceError) as err:
         return {"steps": None, "error": type(err).__name__, "max_steps": int(max_steps),
+                "dt_end": solver.dt, "dt_changes": len(getattr(solver, "dt_history", [])),
                 "wall_s": time.perf_counter() - t0}
     return {"steps": r.n_steps, "residual": r.residual, "disp_change": r.disp_change, "final_c": r.damping_c,
-            "u_top_mm": float(r.u[model.mesh.node_sets["zmax"], 2].mean()), "wall_s": time.perf_counter() - t0}
+            "u_top_mm": float(r.u[model.mesh.node_sets["zmax"], 2].mean()), "dt_end": solver.dt,
+            "dt_changes": len(getattr(solver, "dt_history", [])), "wall_s": time.perf_counter() - t0}
 
 
 def optimum_fixed(model, ctrl, c0: float, iters: int) -> tuple[float, dict, dict]:
     """Fixed c minimising steps: bracket on log c around c0, then golden-section on log c.
 
-    Returns (c_best, its solve record, every evaluation's record sorted by c).
+    Returns (c_best, its solve record, every evaluation's record sorted by c). Where several c
+    give the fewest steps, c_best is the one nearest the middle of their range on log c.
     """
     first = solve(model, ctrl, FixedDamping(c0), 200_000)
     if first["steps"] is None:
@@ -154,14 +189,19 @@ def optimum_fixed(model, ctrl, c0: float, iters: int) -> tuple[float, dict, dict
             x2 = a + INV_PHI * (d - a)
             f2 = cost(x2)
     ok = [r for r in evals.values() if r["steps"] is not None]
-    best = min(ok, key=lambda r: (r["steps"], abs(math.log(r["c"] / c0))))
+    fewest = min(r["steps"] for r in ok)
+    tied = [r for r in ok if r["steps"] == fewest]
+    # steps are flat over a range of c: keep the evaluated c nearest the plateau's middle (on log c)
+    mid = 0.5 * (math.log(min(r["c"] for r in tied)) + math.log(max(r["c"] for r in tied)))
+    best = min(tied, key=lambda r: abs(math.log(r["c"]) - mid))
     return best["c"], best, sorted(evals.values(), key=lambda r: r["c"])
 
 
 def run_size(n: int, golden_iters: int) -> dict:
     t0 = time.perf_counter()
     model, ctrl = build(n)
-    w_min, w_max = frequency_range(model)
+    freq = frequencies(model, ctrl)
+    w_min, w_max, w_load = freq["omega_min"], freq["omega_max"], freq["omega_load"]
     c0 = 2.0 * w_min
     c_opt, best, evals = optimum_fixed(model, ctrl, c0, golden_iters)
     cap = SCHEME_CAP * best["steps"]
@@ -172,10 +212,13 @@ def run_size(n: int, golden_iters: int) -> dict:
         return None if r["steps"] is None else (r["steps"] - skip) / (best["steps"] - skip)
 
     return {"n": n, "n_elem": model.n_elements, "n_nodes": model.n_nodes, "dt_s": model.dt,
-            "omega_min": w_min, "omega_max_eigsh": w_max, "omega_max_model": model.omega_max,
-            "omega_max_model_over_eigsh": model.omega_max / w_max, "theory_c": c0,
+            "omega_min": w_min, "omega_load": w_load, "omega_max_eigsh": w_max, "omega_max_model": model.omega_max,
+            "omega_max_model_over_eigsh": model.omega_max / w_max, "modes": freq, "theory_c": c0,
             "theory_steps": next(r["steps"] for r in evals if r["c"] == c0),
             "fixed_opt_c": c_opt, "fixed_opt_c_over_theory": c_opt / c0,
+            "fixed_opt_c_over_2_omega_load": c_opt / (2.0 * w_load) if w_load else None,
+            "fixed_opt_c_range": [min(r["c"] for r in evals if r["steps"] == best["steps"]),
+                                  max(r["c"] for r in evals if r["steps"] == best["steps"])],
             "fixed_opt": best, "adaptive": adaptive, "kinetic": kinetic,
             "ratio_adaptive": ratio(adaptive), "ratio_kinetic": ratio(kinetic),
             "ratio_adaptive_after_ramp": ratio(adaptive, RAMP_STEPS),
@@ -186,7 +229,7 @@ def run_size(n: int, golden_iters: int) -> dict:
 
 
 def fmt_steps(r: dict) -> str:
-    return "n.c." if r["steps"] is None else str(r["steps"])
+    return f">{r['max_steps']}" if r["steps"] is None else str(r["steps"])
 
 
 def fmt_ratio(x) -> str:
@@ -194,22 +237,30 @@ def fmt_ratio(x) -> str:
 
 
 def table(rows: list[dict]) -> str:
-    head = (f"{'n':>3s} {'elems':>5s} {'dt s':>9s} {'w_min':>9s} {'2w_min':>9s} {'steps':>6s} {'opt c':>9s} "
-            f"{'c/2w':>5s} {'fixed':>6s} {'adapt':>6s} {'kinetic':>7s} {'ad/opt':>6s} {'kin/opt':>7s} "
+    head = (f"{'n':>3s} {'elems':>5s} {'dt s':>9s} {'w_min':>9s} {'w_load':>9s} {'2w_min':>6s} "
+            f"{'opt c':>9s} {'plateau of c':>19s} {'c/2w_min':>8s} {'c/2w_load':>9s} {'fixed':>6s} {'adapt':>6s} {'kinetic':>7s} {'ad/opt':>6s} {'kin/opt':>7s} "
             f"{'ad/opt relax':>12s} {'kin/opt relax':>13s} {'wmax mdl/eig':>12s}")
     lines = [head, "-" * len(head)]
     for r in rows:
-        lines.append(f"{r['n']:3d} {r['n_elem']:5d} {r['dt_s']:9.3g} {r['omega_min']:9.4g} {r['theory_c']:9.4g} "
-                     f"{r['theory_steps']:6d} {r['fixed_opt_c']:9.4g} {r['fixed_opt_c_over_theory']:5.2f} "
+        c_load = r["fixed_opt_c_over_2_omega_load"]
+        lines.append(f"{r['n']:3d} {r['n_elem']:5d} {r['dt_s']:9.3g} {r['omega_min']:9.4g} "
+                     f"{r['omega_load'] or float('nan'):9.4g} {r['theory_steps']:6d} {r['fixed_opt_c']:9.4g} "
+                     f"{r['fixed_opt_c_range'][0]:9.4g}-{r['fixed_opt_c_range'][1]:<9.4g} "
+                     f"{r['fixed_opt_c_over_theory']:8.2f} "
+                     f"{c_load or float('nan'):9.2f} "
                      f"{fmt_steps(r['fixed_opt']):>6s} {fmt_steps(r['adaptive']):>6s} {fmt_steps(r['kinetic']):>7s} "
                      f"{fmt_ratio(r['ratio_adaptive']):>6s} {fmt_ratio(r['ratio_kinetic']):>7s} "
-                     f"{fmt_ratio(r['ratio_adaptive_after_ramp']):>12s} {fmt_ratio(r['ratio_kinetic_after_ramp']):>13s} "
+                     f"{fmt_ratio(r['ratio_adaptive_after_ramp']):>12s} "
+                     f"{fmt_ratio(r['ratio_kinetic_after_ramp']):>13s} "
                      f"{r['omega_max_model_over_eigsh']:12.4f}")
     lines.append("")
-    lines.append("columns: w_min, 2w_min in rad/s, 1/s; steps = FixedDamping(2 w_min) (theory); opt c, fixed = the "
-                 "searched optimum; ad/opt, kin/opt = steps relative to it; 'relax' = the same with the "
-                 f"{RAMP_STEPS} ramp steps taken off both; wmax mdl/eig = the model's power-iteration omega_max "
-                 "over eigsh's")
+    lines += ["w_min = lowest mode, w_load = lowest mode the load excites (rad/s); 2w_min = steps of "
+              "FixedDamping(2 w_min), the theory value;",
+              "opt c (1/s), fixed = the searched optimum and its steps, opt c in the middle of the plateau of c "
+              "(evaluated) that gives those same fewest steps;",
+              "ad/opt, kin/opt = steps relative to the optimum; 'relax' = the same with the "
+              f"{RAMP_STEPS} ramp steps taken off both; >N = not converged in N steps;",
+              "wmax mdl/eig = the model's power-iteration omega_max over eigsh's."]
     ok = all(r["adaptive_within_target"] for r in rows)
     lines.append(f"target: AdaptiveDamping within {TARGET_RATIO} x the fixed optimum at every size -> "
                  f"{'MET' if ok else 'NOT MET'} "
@@ -229,6 +280,7 @@ def main(argv=None) -> None:
     args.out.mkdir(parents=True, exist_ok=True)
     ti.init(arch=getattr(ti, args.arch), default_fp=ti.f64, random_seed=0, log_level=ti.WARN)
     t0 = time.perf_counter()
+    load = OtherLoad()
     rows = []
     for n in sizes:
         row = run_size(n, iters)
@@ -236,10 +288,11 @@ def main(argv=None) -> None:
         print(f"n = {n}: fixed optimum c = {row['fixed_opt_c']:.4g} 1/s, {row['fixed_opt']['steps']} steps; adaptive "
               f"{fmt_steps(row['adaptive'])}, kinetic {fmt_steps(row['kinetic'])} "
               f"({len(row['fixed_evaluations'])} fixed-c solves, {row['wall_s']:.0f} s)", flush=True)
-    meta = {"arch": args.arch, "quick": args.quick, "sizes": list(sizes), "golden_iters": iters,
+    meta = {"code": code_version(), "other_load": load.report(), "arch": args.arch, "quick": args.quick,
+            "sizes": list(sizes), "golden_iters": iters,
             "edge_mm": EDGE_MM, "E_MPa": E_MPA, "nu": NU, "density": DENSITY, "traction_MPa": TRACTION_MPA.tolist(),
             "ramp_steps": RAMP_STEPS, "tol_force": TOL_FORCE, "tol_disp": TOL_DISP, "check_every": CHECK_EVERY,
-            "target_ratio": TARGET_RATIO, "load_average_1min": os.getloadavg()[0],
+            "target_ratio": TARGET_RATIO,
             "wall_s": time.perf_counter() - t0}
     path = args.out / "bench_damping.json"
     path.write_text(json.dumps({"meta": meta, "sizes": rows}, indent=1))

@@ -31,20 +31,26 @@ and its results compared bitwise over ``N_REPEAT_ATOMIC`` (20) runs, and with th
 
 Memory bandwidth: a Taichi triad a[i] = b[i] + s c[i] over ``TRIAD_N`` float64 (whatever the
 precision of the run), bytes = 3 x 8 x n per pass (write-allocate traffic not counted), best of
-``TRIAD_PASSES`` passes after a warm-up.
+``TRIAD_PASSES`` passes after a warm-up, measured at the start of each precision's run (used for
+"frac BW") and again at its end (a check: a virtual machine's bandwidth varies with its neighbours).
 
 Bytes per element update (counting rule): every array entry the update touches, counted once per
 element as the kernels issue the accesses, with no credit for cache reuse between neighbouring
 elements, except the two node-ordered streams of the gather (adj_start, and the nodal force
 write), which are counted once per node and divided by n_elem. With k nodes per element,
 p = 4 or 8 bytes per real and 4-byte ints:
-  connectivity 4k; reference data of ``ElementGroup.data`` per element (T4: Dm_inv, vol = 10p;
-  H8: Jinv, wdet, J0inv = 89p; the 64 shared dN/dxi vectors and the material parameters are
-  common to all elements and counted 0) plus the fibre axis (3p) for TransverselyIsotropic;
+  connectivity 4k; the per-element entries of the reference arrays in ``ElementGroup.data``, read
+  from the group's ``DEVICE_FIELDS`` (at the time of writing T4: Dm_inv, vol = 10p; H8: Jinv,
+  wdet = 80p; the 64 dN/dxi vectors and the material parameters are shared by all elements and
+  counted 0) plus the fibre axis (3p) for TransverselyIsotropic;
   gathered nodal displacements 3pk; slot write + read 2 x 3pk; adjacency read 4k + 4 (n_nodes+1)/n_elem;
   nodal force write 3p n_nodes/n_elem.
 Like the triad's, this count leaves out write-allocate reads. The "frac BW" column is
 bytes/update x rate / triad bandwidth: above 1 means the working set was served from cache.
+
+Load and version: each row gives the mean number of cores that other processes used while it was
+timed ("other", from ``bench_env.OtherLoad``); the JSON's meta records the commit and a hash of any
+uncommitted tiknee edits (``bench_env.code_version``).
 
 Target (issue): at >= 1e5 elements, >= 2.5e7 T4 neo-Hookean element updates per second on the
 2-core CPU; checked per precision.
@@ -68,10 +74,12 @@ from pathlib import Path
 import numpy as np
 import taichi as ti
 
-from tiknee.materials import NeoHookean, StVenantKirchhoff, TransverselyIsotropic, circumferential_fibres, element_centroids
+from bench_env import OtherLoad, code_version
+from tiknee.materials import (NeoHookean, StVenantKirchhoff, TransverselyIsotropic, circumferential_fibres,
+                              element_centroids)
 from tiknee.mesh import box_hex, box_tet
 from tiknee.solver.element_funcs import param_vector
-from tiknee.solver.element_group import ElementGroup
+from tiknee.solver.element_group import ELEMENT_MODULES, ElementGroup
 from tiknee.solver.kernels import nodal_sum
 from tiknee.solver.types import INT, INT_2D, MAT3, REAL, VEC3, int_array
 
@@ -92,6 +100,7 @@ TRIAD_N = 20_000_000
 TRIAD_PASSES = 10
 TARGET_RATE = 2.5e7
 TARGET_MIN_ELEM = 100_000
+DISTURBED_CORES = 0.1  # a case timed while other processes used more cores than this is flagged
 FIBRE_AXIS_POINT = np.array([-1.0, -1.0, 0.0])
 FIBRE_AXIS_DIR = np.array([0.0, 0.0, 1.0])
 
@@ -164,6 +173,7 @@ class Case:
     f: object
     adj_start: object
     adj: object
+    dtype: type  # NumPy twin of the run's default_fp
 
     @property
     def n_elem(self) -> int:
@@ -190,13 +200,14 @@ def build(cell: str = "T4", material: str = "neo_hookean", n_target: int = 1000,
     n = nodes.shape[0]
     rng = np.random.default_rng(seed)
     u = ti.Vector.ndarray(3, float, n)
-    u.from_numpy((rng.uniform(-0.5, 0.5, (n, 3)) * STRAIN * CELL_MM).astype(u.to_numpy().dtype))
+    dtype = u.to_numpy().dtype.type
+    u.from_numpy((rng.uniform(-0.5, 0.5, (n, 3)) * STRAIN * CELL_MM).astype(dtype))
     # node -> slot CSR, as in Model._build_slots (stable argsort of the slots' node ids)
     slot_node = conn.ravel()
     order = np.argsort(slot_node, kind="stable")
     start = np.searchsorted(slot_node[order], np.arange(n + 1))
     return Case(cell, material, shape, n, group, u, ti.Vector.ndarray(3, float, group.n_slots),
-                ti.Vector.ndarray(3, float, n), int_array(start), int_array(order))
+                ti.Vector.ndarray(3, float, n), int_array(start), int_array(order), dtype)
 
 
 def update(case: Case) -> None:
@@ -213,7 +224,10 @@ def scatter(case: Case) -> None:
 def bytes_per_update(case: Case, p: int) -> float:
     """Bytes moved per element update by the counting rule of the module docstring."""
     g, k = case.group, case.group.nodes_per_elem
-    ref = {"tetra": 10, "hexahedron": 89}[g.cell_type] + (3 if g.material.needs_fibre else 0)
+    # per-element entries of the kernel's reference arrays; the shared dN/dxi table is not per element
+    ref = sum(g.ref[name][0].size for name in ELEMENT_MODULES[g.cell_type].DEVICE_FIELDS
+              if name != "dn" and g.ref[name].shape[0] == g.n_elem)
+    ref += 3 if g.material.needs_fibre else 0
     per_node = (4 * (case.n_nodes + 1) + 3 * p * case.n_nodes) / case.n_elem
     return 4 * k + ref * p + 3 * p * k + 2 * 3 * p * k + 4 * k + per_node
 
@@ -269,36 +283,40 @@ def measure_bandwidth(n: int = TRIAD_N, passes: int = TRIAD_PASSES) -> dict:
 
 
 def run_case(case: Case, p: int, reps: int, budget_s: float, bw: float) -> dict:
+    load = OtherLoad()
     t_force, t_gather = timed((lambda: case.group.compute_forces(case.u, case.slot),
                                lambda: nodal_sum(case.slot, case.adj_start, case.adj, case.f)), reps, budget_s)
     t_total = t_force + t_gather
     runs = repeat_results(lambda: update(case), case.f, N_REPEAT)
-    f = np.frombuffer(runs[0], dtype=case.f.to_numpy().dtype)
+    f = np.frombuffer(runs[0], dtype=case.dtype)
     rate = case.n_elem / float(np.median(t_total))
     bpu = bytes_per_update(case, p)
     return {"cell": case.cell, "material": case.material, "shape": list(case.shape), "n_elem": case.n_elem,
             "n_nodes": case.n_nodes, "reps": len(t_total), "median_s": float(np.median(t_total)),
             "force_median_s": float(np.median(t_force)), "gather_median_s": float(np.median(t_gather)),
-            "rate_per_s": rate, "best_rate_per_s": case.n_elem / float(np.min(t_total)), "identical": all(r == runs[0] for r in runs), "repeats_compared": N_REPEAT,
+            "rate_per_s": rate, "best_rate_per_s": case.n_elem / float(np.min(t_total)),
+            "identical": all(r == runs[0] for r in runs), "repeats_compared": N_REPEAT,
             "bytes_per_update": bpu, "GB_per_s": bpu * rate / 1e9, "frac_bandwidth": bpu * rate / 1e9 / bw,
-            "max_abs_force_N": float(np.abs(f).max()), "skipped": None}
+            "max_abs_force_N": float(np.abs(f).max()), "other_cores": load.report()["other_cores_mean"],
+            "skipped": None}
 
 
 def run_scatter(case: Case, reps: int, budget_s: float, gather_rate: float) -> dict:
+    load = OtherLoad()
     t_zero, t_scat = timed((lambda: zero_vec3(case.f),
                             lambda: t4_neo_hooke_scatter(case.group.conn, case.group.data[0], case.group.data[1],
                                                          case.group.params, case.u, case.f)), reps, budget_s)
     t_total = t_zero + t_scat
     runs = repeat_results(lambda: scatter(case), case.f, N_REPEAT_ATOMIC)
-    dtype = case.f.to_numpy().dtype
-    fs = np.frombuffer(runs[0], dtype=dtype)
+    fs = np.frombuffer(runs[0], dtype=case.dtype)
     gathered = repeat_results(lambda: update(case), case.f, 1)[0]
-    fg = np.frombuffer(gathered, dtype=dtype)
+    fg = np.frombuffer(gathered, dtype=case.dtype)
     return {"n_elem": case.n_elem, "reps": len(t_total), "median_s": float(np.median(t_total)),
             "rate_per_s": case.n_elem / float(np.median(t_total)), "gather_rate_per_s": gather_rate,
             "reproducible": all(r == runs[0] for r in runs), "distinct_results": len(set(runs)),
             "repeats_compared": len(runs), "identical_to_gather": gathered == runs[0],
-            "max_rel_diff_vs_gather": float(np.abs(fs - fg).max() / max(np.abs(fg).max(), 1e-300))}
+            "max_rel_diff_vs_gather": float(np.abs(fs - fg).max() / max(np.abs(fg).max(), 1e-300)),
+            "other_cores": load.report()["other_cores_mean"]}
 
 
 def fits_in_memory(cell: str, n_target: int) -> bool:
@@ -317,6 +335,7 @@ def run_precision(args, precision: str) -> dict:
     bw = measure_bandwidth()
     print(f"[{precision}] triad bandwidth {bw['GB_per_s']:.2f} GB/s ({bw['n']:.1e} float64, best of {bw['passes']})",
           flush=True)
+    bw_gbs = bw["GB_per_s"]  # the start value scales the cases; the end value is a check on it
     sizes = QUICK_SIZES if args.quick else SIZES
     cases, scatters = [], []
     for cell in CELLS:
@@ -331,7 +350,7 @@ def run_precision(args, precision: str) -> dict:
                 t0 = time.perf_counter()
                 case = build(cell, material, n_target, mesh_and_shape=mesh_and_shape)
                 t_build = time.perf_counter() - t0
-                row = run_case(case, p, args.reps, args.budget, bw["GB_per_s"])
+                row = run_case(case, p, args.reps, args.budget, bw_gbs)
                 row.update(n_target=n_target, build_s=t_build)
                 cases.append(row)
                 print(f"[{precision}] {cell} {material:12s} {case.n_elem:>8d} el  {row['rate_per_s']:.3g} upd/s  "
@@ -347,20 +366,29 @@ def run_precision(args, precision: str) -> dict:
                 gc.collect()
             del mesh_and_shape
             gc.collect()
+    bw_end = measure_bandwidth()
+    bw["GB_per_s_at_end"] = bw_end["GB_per_s"]
+    print(f"[{precision}] triad bandwidth at the end {bw_end['GB_per_s']:.2f} GB/s", flush=True)
     big = [c for c in cases if c.get("skipped") is None and c["cell"] == "T4" and c["material"] == "neo_hookean"
            and c["n_elem"] >= TARGET_MIN_ELEM]
     worst = min((c["rate_per_s"] for c in big), default=None)
+    disturbed = [c["n_elem"] for c in big if (c["other_cores"] or 0.0) > DISTURBED_CORES]
     return {"precision": precision, "bandwidth": bw, "cases": cases, "atomic_scatter": scatters,
             "target": {"rate_per_s": TARGET_RATE, "min_elements": TARGET_MIN_ELEM, "worst_rate_per_s": worst,
-                       "met": worst is not None and worst >= TARGET_RATE}}
+                       "met": worst is not None and worst >= TARGET_RATE, "disturbed_sizes": disturbed}}
 
 
 # --------------------------------------------------------------------------- report
 
 
+def fmt_other(x) -> str:
+    return f"{'n/a':>5s}" if x is None else f"{x:5.2f}"
+
+
 def table(results: list[dict]) -> str:
     head = (f"{'prec':4s} {'cell':4s} {'material':12s} {'n_elem':>8s} {'upd/s':>9s} {'force ms':>9s} "
-            f"{'gather ms':>9s} {'best/s':>9s} {'reps':>5s} {'identical':>9s} {'B/upd':>6s} {'GB/s':>6s} {'frac BW':>7s}")
+            f"{'gather ms':>9s} {'best/s':>9s} {'reps':>5s} {'identical':>9s} {'B/upd':>6s} {'GB/s':>6s} "
+            f"{'frac BW':>7s} {'other':>5s}")
     lines = [head, "-" * len(head)]
     for res in results:
         for c in res["cases"]:
@@ -370,23 +398,30 @@ def table(results: list[dict]) -> str:
                 continue
             lines.append(f"{res['precision']:4s} {c['cell']:4s} {c['material']:12s} {c['n_elem']:>8d} "
                          f"{c['rate_per_s']:9.3g} {1e3 * c['force_median_s']:9.3f} {1e3 * c['gather_median_s']:9.3f} "
-                         f"{c['best_rate_per_s']:9.3g} {c['reps']:5d} {str(c['identical']):>9s} {c['bytes_per_update']:6.0f} "
-                         f"{c['GB_per_s']:6.2f} {c['frac_bandwidth']:7.2f}")
+                         f"{c['best_rate_per_s']:9.3g} {c['reps']:5d} {str(c['identical']):>9s} "
+                         f"{c['bytes_per_update']:6.0f} {c['GB_per_s']:6.2f} {c['frac_bandwidth']:7.2f} "
+                         f"{fmt_other(c['other_cores'])}")
     lines += ["", "T4 neo-Hookean: deterministic gather vs float-atomic scatter",
               f"{'prec':4s} {'n_elem':>8s} {'gather/s':>9s} {'atomic/s':>9s} {'atomic reproducible':>19s} "
-              f"{'distinct':>8s} {'max rel diff':>12s}"]
+              f"{'distinct':>8s} {'max rel diff':>12s} {'other':>5s}"]
     for res in results:
         for s in res["atomic_scatter"]:
-            lines.append(f"{res['precision']:4s} {s['n_elem']:>8d} {s['gather_rate_per_s']:9.3g} {s['rate_per_s']:9.3g} "
-                         f"{str(s['reproducible']):>19s} {str(s['distinct_results']) + '/' + str(s['repeats_compared']):>8s} "
-                         f"{s['max_rel_diff_vs_gather']:12.2e}")
-    lines.append("")
+            distinct = f"{s['distinct_results']}/{s['repeats_compared']}"
+            lines.append(f"{res['precision']:4s} {s['n_elem']:>8d} {s['gather_rate_per_s']:9.3g} "
+                         f"{s['rate_per_s']:9.3g} {str(s['reproducible']):>19s} {distinct:>8s} "
+                         f"{s['max_rel_diff_vs_gather']:12.2e} "
+                         f"{fmt_other(s['other_cores'])}")
+    lines += ["", "other = mean number of cores that other processes used while the case was timed "
+              f"(timings with other > {DISTURBED_CORES} are disturbed)", ""]
     for res in results:
         bw, t = res["bandwidth"], res["target"]
         worst = "n/a" if t["worst_rate_per_s"] is None else f"{t['worst_rate_per_s']:.3g}"
-        lines.append(f"{res['precision']}: triad bandwidth {bw['GB_per_s']:.2f} GB/s; target >= {t['rate_per_s']:.2g} "
+        lines.append(f"{res['precision']}: triad bandwidth {bw['GB_per_s']:.2f} GB/s (at the end "
+                     f"{bw.get('GB_per_s_at_end', float('nan')):.2f}); target >= {t['rate_per_s']:.2g} "
                      f"T4 neo-Hookean upd/s at >= {t['min_elements']:.0e} elements: worst {worst} -> "
-                     f"{'MET' if t['met'] else 'NOT MET'}")
+                     f"{'MET' if t['met'] else 'NOT MET'}"
+                     + (f" (other processes disturbed the cases of {t['disturbed_sizes']} elements: rerun on a "
+                        "quiet machine)" if t.get("disturbed_sizes") else ""))
     return "\n".join(lines)
 
 
@@ -411,9 +446,7 @@ def main(argv=None) -> None:
     args = parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    load0 = os.getloadavg()[0]
-    if load0 > 0.5 and not args.no_table:
-        print(f"warning: 1-min load average {load0:.2f} before the run; other processes will slow the timings")
+    load = OtherLoad()
     if args.precision == "both":
         results = []
         for precision in ("f32", "f64"):
@@ -423,10 +456,11 @@ def main(argv=None) -> None:
             results.append(json.loads((args.out / f"bench_elements_{precision}.json").read_text())["results"][0])
     else:
         fp = ti.f32 if args.precision == "f32" else ti.f64
-        # ERROR level: in float32 tiknee's from_numpy of float64 reference data warns once per kernel
+        # ERROR level: in float32, from_numpy of tiknee's float64 reference data warns once per array shape
         ti.init(arch=getattr(ti, args.arch), default_fp=fp, random_seed=0, log_level=ti.ERROR)
         results = [run_precision(args, args.precision)]
-    meta = {"load_average_1min_start_end": [load0, os.getloadavg()[0]], "arch": args.arch, "quick": args.quick, "reps_max": args.reps, "budget_s": args.budget,
+    meta = {"code": code_version(), "other_load": load.report(), "arch": args.arch, "quick": args.quick,
+            "reps_max": args.reps, "budget_s": args.budget,
             "min_reps": MIN_REPS, "machine": platform.processor() or platform.machine(), "cpus": os.cpu_count(),
             "taichi": ".".join(map(str, ti.__version__)), "wall_s": time.perf_counter() - t0}
     name = "bench_elements.json" if args.precision == "both" else f"bench_elements_{args.precision}.json"

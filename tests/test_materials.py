@@ -5,11 +5,11 @@ import numpy as np
 import pytest
 import taichi as ti
 
-from tiknee.materials import (NeoHookean, StVenantKirchhoff, TransverselyIsotropic, c10_d1_from_e_nu,
+from tiknee.materials import (LinearElastic, NeoHookean, StVenantKirchhoff, TransverselyIsotropic, c10_d1_from_e_nu,
                               circumferential_fibres)
 from tiknee.verify.linear_reference import isotropic_voigt, transversely_isotropic_voigt
 
-MATERIALS = [NeoHookean(25.0, 0.45, 1e-9), StVenantKirchhoff(1000.0, 0.3, 2e-9), TransverselyIsotropic(1e-9)]
+MATERIALS = [LinearElastic(25.0, 0.3, 1e-9), NeoHookean(25.0, 0.45, 1e-9), StVenantKirchhoff(1000.0, 0.3, 2e-9), TransverselyIsotropic(1e-9)]
 FIBRE = np.array([0.36, 0.48, 0.8])
 
 

@@ -18,15 +18,29 @@ from .conversions import bulk_shear_from_e_nu, c10_d1_from_e_nu
 
 
 @ti.func
+def cofactor(F):
+    """cof(F) = J F^-T (3x3), without a division: the hot path of the stress update."""
+    return ti.Matrix([[F[1, 1] * F[2, 2] - F[1, 2] * F[2, 1], F[1, 2] * F[2, 0] - F[1, 0] * F[2, 2],
+                       F[1, 0] * F[2, 1] - F[1, 1] * F[2, 0]],
+                      [F[0, 2] * F[2, 1] - F[0, 1] * F[2, 2], F[0, 0] * F[2, 2] - F[0, 2] * F[2, 0],
+                       F[0, 1] * F[2, 0] - F[0, 0] * F[2, 1]],
+                      [F[0, 1] * F[1, 2] - F[0, 2] * F[1, 1], F[0, 2] * F[1, 0] - F[0, 0] * F[1, 2],
+                       F[0, 0] * F[1, 1] - F[0, 1] * F[1, 0]]])
+
+
+@ti.func
 def neo_hooke_pk1(F, a, p):
-    """PK1 stress (3x3, MPa) for params p = (C10, D1); a (fibre) is unused."""
+    """PK1 stress (3x3, MPa) for params p = (C10, D1); a (fibre) is unused.
+
+    With cof(F) = J F^-T: P = 2 C10 J^(-2/3) (F - I1/(3J) cof) + (2/D1)(J - 1) cof.
+    """
     c10 = p[0]
     d1 = p[1]
-    J = F.determinant()
-    FinvT = F.inverse().transpose()
+    C = cofactor(F)
+    J = (F[0, 0] * C[0, 0] + F[0, 1] * C[0, 1] + F[0, 2] * C[0, 2])
     I1 = (F * F).sum()
     Jm23 = ti.pow(J, -2.0 / 3.0)
-    return 2.0 * c10 * Jm23 * (F - I1 / 3.0 * FinvT) + (2.0 / d1) * J * (J - 1.0) * FinvT
+    return 2.0 * c10 * Jm23 * (F - I1 / (3.0 * J) * C) + (2.0 / d1) * (J - 1.0) * C
 
 
 @ti.func

@@ -1,6 +1,6 @@
 """Meshes as NumPy arrays: container, checks, generators and meshio I/O (no Taichi)."""
 
-from .generate import FACE_NAMES, box_hex, box_tet, distort
+from .generate import FACE_NAMES, box_hex, box_tet, distort, graded_axis, grid_hex
 from .mesh import CELL_FACES, CELL_NODES, FACET_NODES, ElementBlock, Mesh, MeshError, Surface, merge_coincident_nodes
 from .validate import element_volumes, validate_mesh
 
@@ -16,6 +16,8 @@ __all__ = [
     "box_hex",
     "box_tet",
     "distort",
+    "graded_axis",
+    "grid_hex",
     "element_volumes",
     "merge_coincident_nodes",
     "validate_mesh",

@@ -54,7 +54,12 @@ def _grid(shape: tuple[int, int, int], size: tuple[float, float, float], origin:
     if origin_arr.shape != (3,) or not np.isfinite(origin_arr).all():
         raise MeshError(f"box: origin = {origin!r}, but expected three finite coordinates in mm")
     nx, ny, nz = (int(v) for v in shape_arr)
-    axes = [o + np.linspace(0.0, s, n + 1) for o, s, n in zip(origin_arr, size_arr, (nx, ny, nz))]
+    return _grid_from_axes([o + np.linspace(0.0, s, n + 1) for o, s, n in zip(origin_arr, size_arr, (nx, ny, nz))])
+
+
+def _grid_from_axes(axes):
+    """Nodes and hexahedron corner ids of the tensor grid of three increasing coordinate arrays."""
+    nx, ny, nz = (len(a) - 1 for a in axes)
     grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)  # (nx+1, ny+1, nz+1, 3)
     nodes = grid.transpose(2, 1, 0, 3).reshape(-1, 3)
     i, j, k = (g.ravel() for g in np.meshgrid(np.arange(nx), np.arange(ny), np.arange(nz), indexing="ij"))
@@ -99,6 +104,38 @@ def box_hex(
         ``nx * ny * nz`` hexahedra, with face node sets and surfaces (see `FACE_NAMES`).
     """
     nodes, cells = _grid(shape, size, origin)
+    mesh = Mesh(nodes, {part: ElementBlock(part, "hexahedron", cells)})
+    _add_box_faces(mesh, part)
+    return mesh
+
+
+def graded_axis(length: float, h_min: float, growth: float = 1.2, fine: float = 0.0) -> np.ndarray:
+    """Coordinates 0..length (mm): cells of h_min up to ``fine``, then growing by ``growth``.
+
+    The last cell is merged into its neighbour when it would be under half a cell, so sizes stay
+    monotonic. For meshes graded towards a contact (Hertz, thin-layer tests).
+    """
+    if not (length > 0 and h_min > 0 and growth >= 1.0 and 0 <= fine <= length):
+        raise MeshError(f"graded_axis: length={length}, h_min={h_min}, growth={growth}, fine={fine}: expected "
+                        "length > 0, h_min > 0, growth >= 1, 0 <= fine <= length")
+    x = list(np.arange(0.0, fine + 1e-12 * length, h_min))
+    h = h_min
+    while x[-1] < length - 1e-9 * length:
+        if x[-1] > fine - 1e-12:
+            h *= growth
+        x.append(min(x[-1] + h, length))
+    if len(x) > 2 and x[-1] - x[-2] < 0.5 * (x[-2] - x[-3]):
+        x.pop(-2)
+    return np.asarray(x)
+
+
+def grid_hex(xs: np.ndarray, ys: np.ndarray, zs: np.ndarray, part: str = "block") -> Mesh:
+    """Hexahedron mesh of the tensor grid of coordinate arrays (mm), with face sets and surfaces."""
+    for name, a in (("xs", xs), ("ys", ys), ("zs", zs)):
+        a = np.asarray(a, float)
+        if a.ndim != 1 or a.size < 2 or not np.all(np.diff(a) > 0):
+            raise MeshError(f"grid_hex: {name} must be an increasing 1-D array of at least 2 coordinates")
+    nodes, cells = _grid_from_axes([np.asarray(a, float) for a in (xs, ys, zs)])
     mesh = Mesh(nodes, {part: ElementBlock(part, "hexahedron", cells)})
     _add_box_faces(mesh, part)
     return mesh

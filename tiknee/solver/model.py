@@ -8,6 +8,7 @@ import numpy as np
 import taichi as ti
 
 from .constraints import FixedDofs, RigidBody, Springs
+from .contact import ContactPair, contact_passes
 from .control import Control
 from .element_group import ELEMENT_MODULES, ElementGroup
 from .rigid import BodyData
@@ -31,7 +32,8 @@ class Model:
     @classmethod
     def from_mesh(cls, mesh, materials: Mapping[str, object], *, fibres: Mapping[str, np.ndarray] | None = None,
                   fixed: Sequence[FixedDofs] = (), bodies: Sequence[RigidBody] = (),
-                  springs: Sequence[Springs] = (), dt_target: float | None = None, dt_safety: float = 0.9,
+                  springs: Sequence[Springs] = (), contacts: Sequence[ContactPair] = (),
+                  dt_target: float | None = None, dt_target_factor: float | None = None, dt_safety: float = 0.9,
                   validate: bool = True) -> "Model":
         """Build the model.
 
@@ -42,7 +44,9 @@ class Model:
             have one too (its density gives the part's mass).
         fibres : part name -> (n_elem, 3) fibre axes, for transversely isotropic parts.
         fixed, bodies, springs : constraint specifications (:mod:`tiknee.solver.constraints`).
+        contacts : frictionless contact pairs (:class:`tiknee.solver.contact.ContactPair`).
         dt_target : s, mass-scale elements whose stable step is below it (None: no scaling).
+        dt_target_factor : the same, with the target given as a multiple of the unscaled stable step.
         dt_safety : fraction of the element estimate L / c used as the time step.
         """
         if validate:
@@ -81,7 +85,13 @@ class Model:
             self.groups.append(g)
             offset += g.n_slots
         self.springs = SpringData(springs, nodes, offset)
+        offset += self.springs.n_slots
+        self.contacts = []
+        for spec in contacts:
+            self.contacts += contact_passes(spec, mesh, nodes, offset)
+            offset += sum(p.n_slots for p in self.contacts[-(2 if spec.two_pass else 1):])
         self.node_X = vec3_array(nodes)
+        self.nodes_np = nodes
         self._rigid_mass = np.zeros(n)
         for part, spec in rigid_parts.items():
             density = spec.density if spec.density is not None else getattr(materials.get(part), "density", None)
@@ -103,6 +113,10 @@ class Model:
         kappa = (2.0 / omega) / dt_min if omega > 0 else 1.0
         ctrl = self._controlling(mode) or ctrl
         dt = dt_stable
+        if dt_target_factor is not None:
+            if dt_target is not None:
+                raise ValueError("give dt_target or dt_target_factor, not both")
+            dt_target = dt_target_factor * dt_stable
         if dt_target is not None and dt_target > dt_stable:
             # Scale the densities of the elements below the target, check the scaled model's own
             # largest frequency, and scale further where the element estimate was optimistic.
@@ -140,6 +154,7 @@ class Model:
                                         float(ctrl_c), mass, added, scaled)
 
         # Rigid bodies.
+        self.node_mass_np_for_contact = node_mass
         free = free_all
         node_body = -np.ones(n, dtype=np.int64)
         names, slaves, refs, masses, inertias, rb_free = [], [], [], [], [], []
@@ -174,6 +189,7 @@ class Model:
             f6 = np.ones(6)
             f6[list(spec.fixed_dofs)] = 0.0
             rb_free.append(f6)
+        self._contact_body_mass(names, node_body, masses, inertias, added)
         self.bodies = BodyData(names, slaves, refs, masses, inertias, rb_free)
         self.body_names = names
         unmassed = np.flatnonzero((node_mass <= 0.0) & (node_body < 0))
@@ -190,10 +206,28 @@ class Model:
 
         return self
 
+    def _contact_body_mass(self, names, node_body, masses, inertias, added) -> None:
+        """Give a rigid master at least the mass of the slave nodes that can press on it.
+
+        The contact force step k = kappa m_s / dt^2 acts on the body as well; summed over all its
+        slaves it stays below the body's own stability limit only if the body is at least as heavy
+        as those slave nodes together. Quasi-static answers do not depend on the mass, so the
+        missing mass is added (with the inertia scaled alike) and reported, as mass scaling is.
+        """
+        for p in self.contacts:
+            bodies = np.unique(node_body[p.master_nodes])
+            for b in bodies[bodies >= 0]:
+                need = float(self.node_mass_np_for_contact[p.slave_nodes].sum())
+                if masses[b] < need:
+                    scale = need / masses[b]
+                    inertias[b] = inertias[b] * scale
+                    added[f"body '{names[b]}' (contact)"] = added.get(f"body '{names[b]}' (contact)", 0.0) + need - masses[b]
+                    masses[b] = need
+
     def _build_slots(self, n: int) -> None:
         """Slots (element and spring force vectors) and the node -> slot CSR for the deterministic gather."""
         slot_node = [np.asarray(self.mesh.blocks[g.part].conn).ravel() for g in self.groups]
-        self.slot_node = np.concatenate(slot_node + [self.springs.slot_nodes()])
+        self.slot_node = np.concatenate(slot_node + [self.springs.slot_nodes()] + [p.slot_nodes() for p in self.contacts])
         self.n_slots = len(self.slot_node)
         valid = np.flatnonzero(self.slot_node >= 0)
         order = valid[np.argsort(self.slot_node[valid], kind="stable")]

@@ -63,6 +63,7 @@ class StepResult:
     spring_force: np.ndarray = field(default_factory=lambda: np.zeros(0))
     damping_c: float = 0.0
     dt: float = 0.0
+    contact: dict = field(default_factory=dict)
 
     @property
     def ke_ie_ratio(self) -> float:
@@ -83,12 +84,16 @@ class Solver:
         self.time = 0.0
         self.results: list[StepResult] = []
         self._control = model.control()
+        for cp in model.contacts:  # a new run starts without contact forces
+            cp.sl_lambda.fill(0.0)
         self._diag = float(np.linalg.norm(np.ptp(np.asarray(model.mesh.nodes), axis=0)))
 
     # -- one increment -------------------------------------------------------------------------
     def _increment(self, lam: float, lam_next: float) -> None:
         m, s, dt = self.model, self.state, self.dt
         m.compute_internal_forces(s.node_u)
+        for cp in m.contacts:
+            cp.update(m.node_X, m.nodes_np, s.node_u, s.node_v, m.node_mass, dt, m.slot_f)
         gather_residual(m.n_nodes, lam, m.slot_f, m.adj_start, m.adj, s.node_f, s.node_fprev, s.node_r,
                         s.fext_a, s.fext_b, s.node_v, m.node_mass, m.node_free, m.node_body, self.block_sums,
                         self.glob)
@@ -148,8 +153,13 @@ class Solver:
         res_b = body["residual"]
         bf_free = np.linalg.norm(res_b[:, :3] * free6[:, :3])
         bm_free = np.linalg.norm(res_b[:, 3:] * free6[:, 3:]) if m.bodies.n else 0.0
-        f_scale = max(np.linalg.norm(target.node_force), np.linalg.norm(reac), np.linalg.norm(f[own]),
+        # The force scale is the load the model carries (applied forces and reactions); the internal
+        # forces set it only when there is neither (a self-equilibrated state), since their norm
+        # grows with the mesh and would loosen the test on large models.
+        f_scale = max(np.linalg.norm(target.node_force), np.linalg.norm(reac),
                       np.linalg.norm(target.body_load[:, :3]), np.linalg.norm(res_b[:, :3] * (1 - free6[:, :3])))
+        if f_scale == 0.0:
+            f_scale = float(np.linalg.norm(f[own]))
         m_scale = max(np.linalg.norm(target.body_load[:, 3:]), np.linalg.norm(res_b[:, 3:] * (1 - free6[:, 3:])),
                       f_scale * self._diag)
         r_abs = np.sqrt(float(self.glob[G_R2]) + bf_free ** 2)
@@ -197,7 +207,8 @@ class Solver:
                 spr = self.model.springs
                 result = StepResult(step.name, it + 1, self.time, max(residual, m_res), disp_change, ke_prev, ie,
                                     time.perf_counter() - t0, u, reac, body,
-                                    spr.spr_force.to_numpy()[: spr.n], float(self.glob[G_C]), self.dt)
+                                    spr.spr_force.to_numpy()[: spr.n], float(self.glob[G_C]), self.dt,
+                                    self._contact_results(u))
                 self._control = step.control.copy()
                 self.results.append(result)
                 return result
@@ -223,6 +234,12 @@ class Solver:
         if dt_max < self.dt:
             self.dt_history.append((self.time, dt_max, omega))
             self.dt = dt_max
+
+    def _contact_results(self, u: np.ndarray) -> dict:
+        if not self.model.contacts:
+            return {}
+        slot = self.model.slot_f.to_numpy()
+        return {p.name: p.result(self.model.nodes_np, u, slot) for p in self.model.contacts}
 
     def set_initial_state(self, u: np.ndarray | None = None, v: np.ndarray | None = None) -> None:
         """Start from displacements u (n, 3) mm and half-step velocities v (n, 3) mm/s."""

@@ -1,0 +1,65 @@
+"""What a benchmark run measured and under what load: the code's version and other processes' CPU use.
+
+Used by the ``bench_*.py`` scripts, whose timings mean little without the commit they ran
+(tiknee may have uncommitted edits: their hash is recorded too) and without knowing whether
+other processes shared the cores (CPU time of the whole machine, from Linux ``/proc/stat``, less
+this process's and its children's).
+"""
+
+import hashlib
+import os
+import resource
+import subprocess
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _git(*args: str) -> str:
+    return subprocess.run(["git", *args], cwd=ROOT, capture_output=True, text=True, check=True).stdout
+
+
+def code_version() -> dict:
+    """commit, tiknee_dirty, and tiknee_diff_sha1: SHA-1 of ``git diff HEAD -- tiknee`` and untracked tiknee files."""
+    try:
+        commit = _git("rev-parse", "HEAD").strip()
+        diff = _git("diff", "HEAD", "--", "tiknee")
+        untracked = _git("ls-files", "--others", "--exclude-standard", "--", "tiknee").split()
+    except (OSError, subprocess.CalledProcessError):
+        return {"commit": None, "tiknee_dirty": None, "tiknee_diff_sha1": None}
+    h = hashlib.sha1(diff.encode())
+    for name in sorted(untracked):
+        h.update((ROOT / name).read_bytes())
+    dirty = bool(diff or untracked)
+    return {"commit": commit, "tiknee_dirty": dirty, "tiknee_diff_sha1": h.hexdigest() if dirty else None}
+
+
+def _machine_busy_s() -> float | None:
+    """CPU seconds all processes have used since boot (user, nice, system, irq, softirq, steal)."""
+    try:
+        fields = Path("/proc/stat").read_text().splitlines()[0].split()[1:]
+    except OSError:
+        return None
+    user, nice, system, _idle, _iowait, irq, softirq, steal = (int(x) for x in fields[:8])
+    return (user + nice + system + irq + softirq + steal) / os.sysconf("SC_CLK_TCK")
+
+
+def _own_s() -> float:
+    self_, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return self_.ru_utime + self_.ru_stime + kids.ru_utime + kids.ru_stime
+
+
+class OtherLoad:
+    """CPU used by other processes between construction and :meth:`report` (Linux; None elsewhere)."""
+
+    def __init__(self):
+        self.t0, self.busy0, self.own0 = time.perf_counter(), _machine_busy_s(), _own_s()
+
+    def report(self) -> dict:
+        wall = time.perf_counter() - self.t0
+        busy = _machine_busy_s()
+        if busy is None or self.busy0 is None:
+            return {"wall_s": wall, "other_cpu_s": None, "other_cores_mean": None}
+        other = max(0.0, (busy - self.busy0) - (_own_s() - self.own0))
+        return {"wall_s": wall, "other_cpu_s": other, "other_cores_mean": other / wall if wall > 0 else 0.0}

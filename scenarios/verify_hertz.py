@@ -1,0 +1,126 @@
+"""Verification scenario: a rigid sphere pressed on an elastic block (Hertz) or on a bonded thin layer.
+
+Physics: a rigid sphere, R = 20 mm, pressed by F = 100 N on a small-strain linear elastic block
+(E = 25 MPa, nu = 0.3; geometrically linear, as Hertz's theory is), frictionless contact. Hertz (Johnson 1985, Contact Mechanics, Eq. 4.22):
+E* = E / (1 - nu^2), a = (3 F R / (4 E*))^(1/3), p0 = 3 F / (2 pi a^2); for these values
+a = 3.79 mm, p0 = 3.32 MPa. The block is a quarter model (symmetry planes x = 0 and y = 0)
+30 mm x 30 mm x 30 mm (about 8 a; the half-space is approximated), bottom fixed in z, meshed with
+hexahedra of h_min = 0.25 mm under the contact, graded by 1.2 outwards; mass scaling lifts the
+time step of the small elements (the quasi-static answer does not depend on the mass).
+The sphere is a rigid cap of hexahedra (its lower surface is the master surface), free in z only,
+loaded through its reference node by F / 4.
+
+Thin layer (``--layer``): the same sphere on a 2 mm layer (nu = 0.3) bonded to a rigid base (bottom
+fixed in x, y, z). Winkler/thin-layer theory gives M = E(1-nu)/((1+nu)(1-2nu)) = 33.65 MPa,
+p0 = 5.17 MPa, indentation 0.308 mm; an axisymmetric finite-element reference gave 5.09 MPa and
+0.309 mm, and a contact radius of about 3.2 mm (Winkler's 3.51 mm overestimates it).
+
+Contact radius: from the nodal pressures, fitting p^2 = p0^2 (1 - r^2 / a^2) on the nodes in contact
+(the Hertz profile; exact for Hertz, a fit for the layer). Peak pressure: the largest nodal pressure
+(force over tributary area). Run: python scenarios/verify_hertz.py [--layer] --out output/verify_hertz
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import time
+
+import numpy as np
+
+R, FORCE, E, NU = 20.0, 100.0, 25.0, 0.3
+
+
+def hertz() -> dict:
+    Es = E / (1 - NU ** 2)
+    a = (3 * FORCE * R / (4 * Es)) ** (1 / 3)
+    return {"a": a, "p0": 3 * FORCE / (2 * np.pi * a ** 2), "delta": a * a / R}
+
+
+def build(h_min: float = 0.25, size: float = 30.0, layer: float | None = None, growth: float = 1.2,
+          tol: float = 1e-4):
+    """Mesh, model and the load step of the quarter model (layer: thickness in mm, or None)."""
+    from tiknee.materials import LinearElastic
+    from tiknee.mesh import ElementBlock, Mesh, Surface, graded_axis, grid_hex
+    from tiknee.solver import ContactPair, FixedDofs, LoadStep, Model, RigidBody
+
+    fine = 1.6 * hertz()["a"]
+    xs = graded_axis(size, h_min, growth, fine)
+    if layer is None:
+        zs = -graded_axis(size, h_min, growth, 0.0)[::-1]
+    else:
+        zs = np.linspace(-layer, 0.0, max(int(round(layer / h_min)), 4) + 1)
+        xs = graded_axis(size / 2, h_min, growth, fine)
+    block = grid_hex(xs, xs, zs, part="block")
+    cap_x = np.arange(0.0, fine + 1.5 + 1e-9, h_min)
+    cap = grid_hex(cap_x, cap_x, np.array([0.0, 1.0]), part="sphere")
+    cx = cap.nodes
+    r2 = cx[:, 0] ** 2 + cx[:, 1] ** 2
+    z = 1e-3 + R - np.sqrt(R * R - r2) + cx[:, 2]  # sphere surface just above the block
+    cap_nodes = np.column_stack([cx[:, 0], cx[:, 1], z])
+    n0 = block.n_nodes
+    nodes = np.vstack([block.nodes, cap_nodes])
+    blocks = {"block": block.blocks["block"],
+              "sphere": ElementBlock("sphere", "hexahedron", cap.blocks["sphere"].conn + n0)}
+    sets = {f"block_{k}": v for k, v in block.node_sets.items()}
+    surfaces = {"block_top": Surface("block_top", "block", "quad", block.surfaces["zmax"].facets),
+                "sphere_face": Surface("sphere_face", "sphere", "quad", cap.surfaces["zmin"].facets + n0)}
+    mesh = Mesh(nodes, blocks, sets, surfaces)
+    mat = LinearElastic(E, NU, 1e-9)  # Hertz is linear theory; see tiknee.materials.linear_elastic
+    bottom = (0, 1, 2) if layer is not None else (2,)
+    fixed = [FixedDofs("block_xmin", (0,)), FixedDofs("block_ymin", (1,)), FixedDofs("block_zmin", bottom)]
+    body = RigidBody("sphere", part="sphere", ref_point=(0.0, 0.0, R + 1e-3), fixed_dofs=(0, 1, 3, 4, 5))
+    contact = ContactPair("indent", slave="block_top", master="sphere_face")
+    model = Model.from_mesh(mesh, {"block": mat, "sphere": mat}, fixed=fixed, bodies=[body], contacts=[contact],
+                            dt_target_factor=6.0)
+    ctrl = model.control().set_body_load("sphere", force=(0.0, 0.0, -FORCE / 4.0))
+    step = LoadStep("press", ctrl, ramp_steps=1000, tol_force=tol, tol_disp=tol, max_steps=200_000)
+    return mesh, model, step
+
+
+def contact_radius(mesh, result) -> float:
+    """a from a least-squares fit of p^2 = p0^2 (1 - r^2/a^2) on the nodes in contact."""
+    c = result.contact["indent"]
+    x = mesh.nodes[c["slave_nodes"]]
+    r2 = x[:, 0] ** 2 + x[:, 1] ** 2
+    on = c["status"] & (c["pressure"] > 0.05 * c["peak_pressure"])
+    slope, intercept = np.polyfit(r2[on], c["pressure"][on] ** 2, 1)
+    return float(np.sqrt(-intercept / slope))
+
+
+def run(layer: float | None = None, h_min: float = 0.25) -> dict:
+    from tiknee.solver import Solver
+
+    t0 = time.perf_counter()
+    mesh, model, step = build(h_min=h_min, layer=layer)
+    res = Solver(model).solve_step(step)
+    c = res.contact["indent"]
+    out = {"elements": mesh.n_elements, "steps": res.n_steps, "wall_s": time.perf_counter() - t0,
+           "peak_pressure": c["peak_pressure"], "peak_at": c["peak_location"].tolist(),
+           "contact_radius": contact_radius(mesh, res), "total_force": -4.0 * float(c["total_force"][2]),
+           "indentation": float(-res.body["u"][0, 2] - 1e-3), "max_penetration": float(-c["gap"].min()),
+           "grid_builds": c["grid_builds"], "dt": res.dt}
+    return out
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", default="output/verify_hertz")
+    ap.add_argument("--layer", action="store_true", help="the 2 mm bonded layer instead of the thick block")
+    ap.add_argument("--h-min", type=float, default=0.25)
+    ap.add_argument("--arch", default="cpu", choices=["cpu", "cuda"])
+    args = ap.parse_args(argv)
+    import taichi as ti
+    ti.init(arch=getattr(ti, args.arch), default_fp=ti.f64, log_level=ti.WARN)
+    out = run(layer=2.0 if args.layer else None, h_min=args.h_min)
+    out["reference"] = ({"p0": 5.17, "p0_fe": 5.09, "indentation": 0.308, "a_fe": 3.2} if args.layer else hertz())
+    print(json.dumps(out, indent=2))
+    path = pathlib.Path(args.out)
+    path.mkdir(parents=True, exist_ok=True)
+    (path / ("layer.json" if args.layer else "hertz.json")).write_text(json.dumps(out, indent=2))
+    return out
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,116 @@
+"""Frictionless contact: uniform punch pressure, force balance, no penetration, two-pass symmetry,
+sub-surface totals, and the closest-point projection against a NumPy twin."""
+
+import numpy as np
+import pytest
+import taichi as ti
+
+from helpers import combine
+from tiknee.materials import StVenantKirchhoff
+from tiknee.mesh import box_hex, box_tet
+from tiknee.solver import ContactPair, FixedDofs, LoadStep, Model, RigidBody, Solver
+from tiknee.solver.contact import surface_pressure
+from tiknee.solver.contact_geometry import closest_on_triangle, closest_on_triangle_np
+
+MAT = StVenantKirchhoff(10.0, 0.3, 1e-9)
+SYMMETRY = [FixedDofs("block_zmin", (2,)), FixedDofs("block_xmin", (0,)), FixedDofs("block_ymin", (1,))]
+
+
+def test_closest_point_matches_numpy_twin():
+    rng = np.random.default_rng(0)
+    tri = rng.normal(size=(3, 3))
+    pts = rng.normal(size=(500, 3)) * 2.0
+    out = ti.Vector.ndarray(3, float, len(pts))
+    inp = ti.Vector.ndarray(3, float, len(pts))
+    inp.from_numpy(pts)
+
+    @ti.kernel
+    def run(inp: ti.types.ndarray(ndim=1), out: ti.types.ndarray(ndim=1), a: ti.types.vector(3, float),
+            b: ti.types.vector(3, float), c: ti.types.vector(3, float)):
+        for i in range(inp.shape[0]):
+            out[i] = closest_on_triangle(inp[i], a, b, c)
+
+    run(inp, out, *tri)
+    w = out.to_numpy()
+    ref = np.array([closest_on_triangle_np(p, *tri) for p in pts])
+    assert np.allclose(w, ref, atol=1e-12)
+    # the point found is the closest: no point of a fine sample of the triangle is nearer
+    s = rng.dirichlet(np.ones(3), 4000)
+    samples = s @ tri
+    for p, wi in zip(pts[:50], w[:50]):
+        d = np.linalg.norm(p - wi @ tri)
+        assert d <= np.linalg.norm(samples - p, axis=1).min() + 1e-12
+
+
+@pytest.mark.parametrize("generator", [box_hex, box_tet], ids=["hex", "tet"])
+def test_flat_punch_gives_uniform_pressure_and_balance(generator):
+    mesh = combine(block=(generator((4, 4, 2), (4.0, 4.0, 2.0)), (0, 0, 0)),
+                   plate=(box_hex((3, 3, 1), (6.0, 6.0, 1.0)), (-1, -1, 2.05)))
+    model = Model.from_mesh(mesh, {"block": MAT, "plate": MAT}, fixed=SYMMETRY,
+                            bodies=[RigidBody("plate", part="plate", fixed_dofs=(0, 1, 2, 3, 4, 5))],
+                            contacts=[ContactPair("top", slave="block_zmax", master="plate_zmin")])
+    ctrl = model.control().prescribe_body("plate", 2, -0.15)
+    res = Solver(model).solve_step(LoadStep("press", ctrl, ramp_steps=300, tol_force=1e-8, tol_disp=1e-8))
+    c = res.contact["top"]
+    p = c["pressure"]
+    assert np.all(c["status"])
+    assert np.std(p) / np.mean(p) < 0.02
+    # uniaxial stress in St Venant-Kirchhoff at a 5 % shortening: P = lambda E Green
+    lam = 1.0 - 0.1 / 2.0
+    assert np.mean(p) == pytest.approx(lam * MAT.E * (1 - lam ** 2) / 2, rel=0.005)
+    assert c["total_normal_force"] == pytest.approx(res.body["residual"][0, 2], rel=0.005)
+    assert c["total_normal_force"] == pytest.approx(res.reactions[:, 2].sum(), rel=0.005)  # support pushes up
+    assert c["area"] == pytest.approx(16.0, rel=1e-12)
+    # penetration bound: below 1e-3 of the element size at equilibrium (the multipliers close the gap)
+    assert -c["gap"].min() < 1e-3 * 1.0
+
+
+def test_two_deformable_blocks_same_pressure_whichever_is_master():
+    def run(slave, master):
+        mesh = combine(block=(box_hex((4, 4, 2), (4.0, 4.0, 2.0)), (0, 0, 0)),
+                       top=(box_hex((3, 3, 2), (4.0, 4.0, 2.0)), (0, 0, 2.01)))
+        fixed = SYMMETRY + [FixedDofs("top_xmin", (0,)), FixedDofs("top_ymin", (1,)), FixedDofs("top_zmax", (2,))]
+        model = Model.from_mesh(mesh, {"block": MAT, "top": MAT}, fixed=fixed,
+                                contacts=[ContactPair("c", slave=slave, master=master, two_pass=True)])
+        ctrl = model.control().prescribe("top_zmax", 2, -0.2)
+        res = Solver(model).solve_step(LoadStep("press", ctrl, ramp_steps=300, tol_force=1e-8, tol_disp=1e-8))
+        x = mesh.nodes + res.u
+        return [surface_pressure(res.contact, mesh.surfaces[s], x)[1] for s in ("block_zmax", "top_zmin")], res
+
+    (pa_bot, pa_top), ra = run("block_zmax", "top_zmin")
+    (pb_bot, pb_top), rb = run("top_zmin", "block_zmax")
+    for p, q in ((pa_bot, pb_bot), (pa_top, pb_top)):
+        assert np.abs(p - q).max() <= 0.02 * np.abs(p).max()
+    # and each surface carries the same, uniform pressure (uniaxial compression of both blocks)
+    assert np.std(pa_bot) / np.mean(pa_bot) < 0.02
+    assert np.mean(pa_bot) == pytest.approx(np.mean(pa_top), rel=0.02)
+
+
+def test_sub_surface_totals_add_up():
+    mesh = combine(block=(box_hex((4, 4, 2), (4.0, 4.0, 2.0)), (0, 0, 0)),
+                   plate=(box_hex((3, 3, 1), (6.0, 6.0, 1.0)), (-1, -1, 2.05)))
+    top = mesh.surfaces["block_zmax"]
+    centre_x = mesh.nodes[top.facets].mean(axis=1)[:, 0]
+    mesh.add_surface(top.subset(centre_x < 2.0, "medial"))
+    mesh.add_surface(top.subset(centre_x >= 2.0, "lateral"))
+    model = Model.from_mesh(mesh, {"block": MAT, "plate": MAT}, fixed=SYMMETRY,
+                            bodies=[RigidBody("plate", part="plate", fixed_dofs=(0, 1, 2, 3, 4, 5))],
+                            contacts=[ContactPair("top", slave="block_zmax", master="plate_zmin",
+                                                  sub_surfaces=("medial", "lateral"))])
+    res = Solver(model).solve_step(LoadStep("press", model.control().prescribe_body("plate", 2, -0.1),
+                                            ramp_steps=300, tol_force=1e-8, tol_disp=1e-8))
+    c = res.contact["top"]
+    # the nodes on the dividing line belong to both halves: their force is counted twice
+    shared = np.isin(c["slave_nodes"], np.intersect1d(mesh.surfaces["medial"].nodes, mesh.surfaces["lateral"].nodes))
+    total = c["total_normal_force:medial"] + c["total_normal_force:lateral"] - c["normal_force"][shared].sum()
+    assert total == pytest.approx(c["total_normal_force"], rel=1e-12)
+    assert c["peak_pressure:medial"] > 0 and c["peak_pressure:lateral"] > 0
+
+
+def test_contact_input_errors():
+    mesh = combine(block=(box_hex((1, 1, 1), (1.0, 1.0, 1.0)), (0, 0, 0)),
+                   plate=(box_hex((1, 1, 1), (1.0, 1.0, 1.0)), (0, 0, 1.1)))
+    with pytest.raises(KeyError, match="surface 'nope' is not in the mesh"):
+        Model.from_mesh(mesh, {"block": MAT, "plate": MAT}, contacts=[ContactPair("c", slave="nope", master="plate_zmin")])
+    with pytest.raises(ValueError, match="kappa"):
+        ContactPair("c", slave="a", master="b", kappa=1.0)

@@ -1,0 +1,372 @@
+"""Frictionless node-to-surface contact: device data, broad and narrow phase, forces, outputs.
+
+Each pass has slave nodes (the nodes of a slave surface) and a master surface (triangles; quads
+are split along their 0-2 diagonal). Every increment, in parallel over slave nodes:
+
+1. narrow phase: the closest point on the master triangles listed in the slave's grid cell
+   (Ericson's closest point on a triangle), giving the gap g (signed along the master normal,
+   < 0 when penetrating), the normal n and the barycentric weights w of the master point;
+2. the contact force: a Lagrange multiplier per slave node, updated by a penalty-sized step,
+   lambda <- max(0, lambda - k g), with k = kappa m_s / dt^2 (m_s the slave node's mass).
+   This is the augmented-Lagrangian (Uzawa) update, one iteration per increment: at equilibrium
+   g = 0 on every node in contact, so the converged answer has no penetration and does not depend
+   on k; k only sets how fast the gap closes. kappa = 0.1 keeps the increment stable: a contact
+   spring k on a node raises (omega dt)^2 by kappa = 0.1, from 3.24 at the default safety 0.9 to
+   3.34 < 4. Contact damping, c = zeta 2 sqrt(k m_s) on the normal approach velocity, acts only
+   while the node is in contact (against chatter) and vanishes at equilibrium;
+3. the master reactions -f w_a reach the master nodes through a per-increment bucket of slaves
+   per triangle (integer counts, sorted buckets) and a static node -> (triangle, corner) list, so
+   all sums are in a fixed order and results are identical run to run.
+
+Broad phase: a uniform grid over the master surface, each triangle listed in every cell its
+bounding box (inflated by search + margin) touches; rebuilt only when a contact node has moved
+more than margin / 2 since the last build. Pressure is a slave node's normal force over its
+tributary area (the row sum of the consistent surface mass matrix).
+"""
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import taichi as ti
+
+from .contact_geometry import closest_on_triangle, triangles_of
+from .types import INT, REAL, VEC3, int_array, real_array, vec3_array
+
+
+@dataclass(frozen=True)
+class ContactPair:
+    """A frictionless contact between surfaces of the mesh.
+
+    Parameters
+    ----------
+    name : str
+    slave, master : surface names; the slave surface's nodes may not cross the master surface
+    two_pass : also the master surface's nodes against the slave surface (symmetric)
+    kappa : the multiplier step k = kappa m / dt^2 (dimensionless, 0 < kappa <= 0.25)
+    damping : zeta, the fraction of critical damping of the contact spring (0 <= zeta <= 1)
+    search : mm, largest distance (gap or penetration) at which a pair is considered
+        (default: the mean master edge length)
+    sub_surfaces : names of surfaces whose nodes are slave nodes: contact totals per sub-surface
+    """
+
+    name: str
+    slave: str
+    master: str
+    two_pass: bool = False
+    kappa: float = 0.1
+    damping: float = 0.1
+    search: float | None = None
+    sub_surfaces: tuple[str, ...] = field(default_factory=tuple)
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.kappa <= 0.25:
+            raise ValueError(f"ContactPair '{self.name}'.kappa = {self.kappa}: expected 0 < kappa <= 0.25 "
+                             "(larger steps make the increment unstable)")
+        if not 0.0 <= self.damping <= 1.0:
+            raise ValueError(f"ContactPair '{self.name}'.damping = {self.damping}: expected 0 <= damping <= 1")
+        if self.slave == self.master:
+            raise ValueError(f"ContactPair '{self.name}': slave and master are both '{self.slave}'")
+
+
+class ContactPass:
+    """Device data and kernels of one pass (slave nodes against one master surface)."""
+
+    def __init__(self, name: str, slave_surface, master_surface, nodes: np.ndarray, spec: ContactPair,
+                 slot_offset: int, sub_surfaces: dict):
+        self.name, self.spec = name, spec
+        self.slave_nodes = np.asarray(slave_surface.nodes, dtype=np.int64)
+        self.slave_area = slave_surface.node_areas(nodes)
+        tris = triangles_of(master_surface)
+        self.master_nodes = np.unique(tris)
+        edges = np.concatenate([tris[:, [0, 1]], tris[:, [1, 2]], tris[:, [2, 0]]])
+        mean_edge = float(np.linalg.norm(nodes[edges[:, 0]] - nodes[edges[:, 1]], axis=1).mean())
+        self.search = spec.search if spec.search is not None else mean_edge
+        self.margin = 0.5 * mean_edge
+        self.cell = 2.0 * mean_edge + self.search + self.margin
+        self.n_slave, self.n_tri, self.n_master = len(self.slave_nodes), len(tris), len(self.master_nodes)
+        self.slot_offset = slot_offset
+        self.sub_surfaces = {k: np.isin(self.slave_nodes, v) for k, v in sub_surfaces.items()}
+        # static master node -> (triangle, corner) adjacency
+        flat = tris.ravel()
+        order = np.argsort(flat, kind="stable")
+        local = np.searchsorted(self.master_nodes, flat[order])
+        start = np.searchsorted(local, np.arange(self.n_master + 1))
+        self.mn_node, self.mn_start, self.mn_adj = (int_array(self.master_nodes), int_array(start),
+                                                   int_array(order))
+        self.tri = ti.Vector.ndarray(3, ti.i32, self.n_tri)
+        self.tri.from_numpy(tris.astype(np.int32))
+        self.sl_node, self.sl_area = int_array(self.slave_nodes), real_array(self.slave_area)
+        zeros = np.zeros(self.n_slave)
+        self.sl_lambda, self.sl_fn, self.sl_gap = real_array(zeros), real_array(zeros), real_array(zeros)
+        self.sl_facet = int_array(-np.ones(self.n_slave, np.int64))
+        self.sl_w, self.sl_n = vec3_array(np.zeros((self.n_slave, 3))), vec3_array(np.zeros((self.n_slave, 3)))
+        self.tri_count = int_array(np.zeros(self.n_tri, np.int64))
+        self.tri_start = int_array(np.zeros(self.n_tri + 1, np.int64))
+        self.bucket = int_array(np.zeros(max(self.n_slave, 1), np.int64))
+        self.contact_nodes = np.unique(np.concatenate([self.slave_nodes, self.master_nodes]))
+        self.cn = int_array(self.contact_nodes)
+        self.u_build = vec3_array(np.zeros((len(self.contact_nodes), 3)))
+        self.moved = real_array(np.zeros(1))
+        self.n_builds = 0
+        self._grid_ready = False
+
+    @property
+    def n_slots(self) -> int:
+        return self.n_slave + self.n_master
+
+    def slot_nodes(self) -> np.ndarray:
+        return np.concatenate([self.slave_nodes, self.master_nodes])
+
+    # -- broad phase ---------------------------------------------------------------------------
+    def _build_grid(self, X_np: np.ndarray, u) -> None:
+        x = X_np[self.master_nodes] + u.to_numpy()[self.master_nodes]
+        pad = self.search + self.margin + self.cell
+        lo, hi = x.min(axis=0) - pad, x.max(axis=0) + pad
+        h = self.cell
+        dims = np.maximum(np.ceil((hi - lo) / h).astype(int), 1)
+        while np.prod(dims) > 4_000_000:  # cap the grid's memory on sprawling surfaces
+            h *= 1.5
+            dims = np.maximum(np.ceil((hi - lo) / h).astype(int), 1)
+        self.grid_origin, self.grid_h, self.grid_dims = lo, h, dims
+        n_cells = int(np.prod(dims))
+        self.cell_count = int_array(np.zeros(n_cells, np.int64))
+        self.cell_start = int_array(np.zeros(n_cells + 1, np.int64))
+        total = _grid_count(self.tri, self._X, u, self.cell_count, self.cell_start, *lo, h, *dims,
+                            self.search + self.margin)
+        self.cell_items = int_array(np.zeros(max(int(total), 1), np.int64))
+        _grid_fill(self.tri, self._X, u, self.cell_count, self.cell_start, self.cell_items, *lo, h, *dims,
+                   self.search + self.margin)
+        _sort_lists(self.cell_start, self.cell_items)
+        _copy_nodes(self.cn, u, self.u_build)
+        self.n_builds += 1
+        self._grid_ready = True
+
+    def update(self, X, X_np, u, v, mass, dt: float, slot) -> None:
+        """Detection and contact forces for the current displacements, into the slot array."""
+        self._X = X
+        if self._grid_ready:
+            _max_moved(self.cn, u, self.u_build, self.moved)
+        if not self._grid_ready or float(self.moved[0]) > 0.5 * self.margin:
+            self._build_grid(X_np, u)
+        lo, h, d = self.grid_origin, self.grid_h, self.grid_dims
+        _narrow_phase(self.sl_node, X, u, v, mass, self.tri, self.cell_start, self.cell_items, *lo, h, *d,
+                      self.search, self.spec.kappa / (dt * dt), self.spec.damping, self.sl_lambda, self.sl_fn,
+                      self.sl_gap, self.sl_facet, self.sl_w, self.sl_n, slot, self.slot_offset)
+        _bucket(self.sl_facet, self.tri_count, self.tri_start, self.bucket)
+        _sort_lists(self.tri_start, self.bucket)
+        _master_reactions(self.mn_start, self.mn_adj, self.tri_start, self.bucket, self.sl_fn, self.sl_w, self.sl_n,
+                          slot, self.slot_offset + self.n_slave)
+
+    # -- outputs -------------------------------------------------------------------------------
+    def result(self, X_np: np.ndarray, u_np: np.ndarray, slot_np: np.ndarray) -> dict:
+        """Per-slave and total contact outputs (N, MPa, mm^2) of the current state.
+
+        ``master_force`` (n_master, 3) is the reaction on the master nodes (``master_nodes``).
+        """
+        fn = self.sl_fn.to_numpy()
+        n = self.sl_n.to_numpy()
+        status = fn > 0.0
+        pressure = fn / self.slave_area
+        k = int(np.argmax(pressure)) if self.n_slave else 0
+        out = {"slave_nodes": self.slave_nodes, "normal_force": fn, "force": fn[:, None] * n, "pressure": pressure,
+               "status": status, "gap": self.sl_gap.to_numpy(), "area": float(self.slave_area[status].sum()),
+               "total_normal_force": float(fn.sum()), "total_force": (fn[:, None] * n).sum(axis=0),
+               "peak_pressure": float(pressure[k]) if self.n_slave else 0.0,
+               "peak_location": X_np[self.slave_nodes[k]] + u_np[self.slave_nodes[k]],
+               "peak_node": int(self.slave_nodes[k]), "grid_builds": self.n_builds,
+               "master_nodes": self.master_nodes,
+               "master_force": -slot_np[self.slot_offset + self.n_slave: self.slot_offset + self.n_slots]}
+        for name, mask in self.sub_surfaces.items():
+            out[f"total_normal_force:{name}"] = float(fn[mask].sum())
+            out[f"area:{name}"] = float(self.slave_area[mask & status].sum())
+            out[f"peak_pressure:{name}"] = float(pressure[mask].max(initial=0.0))
+        return out
+
+
+def contact_passes(spec: ContactPair, mesh, nodes: np.ndarray, slot_offset: int) -> list[ContactPass]:
+    """The one or two passes of a pair (master and slave swapped in the second)."""
+    for s in (spec.slave, spec.master) + tuple(spec.sub_surfaces):
+        if s not in mesh.surfaces:
+            raise KeyError(f"ContactPair '{spec.name}': surface '{s}' is not in the mesh; known: {sorted(mesh.surfaces)}")
+    subs = {k: mesh.surfaces[k].nodes for k in spec.sub_surfaces}
+    passes = [ContactPass(spec.name, mesh.surfaces[spec.slave], mesh.surfaces[spec.master], nodes, spec,
+                          slot_offset, subs)]
+    if spec.two_pass:
+        passes.append(ContactPass(spec.name + ":reverse", mesh.surfaces[spec.master], mesh.surfaces[spec.slave],
+                                  nodes, spec, slot_offset + passes[0].n_slots, {}))
+    return passes
+
+
+@ti.func
+def _cell_of(x, ox: float, oy: float, oz: float, h: float, nx: ti.i32, ny: ti.i32, nz: ti.i32):
+    i = ti.cast(ti.floor((x[0] - ox) / h), ti.i32)
+    j = ti.cast(ti.floor((x[1] - oy) / h), ti.i32)
+    k = ti.cast(ti.floor((x[2] - oz) / h), ti.i32)
+    return ti.Vector([ti.min(ti.max(i, 0), nx - 1), ti.min(ti.max(j, 0), ny - 1), ti.min(ti.max(k, 0), nz - 1)])
+
+
+@ti.kernel
+def _grid_count(tri: ti.types.ndarray(ndim=1), X: VEC3, u: VEC3, count: INT, start: INT, ox: float, oy: float,
+                oz: float, h: float, nx: ti.i32, ny: ti.i32, nz: ti.i32, pad: float) -> ti.i32:
+    for c in range(count.shape[0]):
+        count[c] = 0
+    for t in range(tri.shape[0]):
+        a = X[tri[t][0]] + u[tri[t][0]]
+        b = X[tri[t][1]] + u[tri[t][1]]
+        c = X[tri[t][2]] + u[tri[t][2]]
+        lo = _cell_of(ti.min(a, b, c) - pad, ox, oy, oz, h, nx, ny, nz)
+        hi = _cell_of(ti.max(a, b, c) + pad, ox, oy, oz, h, nx, ny, nz)
+        for i, j, k in ti.ndrange((lo[0], hi[0] + 1), (lo[1], hi[1] + 1), (lo[2], hi[2] + 1)):
+            ti.atomic_add(count[(i * ny + j) * nz + k], 1)
+    total = 0
+    ti.loop_config(serialize=True)
+    for c in range(count.shape[0]):
+        start[c] = total
+        total += count[c]
+        count[c] = 0
+    start[count.shape[0]] = total
+    return total
+
+
+@ti.kernel
+def _grid_fill(tri: ti.types.ndarray(ndim=1), X: VEC3, u: VEC3, count: INT, start: INT, items: INT, ox: float,
+               oy: float, oz: float, h: float, nx: ti.i32, ny: ti.i32, nz: ti.i32, pad: float):
+    for t in range(tri.shape[0]):
+        a = X[tri[t][0]] + u[tri[t][0]]
+        b = X[tri[t][1]] + u[tri[t][1]]
+        c = X[tri[t][2]] + u[tri[t][2]]
+        lo = _cell_of(ti.min(a, b, c) - pad, ox, oy, oz, h, nx, ny, nz)
+        hi = _cell_of(ti.max(a, b, c) + pad, ox, oy, oz, h, nx, ny, nz)
+        for i, j, k in ti.ndrange((lo[0], hi[0] + 1), (lo[1], hi[1] + 1), (lo[2], hi[2] + 1)):
+            cell = (i * ny + j) * nz + k
+            items[start[cell] + ti.atomic_add(count[cell], 1)] = t
+
+
+@ti.kernel
+def _sort_lists(start: INT, items: INT):
+    """Sort each list start[c]..start[c+1] ascending (insertion sort: the lists are short), so the
+    order left by the atomic fill does not matter."""
+    for c in range(start.shape[0] - 1):
+        for a in range(start[c] + 1, start[c + 1]):
+            key = items[a]
+            b = a - 1
+            while b >= start[c] and items[b] > key:
+                items[b + 1] = items[b]
+                b -= 1
+            items[b + 1] = key
+
+
+@ti.kernel
+def _copy_nodes(ids: INT, u: VEC3, out: VEC3):
+    for j in range(ids.shape[0]):
+        out[j] = u[ids[j]]
+
+
+@ti.kernel
+def _max_moved(ids: INT, u: VEC3, u_build: VEC3, out: REAL):
+    out[0] = 0.0
+    for j in range(ids.shape[0]):
+        ti.atomic_max(out[0], (u[ids[j]] - u_build[j]).norm())  # max is order-independent
+
+
+@ti.kernel
+def _narrow_phase(sl_node: INT, X: VEC3, u: VEC3, v: VEC3, mass: REAL, tri: ti.types.ndarray(ndim=1), start: INT,
+                  items: INT, ox: float, oy: float, oz: float, h: float, nx: ti.i32, ny: ti.i32, nz: ti.i32,
+                  search: float, kappa_dt2: float, zeta: float, lam: REAL, fn: REAL, gap: REAL, facet: INT,
+                  w_out: VEC3, n_out: VEC3, slot: VEC3, off: ti.i32):
+    for s in range(sl_node.shape[0]):
+        i = sl_node[s]
+        x = X[i] + u[i]
+        cidx = _cell_of(x, ox, oy, oz, h, nx, ny, nz)
+        cell = (cidx[0] * ny + cidx[1]) * nz + cidx[2]
+        best = search * search
+        best_t = -1
+        best_w = ti.Vector([0.0, 0.0, 0.0])
+        for q in range(start[cell], start[cell + 1]):
+            t = items[q]
+            a = X[tri[t][0]] + u[tri[t][0]]
+            b = X[tri[t][1]] + u[tri[t][1]]
+            c = X[tri[t][2]] + u[tri[t][2]]
+            w = closest_on_triangle(x, a, b, c)
+            d = x - (w[0] * a + w[1] * b + w[2] * c)
+            d2 = d.dot(d)
+            if d2 < best or (d2 == best and best_t >= 0 and t < best_t):
+                best, best_t, best_w = d2, t, w
+        f = 0.0
+        n = ti.Vector([0.0, 0.0, 0.0])
+        g = 0.0
+        if best_t >= 0:
+            ia, ib, ic = tri[best_t][0], tri[best_t][1], tri[best_t][2]
+            a = X[ia] + u[ia]
+            b = X[ib] + u[ib]
+            c = X[ic] + u[ic]
+            n = (b - a).cross(c - a).normalized()
+            g = (x - (best_w[0] * a + best_w[1] * b + best_w[2] * c)).dot(n)
+            k = kappa_dt2 * mass[i]
+            lam[s] = ti.max(0.0, lam[s] - k * g)
+            f = lam[s]
+            if f > 0.0:
+                vrel = (v[i] - (best_w[0] * v[ia] + best_w[1] * v[ib] + best_w[2] * v[ic])).dot(n)
+                f = ti.max(0.0, f - zeta * 2.0 * ti.sqrt(k * mass[i]) * vrel)
+        else:
+            lam[s] = 0.0
+        fn[s] = f
+        gap[s] = g
+        facet[s] = best_t
+        w_out[s] = best_w
+        n_out[s] = n
+        slot[off + s] = -f * n  # internal-force convention: the slave is pushed out along n
+
+
+@ti.kernel
+def _bucket(facet: INT, count: INT, start: INT, bucket: INT):
+    for t in range(count.shape[0]):
+        count[t] = 0
+    for s in range(facet.shape[0]):
+        if facet[s] >= 0:
+            ti.atomic_add(count[facet[s]], 1)
+    total = 0
+    ti.loop_config(serialize=True)
+    for t in range(count.shape[0]):
+        start[t] = total
+        total += count[t]
+        count[t] = 0
+    start[count.shape[0]] = total
+    for s in range(facet.shape[0]):
+        if facet[s] >= 0:
+            bucket[start[facet[s]] + ti.atomic_add(count[facet[s]], 1)] = s
+
+
+@ti.kernel
+def _master_reactions(mn_start: INT, mn_adj: INT, tri_start: INT, bucket: INT, fn: REAL, w: VEC3, n: VEC3,
+                      slot: VEC3, off: ti.i32):
+    for j in range(mn_start.shape[0] - 1):
+        f = ti.Vector([0.0, 0.0, 0.0])
+        for e in range(mn_start[j], mn_start[j + 1]):
+            t = mn_adj[e] // 3
+            corner = mn_adj[e] % 3
+            for q in range(tri_start[t], tri_start[t + 1]):
+                s = bucket[q]
+                f += w[s][corner] * fn[s] * n[s]
+        slot[off + j] = f  # the reaction -f w on the master, as an internal force
+
+
+def surface_pressure(results: dict, surface, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Normal contact pressure (MPa) at a surface's nodes from every pass it takes part in.
+
+    Sums, per node, the contact forces it receives as a slave and as a master (the two passes of a
+    symmetric pair share the load in no fixed proportion; their sum is what the surface carries),
+    projects them on the surface's outward node normals and divides by the tributary areas.
+    Returns (surface.nodes, pressure).
+    """
+    nodes = surface.nodes
+    force = np.zeros((len(nodes), 3))
+    for r in results.values():
+        for ids, f in ((r["slave_nodes"], r["force"]), (r["master_nodes"], r["master_force"])):
+            hit = np.isin(ids, nodes)
+            np.add.at(force, np.searchsorted(nodes, ids[hit]), f[hit])
+    normal = np.zeros((len(nodes), 3))
+    np.add.at(normal, np.searchsorted(nodes, surface.facets.ravel()),
+              np.repeat(surface.normals(points), surface.facets.shape[1], axis=0))
+    normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+    return nodes, -np.einsum("ij,ij->i", force, normal) / surface.node_areas(points)
