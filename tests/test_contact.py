@@ -73,7 +73,9 @@ def test_two_deformable_blocks_same_pressure_whichever_is_master():
         model = Model.from_mesh(mesh, {"block": MAT, "top": MAT}, fixed=fixed,
                                 contacts=[ContactPair("c", slave=slave, master=master, two_pass=True)])
         ctrl = model.control().prescribe("top_zmax", 2, -0.2)
-        res = Solver(model).solve_step(LoadStep("press", ctrl, ramp_steps=300, tol_force=1e-8, tol_disp=1e-8))
+        # 1e-6: with two passes the constraints are redundant on a flat interface and the split of
+        # the load between the passes relaxes slowly (the total, and so the pressure, does not)
+        res = Solver(model).solve_step(LoadStep("press", ctrl, ramp_steps=300, tol_force=1e-6, tol_disp=1e-6))
         x = mesh.nodes + res.u
         return [surface_pressure(res.contact, mesh.surfaces[s], x)[1] for s in ("block_zmax", "top_zmin")], res
 

@@ -69,6 +69,8 @@ def test_pk1_is_energy_derivative_and_objective(mat):
                 E[i, j] = h
                 dW[i, j] = (mat.energy_np(Fi + E, a) - mat.energy_np(Fi - E, a)) / (2 * h)
         assert np.allclose(dW, P, rtol=1e-6, atol=1e-7 * np.abs(P).max())
+        if isinstance(mat, LinearElastic):
+            continue  # small-strain elasticity is not frame-indifferent, by design (verification only)
         # frame indifference: P(QF) = Q P(F) for any rotation Q
         Q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
         Q *= np.sign(np.linalg.det(Q))

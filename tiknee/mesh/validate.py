@@ -141,7 +141,8 @@ def validate_mesh(mesh: Mesh, rel_tol: float = 1e-9) -> None:
     node; no inverted element (tetra signed volume < 0, hexahedron corner
     Jacobian < 0); no degenerate element (``|volume| <= rel_tol * d**3``, or a
     hex corner Jacobian within ``rel_tol * d**3 / 8`` of zero); no duplicate
-    nodes (distinct ids closer than ``rel_tol * d``); no unused nodes; node
+    nodes (distinct ids of one part closer than ``rel_tol * d``; coincident nodes of different parts
+    are interfaces); no unused nodes; node
     sets and surfaces refer to existing nodes and parts.
 
     Parameters
@@ -172,6 +173,17 @@ def validate_mesh(mesh: Mesh, rel_tol: float = 1e-9) -> None:
         used[conn[(conn >= 0) & (conn < n)]] = True
     if geometry:
         pairs = cKDTree(nodes).query_pairs(r=rel_tol * diag, output_type="ndarray")
+        if len(pairs):
+            # coincident nodes of different parts are interfaces (to tie or contact), not mistakes;
+            # only nodes that share a part are reported
+            part_sets = [np.zeros(n, dtype=bool) for _ in mesh.blocks]
+            for mask, block in zip(part_sets, mesh.blocks.values()):
+                c = block.conn
+                mask[c[(c >= 0) & (c < n)]] = True
+            same = np.zeros(len(pairs), dtype=bool)
+            for mask in part_sets:
+                same |= mask[pairs[:, 0]] & mask[pairs[:, 1]]
+            pairs = pairs[same]
         if len(pairs):
             pairs = pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))]
             problems.append(

@@ -106,3 +106,30 @@ class Springs:
         k = np.broadcast_to(np.asarray(self.stiffness, float), a.shape)
         if not np.all(np.isfinite(k)) or np.any(k < 0):
             raise ValueError(f"Springs '{self.name}'.stiffness must be finite and >= 0 (N/mm)")
+
+
+@dataclass(frozen=True)
+class Tie:
+    """Tie the nodes of a slave surface (or node set) to a master surface of a non-matching mesh.
+
+    Each slave node follows its closest point on the master triangles (quads split along their
+    0-2 diagonal), u_s = sum_a w_a u_a, found once in the reference configuration; its mass and
+    residual force pass to the master nodes with the same weights (row-sum lumped T^T M T and T^T r).
+    Matching meshes are better tied by merging their nodes (:func:`tiknee.mesh.merge_coincident_nodes`).
+
+    Parameters
+    ----------
+    name : str
+    slave : surface or node-set name (surfaces are looked up first)
+    master : surface name
+    tolerance : mm, the largest distance from a slave node to the master surface
+    """
+
+    name: str
+    slave: str
+    master: str
+    tolerance: float = 1e-3
+
+    def __post_init__(self) -> None:
+        if not self.tolerance >= 0.0:
+            raise ValueError(f"Tie '{self.name}'.tolerance = {self.tolerance}: expected >= 0 (mm)")

@@ -36,7 +36,7 @@ def gather_residual(n_nodes: ti.i32, lam: float, slot: VEC3, adj_start: INT, adj
             vi = v[i]
             mv2 += mass[i] * vi.dot(vi)
             vdf += vi.dot(fi - fprev[i])
-            if body[i] < 0:
+            if body[i] == -1:  # own DOFs (not slaved to a body or tied)
                 rf = ri * free[i]
                 r2 += rf.dot(rf)
             f[i] = fi
@@ -61,7 +61,7 @@ def update_nodes(n_nodes: ti.i32, dt: float, lam_next: float, u: VEC3, v: VEC3, 
     h = 0.5 * glob[G_C] * dt
     reset = glob[G_RESET]
     for i in range(n_nodes):
-        if body[i] < 0:
+        if body[i] == -1:
             vi = v[i] * (1.0 - reset)
             # after a reset, a half step from rest (kinetic damping)
             vn = ((1.0 - h) * vi + (1.0 - 0.5 * reset) * dt * minv[i] * r[i]) / (1.0 + h)

@@ -7,12 +7,13 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 import taichi as ti
 
-from .constraints import FixedDofs, RigidBody, Springs
+from .constraints import FixedDofs, RigidBody, Springs, Tie
 from .contact import ContactPair, contact_passes
 from .control import Control
 from .element_group import ELEMENT_MODULES, ElementGroup
 from .rigid import BodyData
 from .springs import SpringData
+from .ties import TieData
 from .timestep import TimeStepReport, density_scale_to, element_time_steps, max_frequency
 from .types import int_array, real_array, vec3_array
 
@@ -22,7 +23,7 @@ class Model:
 
     Node fields (n_nodes): node_X (vec3, mm) reference positions; node_mass (tonne) lumped,
     mass-scaled; node_minv (1/tonne, 0 on slaved nodes); node_free (vec3, 1 free / 0 fixed);
-    node_body (i32, the rigid body a node is slaved to, -1 if none).
+    node_body (i32, the rigid body a node is slaved to; -1 if none, -2 if tied to a master surface).
     Force slots: slot_node (NumPy, node of each slot), adj_start / adj (CSR node -> slots).
     """
 
@@ -32,7 +33,7 @@ class Model:
     @classmethod
     def from_mesh(cls, mesh, materials: Mapping[str, object], *, fibres: Mapping[str, np.ndarray] | None = None,
                   fixed: Sequence[FixedDofs] = (), bodies: Sequence[RigidBody] = (),
-                  springs: Sequence[Springs] = (), contacts: Sequence[ContactPair] = (),
+                  springs: Sequence[Springs] = (), contacts: Sequence[ContactPair] = (), ties: Sequence[Tie] = (),
                   dt_target: float | None = None, dt_target_factor: float | None = None, dt_safety: float = 0.9,
                   validate: bool = True) -> "Model":
         """Build the model.
@@ -45,6 +46,7 @@ class Model:
         fibres : part name -> (n_elem, 3) fibre axes, for transversely isotropic parts.
         fixed, bodies, springs : constraint specifications (:mod:`tiknee.solver.constraints`).
         contacts : frictionless contact pairs (:class:`tiknee.solver.contact.ContactPair`).
+        ties : tied interfaces between non-matching meshes (:class:`tiknee.solver.constraints.Tie`).
         dt_target : s, mass-scale elements whose stable step is below it (None: no scaling).
         dt_target_factor : the same, with the target given as a multiple of the unscaled stable step.
         dt_safety : fraction of the element estimate L / c used as the time step.
@@ -192,14 +194,22 @@ class Model:
         self._contact_body_mass(names, node_body, masses, inertias, added)
         self.bodies = BodyData(names, slaves, refs, masses, inertias, rb_free)
         self.body_names = names
-        unmassed = np.flatnonzero((node_mass <= 0.0) & (node_body < 0))
+        self.ties = TieData(ties, mesh, nodes)
+        if self.ties.n:
+            bad = self.ties.slave[(node_body[self.ties.slave] >= 0) | (free[self.ties.slave] == 0.0).any(axis=1)]
+            if bad.size:
+                raise ValueError(f"ties: slave nodes {bad[:10].tolist()} are also fixed or on a rigid body; "
+                                 "constrain their master nodes instead")
+            node_mass = self.ties.lump_mass(node_mass)
+            node_body[self.ties.slave] = -2  # tied: moved by the tie, not integrated
+        unmassed = np.flatnonzero((node_mass <= 0.0) & (node_body == -1))
         if unmassed.size:
             raise ValueError(f"nodes {unmassed[:10].tolist()} ({unmassed.size} in all) have no mass and follow no body")
 
         # Device fields.
         self.node_mass_np, self.node_free_np, self.node_body_np = node_mass, free, node_body
         self.node_mass = real_array(node_mass)
-        self.node_minv = real_array(np.where((node_body < 0) & (node_mass > 0), 1.0 / np.maximum(node_mass, 1e-300), 0.0))
+        self.node_minv = real_array(np.where((node_body == -1) & (node_mass > 0), 1.0 / np.maximum(node_mass, 1e-300), 0.0))
         self.node_free = vec3_array(free)
         self.node_body = int_array(node_body)
         self.bodies.set_r0(nodes)

@@ -97,10 +97,12 @@ class Solver:
         gather_residual(m.n_nodes, lam, m.slot_f, m.adj_start, m.adj, s.node_f, s.node_fprev, s.node_r,
                         s.fext_a, s.fext_b, s.node_v, m.node_mass, m.node_free, m.node_body, self.block_sums,
                         self.glob)
+        m.ties.transfer(s.node_r)
         self.damping.update(self.glob, dt)
         m.bodies.step(m.node_X, s.node_u, s.node_v, s.node_r, dt, lam, lam_next, self.glob)
         update_nodes(m.n_nodes, dt, lam_next, s.node_u, s.node_v, s.node_r, m.node_minv, m.node_free,
                      m.node_body, s.up_a, s.up_b, self.glob)
+        m.ties.place(s.node_u, s.node_v)
         self.time += dt
 
     def _set_control(self, target: Control) -> None:
@@ -145,7 +147,7 @@ class Solver:
         m = self.model
         host = self.state.to_numpy()
         u, r, f = host["u"], host["residual"], host["f_int"]
-        own = m.node_body_np < 0
+        own = m.node_body_np == -1
         fixed = (m.node_free_np == 0.0) & own[:, None]
         reac = np.where(fixed, -r, 0.0)
         body = m.bodies.to_numpy()
@@ -162,7 +164,8 @@ class Solver:
             f_scale = float(np.linalg.norm(f[own]))
         m_scale = max(np.linalg.norm(target.body_load[:, 3:]), np.linalg.norm(res_b[:, 3:] * (1 - free6[:, 3:])),
                       f_scale * self._diag)
-        r_abs = np.sqrt(float(self.glob[G_R2]) + bf_free ** 2)
+        r_own = r[own] * m.node_free_np[own]  # after the tie transfer, unlike the device sum
+        r_abs = np.sqrt(float(np.sum(r_own * r_own)) + bf_free ** 2)
         residual = r_abs / f_scale if f_scale > 0 else (0.0 if r_abs == 0 else np.inf)
         m_res = bm_free / m_scale if m_scale > 0 else (0.0 if bm_free == 0 else np.inf)
         umax = float(np.abs(u).max(initial=0.0))
