@@ -472,8 +472,8 @@ def test_merge_coincident_nodes_of_stacked_boxes():
         {"bottom": low.node_sets["zmin"], "lid": high.node_sets["zmax"] + off},
         {"lid": Surface("lid", "top", "quad", high.surfaces["zmax"].facets + off)},
     )
-    with pytest.raises(MeshError, match=r"duplicate nodes.*\(9 in all\)"):
-        mesh.validate()
+    with pytest.warns(UserWarning, match=r"9 pairs of coincident nodes belong to different parts"):
+        mesh.validate()  # an interface between parts: to tie, contact or merge
     merged = merge_coincident_nodes(mesh, tol=1e-6)
     merged.validate()
     assert merged.n_nodes == 27 and mesh.n_nodes == 36

@@ -9,6 +9,8 @@ each with their count. Geometric tolerances are relative to the diagonal
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 from scipy.spatial import cKDTree
 
@@ -174,15 +176,19 @@ def validate_mesh(mesh: Mesh, rel_tol: float = 1e-9) -> None:
     if geometry:
         pairs = cKDTree(nodes).query_pairs(r=rel_tol * diag, output_type="ndarray")
         if len(pairs):
-            # coincident nodes of different parts are interfaces (to tie or contact), not mistakes;
-            # only nodes that share a part are reported
+            # coincident nodes of different parts are interfaces (to tie or contact): a warning, not
+            # an error; pairs within a part, or with a node in no part, are errors
             part_sets = [np.zeros(n, dtype=bool) for _ in mesh.blocks]
             for mask, block in zip(part_sets, mesh.blocks.values()):
                 c = block.conn
                 mask[c[(c >= 0) & (c < n)]] = True
-            same = np.zeros(len(pairs), dtype=bool)
+            same = ~used[pairs[:, 0]] | ~used[pairs[:, 1]]
             for mask in part_sets:
                 same |= mask[pairs[:, 0]] & mask[pairs[:, 1]]
+            if (~same).any():
+                warnings.warn(f"{int((~same).sum())} pairs of coincident nodes belong to different parts, e.g. "
+                              f"{_ids(pairs[~same])}: an interface to tie or contact, or to merge with "
+                              "tiknee.mesh.merge_coincident_nodes", stacklevel=3)
             pairs = pairs[same]
         if len(pairs):
             pairs = pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))]
