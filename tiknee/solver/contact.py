@@ -45,7 +45,7 @@ class ContactPair:
     kappa : the multiplier step k = kappa m / dt^2 (dimensionless, 0 < kappa <= 0.25)
     damping : zeta, the fraction of critical damping of the contact spring (0 <= zeta <= 1)
     search : mm, largest distance (gap or penetration) at which a pair is considered
-        (default: the mean master edge length)
+        (default: a quarter of the mean master edge length)
     sub_surfaces : names of surfaces whose nodes are slave nodes: contact totals per sub-surface
     """
 
@@ -80,9 +80,12 @@ class ContactPass:
         self.master_nodes = np.unique(tris)
         edges = np.concatenate([tris[:, [0, 1]], tris[:, [1, 2]], tris[:, [2, 0]]])
         mean_edge = float(np.linalg.norm(nodes[edges[:, 0]] - nodes[edges[:, 1]], axis=1).mean())
-        self.search = spec.search if spec.search is not None else mean_edge
-        self.margin = 0.5 * mean_edge
-        self.cell = 2.0 * mean_edge + self.search + self.margin
+        # Candidates per cell grow as (cell + 2 pad)^2 / triangle area, pad = search + margin:
+        # a cell of half an edge and a pad of half an edge keep about four per slave node. The
+        # search distance need only exceed a node's motion in one increment (quasi-static runs).
+        self.search = spec.search if spec.search is not None else 0.25 * mean_edge
+        self.margin = 0.25 * mean_edge
+        self.cell = 0.5 * mean_edge
         self.n_slave, self.n_tri, self.n_master = len(self.slave_nodes), len(tris), len(self.master_nodes)
         self.slot_offset = slot_offset
         self.sub_surfaces = {k: np.isin(self.slave_nodes, v) for k, v in sub_surfaces.items()}
@@ -100,6 +103,8 @@ class ContactPass:
         self.sl_lambda, self.sl_fn, self.sl_gap = real_array(zeros), real_array(zeros), real_array(zeros)
         self.sl_facet = int_array(-np.ones(self.n_slave, np.int64))
         self.sl_w, self.sl_n = vec3_array(np.zeros((self.n_slave, 3))), vec3_array(np.zeros((self.n_slave, 3)))
+        self.tri_x = ti.Vector.ndarray(3, float, 3 * self.n_tri)  # current vertices, 3 per triangle
+        self.tri_sphere = ti.Vector.ndarray(4, float, self.n_tri)  # bounding sphere: centre, radius
         self.tri_count = int_array(np.zeros(self.n_tri, np.int64))
         self.tri_start = int_array(np.zeros(self.n_tri + 1, np.int64))
         self.bucket = int_array(np.zeros(max(self.n_slave, 1), np.int64))
@@ -149,7 +154,8 @@ class ContactPass:
         if not self._grid_ready or float(self.moved[0]) > 0.5 * self.margin:
             self._build_grid(X_np, u)
         lo, h, d = self.grid_origin, self.grid_h, self.grid_dims
-        _narrow_phase(self.sl_node, X, u, v, mass, self.tri, self.cell_start, self.cell_items, *lo, h, *d,
+        _triangle_geometry(self.tri, X, u, self.tri_x, self.tri_sphere)
+        _narrow_phase(self.sl_node, X, u, v, mass, self.tri, self.tri_x, self.tri_sphere, self.cell_start, self.cell_items, *lo, h, *d,
                       self.search, self.spec.kappa / (dt * dt), self.spec.damping, self.sl_lambda, self.sl_fn,
                       self.sl_gap, self.sl_facet, self.sl_w, self.sl_n, slot, self.slot_offset)
         _bucket(self.sl_facet, self.tri_count, self.tri_start, self.bucket)
@@ -270,7 +276,24 @@ def _max_moved(ids: INT, u: VEC3, u_build: VEC3, out: REAL):
 
 
 @ti.kernel
-def _narrow_phase(sl_node: INT, X: VEC3, u: VEC3, v: VEC3, mass: REAL, tri: ti.types.ndarray(ndim=1), start: INT,
+def _triangle_geometry(tri: ti.types.ndarray(ndim=1), X: VEC3, u: VEC3, tri_x: VEC3,
+                       sphere: ti.types.ndarray(ndim=1)):
+    """Current vertices, contiguous per triangle, and a bounding sphere for early rejection."""
+    for t in range(tri.shape[0]):
+        a = X[tri[t][0]] + u[tri[t][0]]
+        b = X[tri[t][1]] + u[tri[t][1]]
+        c = X[tri[t][2]] + u[tri[t][2]]
+        tri_x[3 * t] = a
+        tri_x[3 * t + 1] = b
+        tri_x[3 * t + 2] = c
+        m = (a + b + c) / 3.0
+        r = ti.sqrt(ti.max((a - m).norm_sqr(), (b - m).norm_sqr(), (c - m).norm_sqr()))
+        sphere[t] = ti.Vector([m[0], m[1], m[2], r])
+
+
+@ti.kernel
+def _narrow_phase(sl_node: INT, X: VEC3, u: VEC3, v: VEC3, mass: REAL, tri: ti.types.ndarray(ndim=1),
+                  tri_x: VEC3, sphere: ti.types.ndarray(ndim=1), start: INT,
                   items: INT, ox: float, oy: float, oz: float, h: float, nx: ti.i32, ny: ti.i32, nz: ti.i32,
                   search: float, kappa_dt2: float, zeta: float, lam: REAL, fn: REAL, gap: REAL, facet: INT,
                   w_out: VEC3, n_out: VEC3, slot: VEC3, off: ti.i32):
@@ -284,22 +307,25 @@ def _narrow_phase(sl_node: INT, X: VEC3, u: VEC3, v: VEC3, mass: REAL, tri: ti.t
         best_w = ti.Vector([0.0, 0.0, 0.0])
         for q in range(start[cell], start[cell + 1]):
             t = items[q]
-            a = X[tri[t][0]] + u[tri[t][0]]
-            b = X[tri[t][1]] + u[tri[t][1]]
-            c = X[tri[t][2]] + u[tri[t][2]]
-            w = closest_on_triangle(x, a, b, c)
-            d = x - (w[0] * a + w[1] * b + w[2] * c)
-            d2 = d.dot(d)
-            if d2 < best or (d2 == best and best_t >= 0 and t < best_t):
-                best, best_t, best_w = d2, t, w
+            sp = sphere[t]
+            dc = (x - ti.Vector([sp[0], sp[1], sp[2]])).norm() - sp[3]
+            if dc <= 0.0 or dc * dc <= best:  # the bounding sphere may hold a closer point
+                a = tri_x[3 * t]
+                b = tri_x[3 * t + 1]
+                c = tri_x[3 * t + 2]
+                w = closest_on_triangle(x, a, b, c)
+                d = x - (w[0] * a + w[1] * b + w[2] * c)
+                d2 = d.dot(d)
+                if d2 < best or (d2 == best and best_t >= 0 and t < best_t):
+                    best, best_t, best_w = d2, t, w
         f = 0.0
         n = ti.Vector([0.0, 0.0, 0.0])
         g = 0.0
         if best_t >= 0:
             ia, ib, ic = tri[best_t][0], tri[best_t][1], tri[best_t][2]
-            a = X[ia] + u[ia]
-            b = X[ib] + u[ib]
-            c = X[ic] + u[ic]
+            a = tri_x[3 * best_t]
+            b = tri_x[3 * best_t + 1]
+            c = tri_x[3 * best_t + 2]
             n = (b - a).cross(c - a).normalized()
             g = (x - (best_w[0] * a + best_w[1] * b + best_w[2] * c)).dot(n)
             k = kappa_dt2 * mass[i]
