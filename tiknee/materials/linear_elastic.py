@@ -14,8 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 import taichi as ti
 
-from .checks import require_poisson, require_positive
-from .conversions import lame_from_e_nu
+from .isotropic import LameMaterial
 
 
 @ti.func
@@ -31,28 +30,11 @@ def linear_energy(F, a, p):
 
 
 @dataclass(frozen=True)
-class LinearElastic:
+class LinearElastic(LameMaterial):
     """Small-strain isotropic elasticity: E (MPa), nu, density (tonne/mm^3). Verification only."""
 
-    E: float
-    nu: float
-    density: float
-
-    needs_fibre = False
-    n_params = 2
     ti_pk1 = staticmethod(linear_pk1)
     ti_energy = staticmethod(linear_energy)
-
-    def __post_init__(self) -> None:
-        require_positive("LinearElastic", E=self.E, density=self.density)
-        require_poisson("LinearElastic", "nu", self.nu)
-
-    def params(self) -> np.ndarray:
-        return np.array(lame_from_e_nu(self.E, self.nu))
-
-    def p_wave_modulus(self) -> float:
-        lam, mu = lame_from_e_nu(self.E, self.nu)
-        return lam + 2.0 * mu
 
     def pk1_np(self, F: np.ndarray, fibre: np.ndarray | None = None) -> np.ndarray:
         lam, mu = self.params()

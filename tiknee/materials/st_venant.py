@@ -15,8 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 import taichi as ti
 
-from .checks import require_poisson, require_positive
-from .conversions import lame_from_e_nu
+from .isotropic import LameMaterial
 
 
 @ti.func
@@ -35,30 +34,11 @@ def st_venant_energy(F, a, p):
 
 
 @dataclass(frozen=True)
-class StVenantKirchhoff:
+class StVenantKirchhoff(LameMaterial):
     """Isotropic linear elastic (St Venant-Kirchhoff) material: E (MPa), nu, density (tonne/mm^3)."""
 
-    E: float
-    nu: float
-    density: float
-
-    needs_fibre = False
-    n_params = 2
     ti_pk1 = staticmethod(st_venant_pk1)
     ti_energy = staticmethod(st_venant_energy)
-
-    def __post_init__(self) -> None:
-        require_positive("StVenantKirchhoff", E=self.E, density=self.density)
-        require_poisson("StVenantKirchhoff", "nu", self.nu)
-
-    def params(self) -> np.ndarray:
-        """Kernel parameters (lambda, mu) in MPa, shape (2,)."""
-        return np.array(lame_from_e_nu(self.E, self.nu))
-
-    def p_wave_modulus(self) -> float:
-        """lambda + 2 mu (MPa)."""
-        lam, mu = lame_from_e_nu(self.E, self.nu)
-        return lam + 2.0 * mu
 
     def pk1_np(self, F: np.ndarray, fibre: np.ndarray | None = None) -> np.ndarray:
         """NumPy twin of :func:`st_venant_pk1`; F (..., 3, 3) -> P (..., 3, 3)."""

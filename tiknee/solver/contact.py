@@ -211,17 +211,24 @@ def _cell_of(x, ox: float, oy: float, oz: float, h: float, nx: ti.i32, ny: ti.i3
     return ti.Vector([ti.min(ti.max(i, 0), nx - 1), ti.min(ti.max(j, 0), ny - 1), ti.min(ti.max(k, 0), nz - 1)])
 
 
+@ti.func
+def _tri_cells(tri: ti.template(), X: ti.template(), u: ti.template(), t, ox: float, oy: float, oz: float,
+               h: float, nx: ti.i32, ny: ti.i32, nz: ti.i32, pad: float):
+    """The range of grid cells (lo, hi, inclusive) touched by triangle t's box inflated by pad."""
+    a = X[tri[t][0]] + u[tri[t][0]]
+    b = X[tri[t][1]] + u[tri[t][1]]
+    c = X[tri[t][2]] + u[tri[t][2]]
+    return (_cell_of(ti.min(a, b, c) - pad, ox, oy, oz, h, nx, ny, nz),
+            _cell_of(ti.max(a, b, c) + pad, ox, oy, oz, h, nx, ny, nz))
+
+
 @ti.kernel
 def _grid_count(tri: ti.types.ndarray(ndim=1), X: VEC3, u: VEC3, count: INT, start: INT, ox: float, oy: float,
                 oz: float, h: float, nx: ti.i32, ny: ti.i32, nz: ti.i32, pad: float) -> ti.i32:
     for c in range(count.shape[0]):
         count[c] = 0
     for t in range(tri.shape[0]):
-        a = X[tri[t][0]] + u[tri[t][0]]
-        b = X[tri[t][1]] + u[tri[t][1]]
-        c = X[tri[t][2]] + u[tri[t][2]]
-        lo = _cell_of(ti.min(a, b, c) - pad, ox, oy, oz, h, nx, ny, nz)
-        hi = _cell_of(ti.max(a, b, c) + pad, ox, oy, oz, h, nx, ny, nz)
+        lo, hi = _tri_cells(tri, X, u, t, ox, oy, oz, h, nx, ny, nz, pad)
         for i, j, k in ti.ndrange((lo[0], hi[0] + 1), (lo[1], hi[1] + 1), (lo[2], hi[2] + 1)):
             ti.atomic_add(count[(i * ny + j) * nz + k], 1)
     total = 0
@@ -238,11 +245,7 @@ def _grid_count(tri: ti.types.ndarray(ndim=1), X: VEC3, u: VEC3, count: INT, sta
 def _grid_fill(tri: ti.types.ndarray(ndim=1), X: VEC3, u: VEC3, count: INT, start: INT, items: INT, ox: float,
                oy: float, oz: float, h: float, nx: ti.i32, ny: ti.i32, nz: ti.i32, pad: float):
     for t in range(tri.shape[0]):
-        a = X[tri[t][0]] + u[tri[t][0]]
-        b = X[tri[t][1]] + u[tri[t][1]]
-        c = X[tri[t][2]] + u[tri[t][2]]
-        lo = _cell_of(ti.min(a, b, c) - pad, ox, oy, oz, h, nx, ny, nz)
-        hi = _cell_of(ti.max(a, b, c) + pad, ox, oy, oz, h, nx, ny, nz)
+        lo, hi = _tri_cells(tri, X, u, t, ox, oy, oz, h, nx, ny, nz, pad)
         for i, j, k in ti.ndrange((lo[0], hi[0] + 1), (lo[1], hi[1] + 1), (lo[2], hi[2] + 1)):
             cell = (i * ny + j) * nz + k
             items[start[cell] + ti.atomic_add(count[cell], 1)] = t
