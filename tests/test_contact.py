@@ -42,13 +42,15 @@ def test_closest_point_matches_numpy_twin():
         assert d <= np.linalg.norm(samples - p, axis=1).min() + 1e-12
 
 
-@pytest.mark.parametrize("generator", [box_hex, box_tet], ids=["hex", "tet"])
-def test_flat_punch_gives_uniform_pressure_and_balance(generator):
+@pytest.mark.parametrize("generator,kappa", [(box_hex, 0.1), (box_tet, 0.1), (box_hex, 0.25)],
+                         ids=["hex", "tet", "hex-largest-kappa"])
+def test_flat_punch_gives_uniform_pressure_and_balance(generator, kappa):
+    """Also a stability check: the largest allowed multiplier step runs at the model's time step."""
     mesh = combine(block=(generator((4, 4, 2), (4.0, 4.0, 2.0)), (0, 0, 0)),
                    plate=(box_hex((3, 3, 1), (6.0, 6.0, 1.0)), (-1, -1, 2.05)))
     model = Model.from_mesh(mesh, {"block": MAT, "plate": MAT}, fixed=SYMMETRY,
                             bodies=[RigidBody("plate", part="plate", fixed_dofs=(0, 1, 2, 3, 4, 5))],
-                            contacts=[ContactPair("top", slave="block_zmax", master="plate_zmin")])
+                            contacts=[ContactPair("top", slave="block_zmax", master="plate_zmin", kappa=kappa)])
     ctrl = model.control().prescribe_body("plate", 2, -0.15)
     res = Solver(model).solve_step(LoadStep("press", ctrl, ramp_steps=300, tol_force=1e-8, tol_disp=1e-8))
     c = res.contact["top"]
