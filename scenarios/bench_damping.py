@@ -288,7 +288,8 @@ def main(argv=None) -> None:
         print(f"n = {n}: fixed optimum c = {row['fixed_opt_c']:.4g} 1/s, {row['fixed_opt']['steps']} steps; adaptive "
               f"{fmt_steps(row['adaptive'])}, kinetic {fmt_steps(row['kinetic'])} "
               f"({len(row['fixed_evaluations'])} fixed-c solves, {row['wall_s']:.0f} s)", flush=True)
-    meta = {"code": code_version(), "other_load": load.report(), "arch": args.arch, "quick": args.quick,
+    meta = {"code": code_version(), "other_load": load.report(), "arch": args.arch,
+            "arch_used": str(ti.lang.impl.current_cfg().arch), "quick": args.quick,
             "sizes": list(sizes), "golden_iters": iters,
             "edge_mm": EDGE_MM, "E_MPa": E_MPA, "nu": NU, "density": DENSITY, "traction_MPa": TRACTION_MPA.tolist(),
             "ramp_steps": RAMP_STEPS, "tol_force": TOL_FORCE, "tol_disp": TOL_DISP, "check_every": CHECK_EVERY,

@@ -81,7 +81,7 @@ from tiknee.mesh import box_hex, box_tet
 from tiknee.solver.element_funcs import param_vector
 from tiknee.solver.element_group import ELEMENT_MODULES, ElementGroup
 from tiknee.solver.kernels import nodal_sum
-from tiknee.solver.types import INT, INT_2D, MAT3, REAL, VEC3, int_array
+from tiknee.solver.types import INT_2D, MAT3, REAL, VEC3, int_array
 
 SIZES = (1_000, 10_000, 100_000, 1_000_000)
 QUICK_SIZES = (1_000, 10_000, 100_000)
@@ -373,7 +373,7 @@ def run_precision(args, precision: str) -> dict:
            and c["n_elem"] >= TARGET_MIN_ELEM]
     worst = min((c["rate_per_s"] for c in big), default=None)
     disturbed = [c["n_elem"] for c in big if (c["other_cores"] or 0.0) > DISTURBED_CORES]
-    return {"precision": precision, "bandwidth": bw, "cases": cases, "atomic_scatter": scatters,
+    return {"precision": precision, "arch_used": str(ti.lang.impl.current_cfg().arch), "bandwidth": bw, "cases": cases, "atomic_scatter": scatters,
             "target": {"rate_per_s": TARGET_RATE, "min_elements": TARGET_MIN_ELEM, "worst_rate_per_s": worst,
                        "met": worst is not None and worst >= TARGET_RATE, "disturbed_sizes": disturbed}}
 

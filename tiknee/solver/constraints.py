@@ -112,9 +112,9 @@ class Springs:
 class Tie:
     """Tie the nodes of a slave surface (or node set) to a master surface of a non-matching mesh.
 
-    Each slave node follows its closest point on the master triangles (quads split along their
-    0-2 diagonal), u_s = sum_a w_a u_a, found once in the reference configuration; its mass and
-    residual force pass to the master nodes with the same weights (row-sum lumped T^T M T and T^T r).
+    Each slave node follows the master nodes, u_s = sum_a T_sa u_a, with weights found once in the
+    reference configuration; its mass and residual force pass to the master nodes with the same
+    weights (row-sum lumped T^T M T and T^T r).
     Matching meshes are better tied by merging their nodes (:func:`tiknee.mesh.merge_coincident_nodes`).
 
     Parameters
@@ -123,13 +123,19 @@ class Tie:
     slave : surface or node-set name (surfaces are looked up first)
     master : surface name
     tolerance : mm, the largest distance from a slave node to the master surface
+    method : "mortar" (default; dual mortar weights, :mod:`tiknee.solver.mortar`, passes the patch
+        test; needs a slave surface) or "node" (each slave node on its closest master point; T^T is
+        then not the consistent traction and the patch test fails on non-matching meshes)
     """
 
     name: str
     slave: str
     master: str
     tolerance: float = 1e-3
+    method: str = "mortar"
 
     def __post_init__(self) -> None:
+        if self.method not in ("mortar", "node"):
+            raise ValueError(f"Tie '{self.name}'.method = {self.method!r}: expected 'mortar' or 'node'")
         if not self.tolerance >= 0.0:
             raise ValueError(f"Tie '{self.name}'.tolerance = {self.tolerance}: expected >= 0 (mm)")

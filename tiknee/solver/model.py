@@ -103,6 +103,7 @@ class Model:
             vol = ELEMENT_MODULES[block.cell_type].reference_data(nodes, np.asarray(block.conn))["node_volume"]
             np.add.at(self._rigid_mass, np.asarray(block.conn), density * vol)
         self._build_slots(n)
+        self.ties = TieData(ties, mesh, nodes)
         free_all = np.ones((n, 3))
         for fx in fixed:
             free_all[np.ix_(self._node_ids(fx.nodes, "FixedDofs"), list(fx.dofs))] = 0.0
@@ -194,13 +195,11 @@ class Model:
         self._contact_body_mass(names, node_body, masses, inertias, added)
         self.bodies = BodyData(names, slaves, refs, masses, inertias, rb_free)
         self.body_names = names
-        self.ties = TieData(ties, mesh, nodes)
         if self.ties.n:
             bad = self.ties.slave[(node_body[self.ties.slave] >= 0) | (free[self.ties.slave] == 0.0).any(axis=1)]
             if bad.size:
                 raise ValueError(f"ties: slave nodes {bad[:10].tolist()} are also fixed or on a rigid body; "
                                  "constrain their master nodes instead")
-            node_mass = self.ties.lump_mass(node_mass)
             node_body[self.ties.slave] = -2  # tied: moved by the tie, not integrated
         unmassed = np.flatnonzero((node_mass <= 0.0) & (node_body == -1))
         if unmassed.size:
@@ -252,7 +251,7 @@ class Model:
         for part, (g, _) in per_part.items():
             np.add.at(m, np.asarray(self.mesh.blocks[part].conn),
                       g.material.density * g.ref["node_volume"] * factor[part][:, None])
-        return m
+        return self.ties.lump_mass(m)
 
     def internal_force_np(self, u: np.ndarray) -> np.ndarray:
         """Internal nodal forces (n, 3) N of a displacement field (n, 3) mm, through the device kernels."""
@@ -264,7 +263,21 @@ class Model:
         return f_dev.to_numpy()
 
     def _max_frequency(self, node_mass: np.ndarray, free: np.ndarray) -> tuple[float, np.ndarray]:
-        return max_frequency(self.internal_force_np, node_mass, free, self.power_iteration_scale)
+        return max_frequency(self.constrained_force_np, node_mass, free, self.power_iteration_scale)
+
+    def constrained_force_np(self, u: np.ndarray) -> np.ndarray:
+        """Internal forces as the integrator sees them: tied slaves placed by T, their forces passed
+        to the masters by T^T (and zero on the slaves). The operator of the stable-step estimate."""
+        t = self.ties
+        if not t.n:
+            return self.internal_force_np(u)
+        u = u.copy()
+        T = t.sparse(self.n_nodes)
+        u[t.slave] = T @ u
+        f = self.internal_force_np(u)
+        f += T.T @ f[t.slave]
+        f[t.slave] = 0.0
+        return f
 
     @property
     def power_iteration_scale(self) -> float:

@@ -143,6 +143,11 @@ class Solver:
             total += float(0.5 * np.sum(t * t / k))
         return total, worst
 
+    @staticmethod
+    def _norm(a: np.ndarray) -> float:
+        # a plain sum, not np.linalg.norm: multithreaded BLAS on a loaded 2-core machine costs ms
+        return float(np.sqrt(np.sum(a * a)))
+
     def _measure(self, target: Control, u_last: np.ndarray):
         m = self.model
         host = self.state.to_numpy()
@@ -153,16 +158,16 @@ class Solver:
         body = m.bodies.to_numpy()
         free6 = m.bodies.rb_free.to_numpy()[: m.bodies.n] if m.bodies.n else np.zeros((0, 6))
         res_b = body["residual"]
-        bf_free = np.linalg.norm(res_b[:, :3] * free6[:, :3])
-        bm_free = np.linalg.norm(res_b[:, 3:] * free6[:, 3:]) if m.bodies.n else 0.0
+        bf_free = self._norm(res_b[:, :3] * free6[:, :3])
+        bm_free = self._norm(res_b[:, 3:] * free6[:, 3:]) if m.bodies.n else 0.0
         # The force scale is the load the model carries (applied forces and reactions); the internal
         # forces set it only when there is neither (a self-equilibrated state), since their norm
         # grows with the mesh and would loosen the test on large models.
-        f_scale = max(np.linalg.norm(target.node_force), np.linalg.norm(reac),
-                      np.linalg.norm(target.body_load[:, :3]), np.linalg.norm(res_b[:, :3] * (1 - free6[:, :3])))
+        f_scale = max(self._norm(target.node_force), self._norm(reac),
+                      self._norm(target.body_load[:, :3]), self._norm(res_b[:, :3] * (1 - free6[:, :3])))
         if f_scale == 0.0:
-            f_scale = float(np.linalg.norm(f[own]))
-        m_scale = max(np.linalg.norm(target.body_load[:, 3:]), np.linalg.norm(res_b[:, 3:] * (1 - free6[:, 3:])),
+            f_scale = float(self._norm(f[own]))
+        m_scale = max(self._norm(target.body_load[:, 3:]), self._norm(res_b[:, 3:] * (1 - free6[:, 3:])),
                       f_scale * self._diag)
         r_own = r[own] * m.node_free_np[own]  # after the tie transfer, unlike the device sum
         r_abs = np.sqrt(float(np.sum(r_own * r_own)) + bf_free ** 2)
@@ -188,7 +193,7 @@ class Solver:
             if (it + 1) % step.check_every:
                 continue
             n_check += 1
-            if it + 1 >= step.ramp_steps and n_check % 20 == 1:
+            if it + 1 >= step.ramp_steps and n_check % 100 == 1:  # after the ramp, then now and then
                 self._check_time_step()
             ke = float(self.glob[G_KE])
             ie, worst = self._energies()
@@ -230,8 +235,8 @@ class Solver:
         """
         m = self.model
         u = self.state.node_u.to_numpy()
-        f0 = m.internal_force_np(u)
-        omega, _ = max_frequency(lambda du: m.internal_force_np(u + du) - f0, m.node_mass_np + 0.0,
+        f0 = m.constrained_force_np(u)
+        omega, _ = max_frequency(lambda du: m.constrained_force_np(u + du) - f0, m.node_mass_np + 0.0,
                                  m.node_free_np, m.power_iteration_scale, iterations=60, rtol=1e-4)
         dt_max = m.time_step.safety * 2.0 / omega * self.damping.dt_fraction if omega > 0 else self.dt
         if dt_max < self.dt:
