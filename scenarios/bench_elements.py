@@ -79,7 +79,7 @@ from tiknee.materials import (NeoHookean, StVenantKirchhoff, TransverselyIsotrop
                               element_centroids)
 from tiknee.mesh import box_hex, box_tet
 from tiknee.solver.element_funcs import param_vector
-from tiknee.solver.element_group import ELEMENT_MODULES, ElementGroup
+from tiknee.solver.element_group import ElementGroup
 from tiknee.solver.kernels import nodal_sum
 from tiknee.solver.types import INT_2D, MAT3, REAL, VEC3, int_array
 
@@ -225,8 +225,10 @@ def bytes_per_update(case: Case, p: int) -> float:
     """Bytes moved per element update by the counting rule of the module docstring."""
     g, k = case.group, case.group.nodes_per_elem
     # per-element entries of the kernel's reference arrays; the shared dN/dxi table is not per element
-    ref = sum(g.ref[name][0].size for name in ELEMENT_MODULES[g.cell_type].DEVICE_FIELDS
-              if name != "dn" and g.ref[name].shape[0] == g.n_elem)
+    ref = 0
+    for arr in g.data:  # the device arrays; their element shapes give the per-element entries
+        if arr.shape[0] == g.n_elem:
+            ref += int(np.prod(arr.shape[1:], dtype=np.int64)) * int(np.prod(getattr(arr, "element_shape", ()) or (1,)))
     ref += 3 if g.material.needs_fibre else 0
     per_node = (4 * (case.n_nodes + 1) + 3 * p * case.n_nodes) / case.n_elem
     return 4 * k + ref * p + 3 * p * k + 2 * 3 * p * k + 4 * k + per_node

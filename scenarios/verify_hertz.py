@@ -108,7 +108,8 @@ def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="output/verify_hertz")
     ap.add_argument("--layer", action="store_true", help="the 2 mm bonded layer instead of the thick block")
-    ap.add_argument("--h-min", type=float, default=0.25)
+    ap.add_argument("--h-min", type=float, default=0.5,
+                    help="element size under the contact, mm (0.5: about 2 minutes here; 0.25: over 15)")
     ap.add_argument("--arch", default="cpu", choices=["cpu", "cuda"])
     args = ap.parse_args(argv)
     import taichi as ti

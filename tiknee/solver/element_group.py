@@ -27,7 +27,8 @@ class ElementGroup:
     params : ndarray (n_params,), material parameters, settable between steps
     fibre : ndarray vec3 (n_elem,) unit fibre axes ((1,) placeholder for isotropic laws)
     elem_energy (mJ), elem_J : ndarray (n_elem,), filled on demand by :meth:`energies`
-    ref : dict of the NumPy reference data (volumes, lengths, lumped node volumes)
+    ref : dict of the NumPy reference data the host still needs (volumes, lengths, lumped node
+        volumes); the per-Gauss-point data live only on the device
     """
 
     def __init__(self, part: str, cell_type: str, conn: np.ndarray, nodes: np.ndarray, material,
@@ -42,6 +43,9 @@ class ElementGroup:
         self.data = [mat3_array(self.ref[k]) if k.endswith("inv") else
                      vec3_array(self.ref[k]) if k == "dn" else real_array(self.ref[k])
                      for k in module.DEVICE_FIELDS]
+        for k in module.DEVICE_FIELDS:  # the device holds them now; keep only what the host uses
+            if k not in ("vol",):
+                del self.ref[k]
         self.params = real_array(np.asarray(material.params(), dtype=float))
         self.fibre = vec3_array(self._checked_fibre(fibre) if material.needs_fibre else np.array([[1.0, 0.0, 0.0]]))
         self.elem_energy = ti.ndarray(float, self.n_elem)
