@@ -68,7 +68,7 @@ def test_tie_kinematics_and_load_transfer_are_exact():
                    top=(box_tet((3, 3, 2), (3.0, 3.0, 1.5)), (0, 0, 2.0)))
     model = Model.from_mesh(mesh, {"bottom": MAT, "top": MAT}, ties=[Tie("glue", slave="top_zmin", master="bottom_zmax")])
     t = model.ties
-    T = t.dense(mesh.n_nodes)
+    T = t.T.toarray()
     rng = np.random.default_rng(1)
     A, b = rng.normal(size=(3, 3)), rng.normal(size=3)
     u = mesh.nodes @ A.T + b

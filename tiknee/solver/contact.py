@@ -30,6 +30,7 @@ import numpy as np
 import taichi as ti
 
 from .contact_geometry import closest_on_triangle, triangles_of
+from .csr import group_by_key
 from .types import INT, REAL, VEC3, int_array, real_array, vec3_array
 
 
@@ -90,15 +91,11 @@ class ContactPass:
         self.slot_offset = slot_offset
         self.sub_surfaces = {k: np.isin(self.slave_nodes, v) for k, v in sub_surfaces.items()}
         # static master node -> (triangle, corner) adjacency
-        flat = tris.ravel()
-        order = np.argsort(flat, kind="stable")
-        local = np.searchsorted(self.master_nodes, flat[order])
-        start = np.searchsorted(local, np.arange(self.n_master + 1))
-        self.mn_node, self.mn_start, self.mn_adj = (int_array(self.master_nodes), int_array(start),
-                                                   int_array(order))
+        order, start = group_by_key(np.searchsorted(self.master_nodes, tris.ravel()), self.n_master)
+        self.mn_start, self.mn_adj = int_array(start), int_array(order)
         self.tri = ti.Vector.ndarray(3, ti.i32, self.n_tri)
         self.tri.from_numpy(tris.astype(np.int32))
-        self.sl_node, self.sl_area = int_array(self.slave_nodes), real_array(self.slave_area)
+        self.sl_node = int_array(self.slave_nodes)
         zeros = np.zeros(self.n_slave)
         self.sl_lambda, self.sl_fn, self.sl_gap = real_array(zeros), real_array(zeros), real_array(zeros)
         self.sl_facet = int_array(-np.ones(self.n_slave, np.int64))
@@ -123,7 +120,7 @@ class ContactPass:
         return np.concatenate([self.slave_nodes, self.master_nodes])
 
     # -- broad phase ---------------------------------------------------------------------------
-    def _build_grid(self, X_np: np.ndarray, u) -> None:
+    def _build_grid(self, X, X_np: np.ndarray, u) -> None:
         x = X_np[self.master_nodes] + u.to_numpy()[self.master_nodes]
         pad = self.search + self.margin + self.cell
         lo, hi = x.min(axis=0) - pad, x.max(axis=0) + pad
@@ -136,10 +133,10 @@ class ContactPass:
         n_cells = int(np.prod(dims))
         self.cell_count = int_array(np.zeros(n_cells, np.int64))
         self.cell_start = int_array(np.zeros(n_cells + 1, np.int64))
-        total = _grid_count(self.tri, self._X, u, self.cell_count, self.cell_start, *lo, h, *dims,
+        total = _grid_count(self.tri, X, u, self.cell_count, self.cell_start, *lo, h, *dims,
                             self.search + self.margin)
         self.cell_items = int_array(np.zeros(max(int(total), 1), np.int64))
-        _grid_fill(self.tri, self._X, u, self.cell_count, self.cell_start, self.cell_items, *lo, h, *dims,
+        _grid_fill(self.tri, X, u, self.cell_count, self.cell_start, self.cell_items, *lo, h, *dims,
                    self.search + self.margin)
         _sort_lists(self.cell_start, self.cell_items)
         _copy_nodes(self.cn, u, self.u_build)
@@ -148,11 +145,10 @@ class ContactPass:
 
     def update(self, X, X_np, u, v, mass, dt: float, slot) -> None:
         """Detection and contact forces for the current displacements, into the slot array."""
-        self._X = X
         if self._grid_ready:
             _max_moved(self.cn, u, self.u_build, self.moved)
         if not self._grid_ready or float(self.moved[0]) > 0.5 * self.margin:
-            self._build_grid(X_np, u)
+            self._build_grid(X, X_np, u)
         lo, h, d = self.grid_origin, self.grid_h, self.grid_dims
         _triangle_geometry(self.tri, X, u, self.tri_x, self.tri_sphere)
         _narrow_phase(self.sl_node, X, u, v, mass, self.tri, self.tri_x, self.tri_sphere, self.cell_start, self.cell_items, *lo, h, *d,

@@ -10,6 +10,7 @@ import taichi as ti
 from .constraints import FixedDofs, RigidBody, Springs, Tie
 from .contact import ContactPair, contact_passes
 from .control import Control
+from .csr import group_by_key
 from .element_group import ELEMENT_MODULES, ElementGroup
 from .rigid import BodyData
 from .springs import SpringData
@@ -90,8 +91,9 @@ class Model:
         offset += self.springs.n_slots
         self.contacts = []
         for spec in contacts:
-            self.contacts += contact_passes(spec, mesh, nodes, offset)
-            offset += sum(p.n_slots for p in self.contacts[-(2 if spec.two_pass else 1):])
+            passes = contact_passes(spec, mesh, nodes, offset)
+            self.contacts += passes
+            offset += sum(p.n_slots for p in passes)
         self.node_X = vec3_array(nodes)
         self.nodes_np = nodes
         self._rigid_mass = np.zeros(n)
@@ -157,7 +159,6 @@ class Model:
                                         float(ctrl_c), mass, added, scaled)
 
         # Rigid bodies.
-        self.node_mass_np_for_contact = node_mass
         free = free_all
         node_body = -np.ones(n, dtype=np.int64)
         names, slaves, refs, masses, inertias, rb_free = [], [], [], [], [], []
@@ -192,7 +193,7 @@ class Model:
             f6 = np.ones(6)
             f6[list(spec.fixed_dofs)] = 0.0
             rb_free.append(f6)
-        self._contact_body_mass(names, node_body, masses, inertias, added)
+        self._contact_body_mass(node_mass, names, node_body, masses, inertias, added)
         self.bodies = BodyData(names, slaves, refs, masses, inertias, rb_free)
         self.body_names = names
         if self.ties.n:
@@ -215,7 +216,7 @@ class Model:
 
         return self
 
-    def _contact_body_mass(self, names, node_body, masses, inertias, added) -> None:
+    def _contact_body_mass(self, node_mass, names, node_body, masses, inertias, added) -> None:
         """Give a rigid master at least the mass of the slave nodes that can press on it.
 
         The contact force step k = kappa m_s / dt^2 acts on the body as well; summed over all its
@@ -225,8 +226,8 @@ class Model:
         """
         for p in self.contacts:
             bodies = np.unique(node_body[p.master_nodes])
+            need = float(node_mass[p.slave_nodes].sum())
             for b in bodies[bodies >= 0]:
-                need = float(self.node_mass_np_for_contact[p.slave_nodes].sum())
                 if masses[b] < need:
                     scale = need / masses[b]
                     inertias[b] = inertias[b] * scale
@@ -238,9 +239,7 @@ class Model:
         slot_node = [np.asarray(self.mesh.blocks[g.part].conn).ravel() for g in self.groups]
         self.slot_node = np.concatenate(slot_node + [self.springs.slot_nodes()] + [p.slot_nodes() for p in self.contacts])
         self.n_slots = len(self.slot_node)
-        valid = np.flatnonzero(self.slot_node >= 0)
-        order = valid[np.argsort(self.slot_node[valid], kind="stable")]
-        start = np.searchsorted(self.slot_node[order], np.arange(n + 1))
+        order, start = group_by_key(self.slot_node, n)
         self.slot_f = ti.Vector.ndarray(3, float, max(self.n_slots, 1))
         self.adj_start = int_array(start)
         self.adj = int_array(order if len(order) else np.zeros(1, np.int64))
@@ -272,10 +271,9 @@ class Model:
         if not t.n:
             return self.internal_force_np(u)
         u = u.copy()
-        T = t.sparse(self.n_nodes)
-        u[t.slave] = T @ u
+        u[t.slave] = t.T @ u
         f = self.internal_force_np(u)
-        f += T.T @ f[t.slave]
+        f += t.T.T @ f[t.slave]
         f[t.slave] = 0.0
         return f
 

@@ -236,7 +236,7 @@ class Solver:
         m = self.model
         u = self.state.node_u.to_numpy()
         f0 = m.constrained_force_np(u)
-        omega, _ = max_frequency(lambda du: m.constrained_force_np(u + du) - f0, m.node_mass_np + 0.0,
+        omega, _ = max_frequency(lambda du: m.constrained_force_np(u + du) - f0, m.node_mass_np,
                                  m.node_free_np, m.power_iteration_scale, iterations=60, rtol=1e-4)
         dt_max = m.time_step.safety * 2.0 / omega * self.damping.dt_fraction if omega > 0 else self.dt
         if dt_max < self.dt:

@@ -7,9 +7,11 @@ both through static adjacency, so sums are in a fixed order.
 
 import numpy as np
 import taichi as ti
+from scipy.sparse import csr_matrix
 from scipy.spatial import cKDTree
 
 from .contact_geometry import closest_on_triangle_np, triangles_of
+from .csr import group_by_key
 from .mortar import mortar_weights
 from .types import INT, REAL, VEC3, int_array, real_array
 
@@ -35,7 +37,8 @@ def _node_to_surface_rows(spec, s_nodes, tri, nodes):
 
 
 class TieData:
-    """All ties of a model: slave (n,) node ids; row_start (n+1,), row_node, row_w the rows of T;
+    """All ties of a model: slave (n,) node ids; row_start (n+1,), row_node, row_w the rows of T
+    (and T itself, a scipy CSR matrix);
     a transposed CSR (master node -> entries) for the residual transfer."""
 
     def __init__(self, specs, mesh, nodes: np.ndarray):
@@ -73,32 +76,24 @@ class TieData:
         self.row_start = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
         self.row_node = np.array([a for r in rows for a, _ in r], np.int64)
         self.row_w = np.array([w for r in rows for _, w in r], float)
+        # T as a sparse (n_slave, n_nodes) matrix, for host-side operators (stable step) and tests
+        self.T = csr_matrix((self.row_w, self.row_node, self.row_start), shape=(self.n, len(nodes)))
         both = np.intersect1d(self.slave, self.row_node)
         if both.size:
             raise ValueError(f"ties: nodes {both[:10].tolist()} are both tied slaves and masters of a tie; "
                              "chained ties are not supported")
         if not self.n:
             return
-        order = np.argsort(self.row_node, kind="stable")
         self.master_nodes = np.unique(self.row_node)
-        start = np.searchsorted(self.row_node[order], self.master_nodes)
+        order, start = group_by_key(np.searchsorted(self.master_nodes, self.row_node), len(self.master_nodes))
         entry_slave = np.repeat(np.arange(self.n), counts)
         self.d_row_start, self.d_row_node, self.d_row_w = (int_array(self.row_start), int_array(self.row_node),
                                                            real_array(self.row_w))
         self.d_slave = int_array(self.slave)
         self.tm_node = int_array(self.master_nodes)
-        self.tm_start = int_array(np.append(start, len(order)))
+        self.tm_start = int_array(start)
         self.tm_entry = int_array(order)
         self.tm_entry_slave = int_array(self.slave[entry_slave[order]])  # in the sorted entry order
-
-    def dense(self, n_nodes: int) -> np.ndarray:
-        """T as a dense (n_slave, n_nodes) array (tests, small models)."""
-        return self.sparse(n_nodes).toarray()
-
-    def sparse(self, n_nodes: int):
-        """T as a scipy CSR matrix (n_slave, n_nodes)."""
-        from scipy.sparse import csr_matrix
-        return csr_matrix((self.row_w, self.row_node, self.row_start), shape=(self.n, n_nodes))
 
     def lump_mass(self, mass: np.ndarray) -> np.ndarray:
         """Masses with each tied slave's mass passed to its master nodes by |T| (dual mortar weights
