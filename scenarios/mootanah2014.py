@@ -35,6 +35,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--element-size", type=float, default=1.0)
     p.add_argument("--moments", default=None, help="comma-separated N m (default: 0..15 then -1..-15)")
     p.add_argument("--resume", action="store_true")
+    p.add_argument("--tol-force", type=float, default=None)
     p.add_argument("--backend", choices=("cpu", "cuda"), default="cpu")
     p.add_argument("--precision", choices=("f64", "f32"), default="f64")
     p.add_argument("--quiet", action="store_true")

@@ -9,7 +9,8 @@ from helpers import combine
 from tiknee.materials import StVenantKirchhoff
 from tiknee.mesh import box_hex, box_tet
 from tiknee.solver import ContactPair, FixedDofs, LoadStep, Model, RigidBody, Solver
-from tiknee.solver.contact import surface_pressure
+from tiknee.solver.contact import A_MAX, contact_step_radius, surface_pressure, worst_contact_step_radius
+from tiknee.solver.errors import NotConvergedError
 from tiknee.solver.contact_geometry import closest_on_triangle, closest_on_triangle_np
 
 MAT = StVenantKirchhoff(10.0, 0.3, 1e-9)
@@ -42,10 +43,11 @@ def test_closest_point_matches_numpy_twin():
         assert d <= np.linalg.norm(samples - p, axis=1).min() + 1e-12
 
 
-@pytest.mark.parametrize("generator,kappa", [(box_hex, 0.1), (box_tet, 0.1), (box_hex, 0.25)],
-                         ids=["hex", "tet", "hex-largest-kappa"])
+@pytest.mark.parametrize("generator,kappa", [(box_hex, 0.05), (box_tet, 0.05), (box_hex, 0.07)],
+                         ids=["hex", "tet", "hex-large-kappa"])
 def test_flat_punch_gives_uniform_pressure_and_balance(generator, kappa):
-    """Also a stability check: the largest allowed multiplier step runs at the model's time step."""
+    """Also a stability check: a multiplier step near the largest stable one (0.075 with the
+    default penalty and damping) runs at the model's time step."""
     mesh = combine(block=(generator((4, 4, 2), (4.0, 4.0, 2.0)), (0, 0, 0)),
                    plate=(box_hex((3, 3, 1), (6.0, 6.0, 1.0)), (-1, -1, 2.05)))
     model = Model.from_mesh(mesh, {"block": MAT, "plate": MAT}, fixed=SYMMETRY,
@@ -65,6 +67,59 @@ def test_flat_punch_gives_uniform_pressure_and_balance(generator, kappa):
     assert c["area"] == pytest.approx(16.0, rel=1e-12)
     # penetration bound: below 1e-3 of the element size at equilibrium (the multipliers close the gap)
     assert -c["gap"].min() < 1e-3 * 1.0
+
+
+def test_plain_multiplier_update_is_unstable_and_the_default_law_is_not():
+    """The linearised increment of one node in contact (contact_step_radius): the multiplier
+    update alone (an integral control of the gap) grows perturbations on a node with little
+    stiffness of its own; the default law with its penalty term damps them at every stiffness."""
+    old = [contact_step_radius(a, 0.1, 0.0, 0.2) for a in (0.0, 0.1, 0.3)]
+    assert min(old) > 1.05  # 1.19, 1.14, 1.07
+    assert contact_step_radius(2.0, 0.1, 0.0, 0.2) < 1.0  # stiff nodes were fine
+    rho, _ = worst_contact_step_radius(0.05, 0.25, 0.2)
+    assert rho < 0.99
+    # the check against a direct simulation of the same linear recurrence
+    kappa, pen, zeta, a = 0.05, 0.25, 0.2, 0.01
+    g, vdt, lam = 1e-3, 0.0, 0.0
+    for _ in range(2000):
+        lam = lam - kappa * g
+        f = lam - pen * g - 2 * zeta * np.sqrt(kappa + pen) * vdt
+        vdt = vdt + (-a * g + f)
+        g = g + vdt
+    assert abs(g) < 1e-3 * contact_step_radius(a, kappa, pen, zeta) ** 2000 * 50
+    assert A_MAX == pytest.approx(3.24)
+
+
+def _soft_block_under_a_plate(contact):
+    """A soft block pressed by a rigid plate, in a model whose time step a stiff block sets, so
+    that the block's contact nodes have (omega dt)^2 of about 1e-2: weakly held nodes."""
+    stiff = StVenantKirchhoff(1000.0, 0.3, 1e-9)
+    mesh = combine(block=(box_hex((3, 3, 2), (3.0, 3.0, 2.0)), (0, 0, 0)),
+                   plate=(box_hex((2, 2, 1), (5.0, 5.0, 1.0)), (-1, -1, 2.05)),
+                   stiff=(box_hex((1, 1, 1), (1.0, 1.0, 1.0)), (10, 0, 0)))
+    model = Model.from_mesh(mesh, {"block": MAT, "plate": MAT, "stiff": stiff},
+                            fixed=SYMMETRY + [FixedDofs("stiff_zmin", (0, 1, 2))],
+                            bodies=[RigidBody("plate", part="plate", fixed_dofs=(0, 1, 2, 3, 4, 5))], contacts=[contact])
+    assert model.time_step.controlling.startswith("part 'stiff'")
+    return model, LoadStep("press", model.control().prescribe_body("plate", 2, -0.15), ramp_steps=300,
+                           tol_force=1e-8, tol_disp=1e-8, max_steps=5000)
+
+
+def test_weakly_held_contact_nodes_converge():
+    """The knee's relaxation stalled on such nodes (a meniscus edge on the tibial cartilage) with
+    the plain multiplier update; the default law converges and the plain one does not."""
+    model, step = _soft_block_under_a_plate(ContactPair("top", slave="block_zmax", master="plate_zmin"))
+    res = Solver(model).solve_step(step)
+    p = res.contact["top"]["pressure"]
+    lam = 1.0 - 0.1 / 2.0  # uniaxial St Venant-Kirchhoff at a 5 % shortening, as in the flat punch
+    assert np.mean(p) == pytest.approx(lam * MAT.E * (1 - lam ** 2) / 2, rel=0.005)
+    assert res.n_steps < 2000  # 700 measured
+    plain = ContactPair("top", slave="block_zmax", master="plate_zmin")
+    object.__setattr__(plain, "kappa", 0.1)  # the former law, which validation now refuses
+    object.__setattr__(plain, "penalty", 0.0)
+    model, step = _soft_block_under_a_plate(plain)
+    with pytest.raises(NotConvergedError):
+        Solver(model).solve_step(step)
 
 
 def test_two_deformable_blocks_same_pressure_whichever_is_master():
@@ -118,3 +173,7 @@ def test_contact_input_errors():
         Model.from_mesh(mesh, {"block": MAT, "plate": MAT}, contacts=[ContactPair("c", slave="nope", master="plate_zmin")])
     with pytest.raises(ValueError, match="kappa"):
         ContactPair("c", slave="a", master="b", kappa=1.0)
+    with pytest.raises(ValueError, match="penalty"):
+        ContactPair("c", slave="a", master="b", penalty=-0.1)
+    with pytest.raises(ValueError, match="unstable"):
+        ContactPair("c", slave="a", master="b", kappa=0.1, penalty=0.0)

@@ -30,6 +30,8 @@ def run_scenario(args: argparse.Namespace) -> Path:
     kw = {"element_size": args.element_size}
     if moments is not None:
         kw["moments_nm"] = moments
+    if getattr(args, "tol_force", None) is not None:
+        kw["tol_force"] = args.tol_force
     scenario = SweepScenario(**kw)
     out = Path(args.out)
     init_taichi(args.backend, args.precision)
@@ -49,6 +51,8 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--element-size", type=float, default=1.0, help="cartilage and meniscus element size, mm")
     r.add_argument("--moments", default=None, help="comma-separated moments in N m (default: 0..15, -1..-15)")
     r.add_argument("--resume", action="store_true", help="continue an interrupted run from its last state")
+    r.add_argument("--tol-force", type=float, default=None,
+                   help="equilibrium tolerance on the residual force norm, relative to the load (default: the scenario's)")
     r.add_argument("--backend", choices=("cpu", "cuda"), default="cpu")
     r.add_argument("--precision", choices=("f64", "f32"), default="f64")
     r.add_argument("--quiet", action="store_true", help="no progress bar")

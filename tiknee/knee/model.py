@@ -55,7 +55,8 @@ class KneeModelSettings:
         it; it only places the tibia's rigid-body frequencies among the tissue's, which sets how
         fast the relaxation converges (a physical bone density, 1.9e-9, makes the tibia the
         slowest mode by far)
-    contact_kappa, contact_damping : contact multiplier step and damping (:class:`ContactPair`)
+    contact_kappa, contact_penalty, contact_damping : contact multiplier step, penalty step and
+        damping (:class:`~tiknee.solver.ContactPair`)
     dt_target_factor : mass scaling target as a multiple of the unscaled stable step (None: none)
     soft_formulation : element formulation of the soft-tissue hexahedra ("h8": F-bar)
     """
@@ -63,7 +64,8 @@ class KneeModelSettings:
     tuned_ligaments: bool = True
     rigid_bones: bool = True
     tibia_density: float = 2.0e-12
-    contact_kappa: float = 0.1
+    contact_kappa: float = 0.05
+    contact_penalty: float = 0.25
     contact_damping: float = 0.2
     dt_target_factor: float | None = 1.5
     soft_formulation: str = "h8r"
@@ -138,7 +140,8 @@ class KneeModel:
         k_total = km.geometry.meniscus_rim_spring
         springs = [Springs(name, nodes_a=a, nodes_b=b, stiffness=k_total / len(a), tension_only=True)
                    for name, (a, b) in km.springs.items()]
-        contacts = [ContactPair(name, slave, master, kappa=st.contact_kappa, damping=st.contact_damping)
+        contacts = [ContactPair(name, slave, master, kappa=st.contact_kappa, penalty=st.contact_penalty,
+                                 damping=st.contact_damping)
                     for name, slave, master in CONTACTS]
         extra = {} if st.soft_formulation == "h8" else {
             "formulations": {p: "h8r" for p in materials if mesh.blocks[p].cell_type == "hexahedron"}}

@@ -6,14 +6,23 @@ are split along their 0-2 diagonal). Every increment, in parallel over slave nod
 1. narrow phase: the closest point on the master triangles listed in the slave's grid cell
    (Ericson's closest point on a triangle), giving the gap g (signed along the master normal,
    < 0 when penetrating), the normal n and the barycentric weights w of the master point;
-2. the contact force: a Lagrange multiplier per slave node, updated by a penalty-sized step,
-   lambda <- max(0, lambda - k g), with k = kappa m_s / dt^2 (m_s the slave node's mass).
-   This is the augmented-Lagrangian (Uzawa) update, one iteration per increment: at equilibrium
-   g = 0 on every node in contact, so the converged answer has no penetration and does not depend
-   on k; k only sets how fast the gap closes. kappa = 0.1 keeps the increment stable: a contact
-   spring k on a node raises (omega dt)^2 by kappa = 0.1, from 3.24 at the default safety 0.9 to
-   3.34 < 4. Contact damping, c = zeta 2 sqrt(k m_s) on the normal approach velocity, acts only
-   while the node is in contact (against chatter) and vanishes at equilibrium;
+2. the contact force: a Lagrange multiplier per slave node plus a penalty term,
+   lambda <- max(0, lambda - k_i g), f = max(0, lambda - k_p g), with k_i = kappa m / dt^2 and
+   k_p = penalty m / dt^2 (m the constraint's effective mass, see the kernel; halved in each
+   pass of a two-pass pair, whose passes enforce the same constraint twice). The multiplier is
+   the augmented-Lagrangian (Uzawa) update, one iteration per increment: at equilibrium g = 0 on
+   every node in contact, so the converged answer has no penetration and depends on neither k.
+   The multiplier alone is an integral control of the gap, and an integral control of a mass is
+   unstable: on a node whose own stiffness normal to the surface is small ((omega dt)^2 below
+   about 0.6) the update grows any perturbation (spectral radius 1.19 at kappa = 0.1 with no
+   penalty), and the clip at lambda = 0 turns that into a contact open-close limit cycle that no
+   mass damping removes (it stalled the knee's relaxation at a residual of 0.3-1 % of its load).
+   The penalty term adds the proportional part; with the defaults (kappa 0.05, penalty 0.25,
+   damping 0.2) the linearised update of one node has spectral radius below 0.99 for every
+   (omega dt)^2 from 0 to 3.24, the most the default time step allows
+   (:func:`contact_step_radius`, tested). Contact damping, c = zeta 2 sqrt((k_i + k_p) m) on the
+   normal approach velocity, acts only while the node is pushed (f > 0) and vanishes at
+   equilibrium;
 3. the master reactions -f w_a reach the master nodes through a per-increment bucket of slaves
    per triangle (integer counts, sorted buckets) and a static node -> (triangle, corner) list, so
    all sums are in a fixed order and results are identical run to run.
@@ -45,8 +54,12 @@ class ContactPair:
     slave, master : surface names (or tuples of names, joined into one surface: one pass over
         several parts costs far less than a pass per part); the slave nodes may not cross the master
     two_pass : also the master surface's nodes against the slave surface (symmetric)
-    kappa : the multiplier step k = kappa m / dt^2 (dimensionless, 0 < kappa <= 0.25)
-    damping : zeta, the fraction of critical damping of the contact spring (0 <= zeta <= 1)
+    kappa : the multiplier step k_i = kappa m / dt^2 (dimensionless, 0 < kappa <= 0.25)
+    penalty : the penalty (proportional) step k_p = penalty m / dt^2 (dimensionless,
+        0 <= penalty <= 0.5); 0 is the plain multiplier update, unstable on weakly held nodes
+    damping : zeta, the fraction of critical damping of the contact spring k_i + k_p (0 <= zeta <= 1)
+    The defaults are stable for every node stiffness the time step allows: check other choices
+    with :func:`contact_step_radius`.
     search : mm, largest distance (gap or penetration) at which a pair is considered
         (default: a quarter of the mean master edge length)
     sub_surfaces : names of surfaces whose nodes are slave nodes: contact totals per sub-surface
@@ -56,8 +69,9 @@ class ContactPair:
     slave: str | tuple[str, ...]
     master: str | tuple[str, ...]
     two_pass: bool = False
-    kappa: float = 0.1
-    damping: float = 0.1
+    kappa: float = 0.05
+    penalty: float = 0.25
+    damping: float = 0.2
     search: float | None = None
     sub_surfaces: tuple[str, ...] = field(default_factory=tuple)
 
@@ -65,10 +79,46 @@ class ContactPair:
         if not 0.0 < self.kappa <= 0.25:
             raise ValueError(f"ContactPair '{self.name}'.kappa = {self.kappa}: expected 0 < kappa <= 0.25 "
                              "(larger steps make the increment unstable)")
+        if not 0.0 <= self.penalty <= 0.5:
+            raise ValueError(f"ContactPair '{self.name}'.penalty = {self.penalty}: expected 0 <= penalty <= 0.5 "
+                             "(a stiffer penalty spring makes the increment unstable)")
         if not 0.0 <= self.damping <= 1.0:
             raise ValueError(f"ContactPair '{self.name}'.damping = {self.damping}: expected 0 <= damping <= 1")
+        rho, a = worst_contact_step_radius(self.kappa, self.penalty, self.damping)
+        if rho >= 1.0:
+            raise ValueError(f"ContactPair '{self.name}': kappa = {self.kappa}, penalty = {self.penalty}, damping = "
+                             f"{self.damping} make the contact update unstable (spectral radius {rho:.4f} on a node "
+                             f"with (omega dt)^2 = {a:.3g}); the defaults are kappa 0.05, penalty 0.25, damping 0.2")
         if self.slave == self.master:
             raise ValueError(f"ContactPair '{self.name}': slave and master are both '{self.slave}'")
+
+
+def contact_step_radius(a: float, kappa: float, penalty: float, damping: float, mass_damping: float = 0.0) -> float:
+    """Spectral radius of one increment of a slave node in contact, linearised (NumPy).
+
+    The node (mass m, own stiffness normal to the surface K, a = K dt^2 / m) against a fixed
+    master, integrated by the solver's damped central difference (``mass_damping`` = c dt) with
+    the contact law of :func:`_narrow_phase` while the node stays in contact. State
+    (g, v dt, lambda dt^2 / m); below 1 every perturbation decays, above 1 it grows.
+    """
+    h = 0.5 * mass_damping
+    cc = 2.0 * damping * np.sqrt(kappa + penalty)  # contact damping c dt / m
+    lam_row = np.array([-kappa, 0.0, 1.0])
+    f_row = lam_row + np.array([-penalty, -cc, 0.0])
+    v_row = (np.array([-a, 1.0 - h, 0.0]) + f_row) / (1.0 + h)
+    A = np.array([np.array([1.0, 0.0, 0.0]) + v_row, v_row, lam_row])
+    return float(np.max(np.abs(np.linalg.eigvals(A))))
+
+
+A_MAX = 0.9 ** 2 * 4.0  # (omega dt)^2 of the stiffest mode at the default time-step safety 0.9
+
+
+def worst_contact_step_radius(kappa: float, penalty: float, damping: float) -> tuple[float, float]:
+    """Largest :func:`contact_step_radius` over node stiffnesses (omega dt)^2 in [0, A_MAX], and where."""
+    a_s = np.linspace(0.0, A_MAX, 163)
+    r = [contact_step_radius(a, kappa, penalty, damping) for a in a_s]
+    k = int(np.argmax(r))
+    return float(r[k]), float(a_s[k])
 
 
 class ContactPass:
@@ -79,6 +129,7 @@ class ContactPass:
     def __init__(self, name: str, slave_surface, master_surface, nodes: np.ndarray, spec: ContactPair,
                  slot_offset: int, sub_surfaces: dict):
         self.name, self.spec = name, spec
+        self.gain = 0.5 if spec.two_pass else 1.0  # both passes of a pair push on the same gap
         self.slave_nodes = np.asarray(slave_surface.nodes, dtype=np.int64)
         self.slave_area = slave_surface.node_areas(nodes)
         tris = triangles_of(master_surface)
@@ -173,7 +224,8 @@ class ContactPass:
         lo, h, d = self.grid_origin, self.grid_h, self.grid_dims
         _triangle_geometry(self.tri, X, u, self.tri_x, self.tri_sphere)
         _narrow_phase(self.sl_node, X, u, v, mass, minv if minv is not None else self._zero_minv(mass), self.tri, self.tri_x, self.tri_sphere, self.cell_start, self.cell_items, *lo, h, *d,
-                      self.search, self.spec.kappa / (dt * dt), self.spec.damping, self.sl_lambda, self.sl_fn,
+                      self.search, self.gain * self.spec.kappa / (dt * dt), self.gain * self.spec.penalty / (dt * dt),
+                      self.spec.damping, self.sl_lambda, self.sl_fn,
                       self.sl_gap, self.sl_facet, self.sl_w, self.sl_n, slot, self.slot_offset)
         _bucket(self.sl_facet, self.tri_count, self.tri_start, self.bucket)
         _sort_lists(self.tri_start, self.bucket)
@@ -337,7 +389,7 @@ def _triangle_geometry(tri: ti.types.ndarray(ndim=1), X: VEC3, u: VEC3, tri_x: V
 def _narrow_phase(sl_node: INT, X: VEC3, u: VEC3, v: VEC3, mass: REAL, minv: REAL, tri: ti.types.ndarray(ndim=1),
                   tri_x: VEC3, sphere: ti.types.ndarray(ndim=1), start: INT,
                   items: INT, ox: float, oy: float, oz: float, h: float, nx: ti.i32, ny: ti.i32, nz: ti.i32,
-                  search: float, kappa_dt2: float, zeta: float, lam: REAL, fn: REAL, gap: REAL, facet: INT,
+                  search: float, kappa_dt2: float, penalty_dt2: float, zeta: float, lam: REAL, fn: REAL, gap: REAL, facet: INT,
                   w_out: VEC3, n_out: VEC3, slot: VEC3, off: ti.i32):
     for s in range(sl_node.shape[0]):
         i = sl_node[s]
@@ -370,21 +422,22 @@ def _narrow_phase(sl_node: INT, X: VEC3, u: VEC3, v: VEC3, mass: REAL, minv: REA
             c = tri_x[3 * best_t + 2]
             n = (b - a).cross(c - a).normalized()
             g = (x - (best_w[0] * a + best_w[1] * b + best_w[2] * c)).dot(n)
-            # The step sees the constraint's effective mass m_c = 1 / (1/m_s + sum_a w_a^2 / m_a):
-            # k = kappa min(m_s, 2 m_c) / dt^2 keeps k dt^2 / m_c <= 2 kappa, so a light master node
-            # against a heavier slave stays stable (it chattered with k = kappa m_s / dt^2), while
-            # masters as heavy as the slave (m_c >= m_s / 2) keep the step k = kappa m_s / dt^2.
+            # The steps are scaled by the constraint's effective mass m_c = 1 / (1/m_s + sum_a
+            # w_a^2 / m_a), the mass of the gap coordinate: the linearised analysis of
+            # contact_step_radius then holds for a deformable master as for a fixed one (scaling by
+            # m_s made the step twice too large against a master as heavy as the slave).
             # Slaved or rigid-body nodes have minv = 0: their body's mass was raised at build time.
             m_eff = mass[i]
             inv = minv[i] + best_w[0] ** 2 * minv[ia] + best_w[1] ** 2 * minv[ib] + best_w[2] ** 2 * minv[ic]
             if inv > 0.0:
-                m_eff = ti.min(mass[i], 2.0 / inv)
-            k = kappa_dt2 * m_eff
-            lam[s] = ti.max(0.0, lam[s] - k * g)
-            f = lam[s]
+                m_eff = 1.0 / inv
+            k_i = kappa_dt2 * m_eff
+            k_p = penalty_dt2 * m_eff
+            lam[s] = ti.max(0.0, lam[s] - k_i * g)
+            f = ti.max(0.0, lam[s] - k_p * g)
             if f > 0.0:
                 vrel = (v[i] - (best_w[0] * v[ia] + best_w[1] * v[ib] + best_w[2] * v[ic])).dot(n)
-                f = ti.max(0.0, f - zeta * 2.0 * ti.sqrt(k * m_eff) * vrel)
+                f = ti.max(0.0, f - zeta * 2.0 * ti.sqrt((k_i + k_p) * m_eff) * vrel)
         else:
             lam[s] = 0.0
         fn[s] = f
