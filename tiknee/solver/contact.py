@@ -4,8 +4,10 @@ Each pass has slave nodes (the nodes of a slave surface) and a master surface (t
 are split along their 0-2 diagonal). Every increment, in parallel over slave nodes:
 
 1. narrow phase: the closest point on the master triangles listed in the slave's grid cell
-   (Ericson's closest point on a triangle), giving the gap g (signed along the master normal,
-   < 0 when penetrating), the normal n and the barycentric weights w of the master point;
+   (Ericson's closest point on a triangle), with barycentric weights w; the contact normal n is
+   the w-interpolation of the master's area-weighted nodal normals (continuous across facet
+   edges; ``smooth_normals=False`` takes the facet normal), and the gap g = (x - x_master) . n,
+   < 0 when penetrating;
 2. the contact force: a Lagrange multiplier per slave node plus a penalty term,
    lambda <- max(0, lambda - k_i g), f = max(0, lambda - k_p g), with k_i = kappa m / dt^2 and
    k_p = penalty m / dt^2 (m the constraint's effective mass, see the kernel; halved in each
@@ -60,6 +62,10 @@ class ContactPair:
     damping : zeta, the fraction of critical damping of the contact spring k_i + k_p (0 <= zeta <= 1)
     The defaults are stable for every node stiffness the time step allows: check other choices
     with :func:`contact_step_radius`.
+    smooth_normals : the contact normal interpolated from area-weighted nodal normals of the
+        master surface (True), or the facet normal (False). With facet normals the gap of a slave
+        on an edge between two facets jumps as its closest facet switches (measured on the knee:
+        -0.003 to +0.011 mm across a 3.5 degree edge), and the node chatters between them
     search : mm, largest distance (gap or penetration) at which a pair is considered
         (default: a quarter of the mean master edge length)
     sub_surfaces : names of surfaces whose nodes are slave nodes: contact totals per sub-surface
@@ -73,6 +79,7 @@ class ContactPair:
     penalty: float = 0.25
     damping: float = 0.2
     search: float | None = None
+    smooth_normals: bool = True
     sub_surfaces: tuple[str, ...] = field(default_factory=tuple)
 
     def __post_init__(self) -> None:
@@ -157,6 +164,7 @@ class ContactPass:
         self.sl_w, self.sl_n = vec3_array(np.zeros((self.n_slave, 3))), vec3_array(np.zeros((self.n_slave, 3)))
         self.tri_x = ti.Vector.ndarray(3, float, 3 * self.n_tri)  # current vertices, 3 per triangle
         self.tri_sphere = ti.Vector.ndarray(4, float, self.n_tri)  # bounding sphere: centre, radius
+        self.tri_cn = ti.Vector.ndarray(3, float, 3 * self.n_tri)  # nodal normal at each corner
         self.tri_count = int_array(np.zeros(self.n_tri, np.int64))
         self.tri_start = int_array(np.zeros(self.n_tri + 1, np.int64))
         self.bucket = int_array(np.zeros(max(self.n_slave, 1), np.int64))
@@ -223,7 +231,8 @@ class ContactPass:
             self._build_grid(X, X_np, u)
         lo, h, d = self.grid_origin, self.grid_h, self.grid_dims
         _triangle_geometry(self.tri, X, u, self.tri_x, self.tri_sphere)
-        _narrow_phase(self.sl_node, X, u, v, mass, minv if minv is not None else self._zero_minv(mass), self.tri, self.tri_x, self.tri_sphere, self.cell_start, self.cell_items, *lo, h, *d,
+        _corner_normals(self.mn_start, self.mn_adj, self.tri_x, self.tri_cn, 1 if self.spec.smooth_normals else 0)
+        _narrow_phase(self.sl_node, X, u, v, mass, minv if minv is not None else self._zero_minv(mass), self.tri, self.tri_x, self.tri_cn, self.tri_sphere, self.cell_start, self.cell_items, *lo, h, *d,
                       self.search, self.gain * self.spec.kappa / (dt * dt), self.gain * self.spec.penalty / (dt * dt),
                       self.spec.damping, self.sl_lambda, self.sl_fn,
                       self.sl_gap, self.sl_facet, self.sl_w, self.sl_n, slot, self.slot_offset)
@@ -386,8 +395,28 @@ def _triangle_geometry(tri: ti.types.ndarray(ndim=1), X: VEC3, u: VEC3, tri_x: V
 
 
 @ti.kernel
+def _corner_normals(mn_start: INT, mn_adj: INT, tri_x: VEC3, tri_cn: VEC3, smooth: ti.i32):
+    """Each triangle corner's normal: the area-weighted mean of the facet normals around its node
+    (smooth), or its own facet's normal. The node lists are in a fixed order: deterministic."""
+    ti.loop_config(serialize=True)
+    for j in range(mn_start.shape[0] - 1):
+        nj = ti.Vector([0.0, 0.0, 0.0])
+        for e in range(mn_start[j], mn_start[j + 1]):
+            t = mn_adj[e] // 3
+            nt = (tri_x[3 * t + 1] - tri_x[3 * t]).cross(tri_x[3 * t + 2] - tri_x[3 * t])  # |nt| = 2 area
+            if smooth:
+                nj += nt
+            else:
+                tri_cn[mn_adj[e]] = nt.normalized()
+        if smooth:
+            nj = nj.normalized()
+            for e in range(mn_start[j], mn_start[j + 1]):
+                tri_cn[mn_adj[e]] = nj
+
+
+@ti.kernel
 def _narrow_phase(sl_node: INT, X: VEC3, u: VEC3, v: VEC3, mass: REAL, minv: REAL, tri: ti.types.ndarray(ndim=1),
-                  tri_x: VEC3, sphere: ti.types.ndarray(ndim=1), start: INT,
+                  tri_x: VEC3, tri_cn: VEC3, sphere: ti.types.ndarray(ndim=1), start: INT,
                   items: INT, ox: float, oy: float, oz: float, h: float, nx: ti.i32, ny: ti.i32, nz: ti.i32,
                   search: float, kappa_dt2: float, penalty_dt2: float, zeta: float, lam: REAL, fn: REAL, gap: REAL, facet: INT,
                   w_out: VEC3, n_out: VEC3, slot: VEC3, off: ti.i32):
@@ -420,7 +449,8 @@ def _narrow_phase(sl_node: INT, X: VEC3, u: VEC3, v: VEC3, mass: REAL, minv: REA
             a = tri_x[3 * best_t]
             b = tri_x[3 * best_t + 1]
             c = tri_x[3 * best_t + 2]
-            n = (b - a).cross(c - a).normalized()
+            n = (best_w[0] * tri_cn[3 * best_t] + best_w[1] * tri_cn[3 * best_t + 1]
+                 + best_w[2] * tri_cn[3 * best_t + 2]).normalized()
             g = (x - (best_w[0] * a + best_w[1] * b + best_w[2] * c)).dot(n)
             # The steps are scaled by the constraint's effective mass m_c = 1 / (1/m_s + sum_a
             # w_a^2 / m_a), the mass of the gap coordinate: the linearised analysis of
