@@ -1,8 +1,8 @@
 """What the equilibrium tolerance changes in the knee's compartment forces and peak pressures.
 
 Physics: the main job's knee and loads (:mod:`scenarios.mootanah2014`) at a few moments, solved
-twice, with the sweep's tolerance (residual force norm 2e-2 of the load) and a tighter one
-(5e-3). Reported per moment and compartment: force and peak pressure at both tolerances and their
+twice, with the sweep's tolerance (residual force norm 2e-3 of the load) and a tighter one
+(5e-4). Reported per moment and compartment: force and peak pressure at both tolerances and their
 difference, the increments taken, and the wall time.
 
 Output: OUT/tolerance_effect.json and OUT/tolerance_effect.md.
@@ -17,7 +17,7 @@ import sys
 from pathlib import Path
 
 
-def build(element_size: float = 2.0, moments=(0.0, 6.0, -3.0), tolerances=(2e-2, 5e-3)):
+def build(element_size: float = 2.0, moments=(0.0, 6.0, -3.0), tolerances=(2e-3, 5e-4)):
     """One scenario per tolerance."""
     from tiknee.knee.sweep import SweepScenario
 

@@ -29,6 +29,25 @@ def test_moment_through_coupling_is_balanced_by_reactions():
     assert np.abs(res.body["rotation"][0]).max() > 0  # the reference node reports its motion
 
 
+def test_held_rotation_leaves_the_free_moments_balanced():
+    """A coupling whose rotation about x is held, with its reference node off the block's axis
+    (so its inertia about the reference has products of inertia): the free moments (y, z) balance
+    to the tolerance and the held one is a reaction."""
+    mesh = box("hexahedron", (2, 2, 4), (4.0, 4.0, 8.0))
+    ref = np.array([7.0, 2.0, 11.0])
+    model = Model.from_mesh(mesh, {"block": MAT}, fixed=[FixedDofs("zmin")],
+                            bodies=[RigidBody("top", nodes="zmax", ref_point=tuple(ref), fixed_dofs=(3,))])
+    M = np.array([30.0, -2.0, 1.5])  # N mm; the 30 about x is held by the reference node
+    ctrl = model.control().set_body_load("top", moment=M)
+    res = Solver(model).solve_step(LoadStep("load", ctrl, ramp_steps=200, tol_force=1e-9, tol_disp=1e-9,
+                                            max_steps=20_000))
+    x = mesh.nodes + res.u
+    m_sum = np.cross(x - (ref + res.body["u"][0]), res.reactions).sum(0) + M
+    assert np.abs(m_sum[1:]).max() <= 1e-6 * np.abs(M).max()
+    assert abs(res.body["residual"][0, 3]) > 1.0  # the held rotation carries a reaction moment
+    assert abs(res.body["rotation"][0, 0]) < 1e-12
+
+
 def test_rigid_part_moves_as_one_and_carries_the_load():
     from tiknee.mesh import Mesh, ElementBlock
     base = box("hexahedron", (2, 2, 2), (2.0, 2.0, 2.0))

@@ -122,6 +122,40 @@ def test_weakly_held_contact_nodes_converge():
         Solver(model).solve_step(step)
 
 
+def _gaps_across_a_ridge(smooth: bool) -> np.ndarray:
+    """Gap of one slave node moved across the ridge of a rigid roof (two faces at +-11.3 degrees),
+    0.15 mm above it, in steps of 0.01 mm."""
+    roof = box_hex((2, 1, 1), (2.0, 1.0, 1.0))
+    roof.nodes[:, 2] -= 0.2 * np.abs(roof.nodes[:, 0] - 1.0)
+    mesh = combine(roof=(roof, (0, 0, 0)), block=(box_hex((1, 1, 1), (0.2, 0.2, 0.2)), (0.7, 0.4, 1.15)))
+    model = Model.from_mesh(mesh, {"roof": MAT, "block": MAT},
+                            bodies=[RigidBody("roof", part="roof", fixed_dofs=(0, 1, 2, 3, 4, 5))],
+                            contacts=[ContactPair("c", slave="block_zmin", master="roof_zmax", smooth_normals=smooth)])
+    solver = Solver(model)
+    cp = model.contacts[0]
+    block = mesh.part_nodes("block")
+    node = block[np.argmin(np.linalg.norm(mesh.nodes[block] - [0.7, 0.4, 1.15], axis=1))]
+    s = int(np.flatnonzero(cp.slave_nodes == node)[0])
+    gaps = []
+    for dx in np.arange(0.0, 0.6001, 0.01):
+        u = np.zeros((model.n_nodes, 3))
+        u[block, 0] = dx
+        solver.set_initial_state(u)
+        cp.update(model.node_X, model.nodes_np, solver.state.node_u, solver.state.node_v, model.node_mass, solver.dt,
+                  model.slot_f, model.node_minv)
+        gaps.append(cp.sl_gap.to_numpy()[s])
+    return np.array(gaps)
+
+
+def test_smooth_normals_keep_the_gap_continuous_across_a_facet_edge():
+    smooth, facet = _gaps_across_a_ridge(True), _gaps_across_a_ridge(False)
+    assert np.all(smooth > 0) and np.all(facet > 0)
+    # the surface slopes by 0.2, so a 0.01 mm move changes a continuous gap by about 2e-3 at most;
+    # facet normals jump by d (1 - cos 22.6 deg) = 0.011 where the closest facet switches
+    assert np.abs(np.diff(smooth)).max() < 4e-3
+    assert np.abs(np.diff(facet)).max() > 8e-3
+
+
 def test_two_deformable_blocks_same_pressure_whichever_is_master():
     def run(slave, master):
         mesh = combine(block=(box_hex((4, 4, 2), (4.0, 4.0, 2.0)), (0, 0, 0)),

@@ -50,8 +50,9 @@ def test_table4_moduli_are_linear_in_the_moment():
 @pytest.fixture(scope="module")
 def coarse_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("knee")
-    # the tighter tolerance of the equilibrium checks (the sweep default, 2e-2, bounds the balance only to 2 %)
-    scenario = SweepScenario(element_size=H, moments_nm=MOMENTS, max_steps=15_000, tol_force=5e-3)
+    # the sweep's default tolerance (2e-3): the residual bounds the force balance to 0.2 %
+    scenario = SweepScenario(element_size=H, moments_nm=MOMENTS, max_steps=15_000)
+    assert scenario.tol_force <= 2e-3
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         knee = build(scenario)

@@ -48,9 +48,11 @@ class KneeModelSettings:
         cartilage and the fibula are then tied to the tibia (dual mortar), the ligament insertions,
         meniscal horns and anchor rings to the nearest bone surface (node ties), and the load
         acts through a coupling on the distal tibia. The femur is rigid and fixed in both.
-        EXPERIMENTAL: the deformable mode runs, but on the 2 mm knee its tibial contact, ligament
-        and attachment forces balance only about 40 % of the axial load, so its results are not
-        to be used until that is found (a warning says so when it is built).
+        EXPERIMENTAL: the deformable mode runs and converges (2 mm knee at 0 N m: residual
+        1.5e-3), but its tibial contact, ligament and attachment forces along the tibial axis then
+        leave 50 N (13 %) of the axial load unaccounted for, so a load path is missed by the
+        balance or wrong in the model; its results are not to be used until that is found (a
+        warning says so when it is built).
     tibia_density : tonne/mm^3 of the rigid tibia body. A quasi-static answer does not depend on
         it; it only places the tibia's rigid-body frequencies among the tissue's, which sets how
         fast the relaxation converges (a physical bone density, 1.9e-9, makes the tibia the
@@ -123,8 +125,8 @@ class KneeModel:
                                     fixed_dofs=(3,), density=st.tibia_density))
         else:
             warnings.warn("KneeModelSettings(rigid_bones=False) is experimental: its tibial force balance does not "
-                          "close (about 40 % of the axial load on the 2 mm knee); do not use its results", UserWarning,
-                          stacklevel=2)
+                          "close (13 % of the axial load unaccounted for on the 2 mm knee at 0 N m, at a converged "
+                          "residual); do not use its results", UserWarning, stacklevel=2)
             materials.update({p: mats.BONE for p in TIBIA_PARTS})
             anchors = np.concatenate([mesh.part_nodes(p) for p in TIBIA_PARTS[2:]])
             # the LCL's fibular insertion follows the tibia next to it: a node tie to the fibula would

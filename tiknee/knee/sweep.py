@@ -39,12 +39,12 @@ class SweepScenario:
     moments_nm : the states' frontal moments, N m, varus > 0; must start with 0, then the varus
         moments in increasing order, then the valgus moments in decreasing order
     element_size : cartilage and meniscus element size, mm (paper's Case 3: 1 mm)
-    tol_force, tol_disp : equilibrium tolerances (:class:`~tiknee.solver.LoadStep`). 2e-2 of the
-        load is a residual force norm of 7.5 N over all nodes on 374 N. The relaxation of this
-        model stalls at a residual of 5e-3 to 1.3e-2 (highest after lift-off): slow oscillations of
-        the cartilage-meniscus interface that the adaptive damping, tuned to the lowest mode, damps
-        only weakly. What this tolerance changes in the compartment forces is measured by
-        ``scenarios/tolerance_effect.py``; the tibia's axial balance is tested (tests/test_knee.py).
+    tol_force, tol_disp : equilibrium tolerances (:class:`~tiknee.solver.LoadStep`). 2e-3 of the
+        load is a residual force norm of 0.75 N over all nodes on 374 N; every state of the
+        default sweep reaches it (350-4650 increments, measured), in the same wall time as 5e-3,
+        against which the compartment forces differ by at most 3.6 N. What a tighter tolerance
+        changes is measured by ``scenarios/tolerance_effect.py``; the tibia's axial balance is
+        tested (tests/test_knee.py)
     accept_force, stall_steps : a state whose residual stalls (no 5 % gain in ``stall_steps``
         increments) below ``accept_force`` is kept, marked ``converged = False`` in the run file
         and the report (:class:`~tiknee.solver.LoadStep`); None makes such a state an error
@@ -56,9 +56,9 @@ class SweepScenario:
     axial_n: float = 374.0
     moments_nm: tuple[float, ...] = field(default_factory=default_moments)
     element_size: float = 1.0
-    tol_force: float = 2e-2
+    tol_force: float = 2e-3
     tol_disp: float = 1e-2
-    accept_force: float | None = 5e-2
+    accept_force: float | None = 2e-2
     stall_steps: int = 2500
     ramp_steps: int = 300
     max_steps: int = 40_000

@@ -163,7 +163,19 @@ def _bodies_step(dt: float, lam_now: float, lam_next: float, glob: REAL, node_r:
         h = 0.5 * c * dt
         kick = (1.0 - 0.5 * reset) * dt  # a half step from rest after a kinetic-damping reset
         v = ((1.0 - h) * v + kick * F / rb_m[b]) / (1.0 + h)
-        w = ((1.0 - h) * w + kick * (Is.inverse() @ M)) / (1.0 + h)
+        # angular acceleration from the free rows of Is alpha = M, with alpha = 0 on the held
+        # rotations: Is^-1 M would let the reaction moment of a held rotation drive the free ones
+        # through the products of inertia, and the free moments could then never balance (the
+        # passive-flexion knee stalled at a 0.5 % moment residual about the held flexion axis)
+        A = Is
+        rhs = M
+        eye = ti.Matrix.identity(float, 3)
+        for k in ti.static(range(3)):
+            if rb_free[b][k + 3] == 0.0:
+                for j in ti.static(range(3)):
+                    A[k, j] = eye[k, j]
+                rhs[k] = 0.0
+        w = ((1.0 - h) * w + kick * (A.inverse() @ rhs)) / (1.0 + h)
         target = up_a[b] + lam_next * (up_b[b] - up_a[b])
         theta = vector_from_rotation(R)
         for k in ti.static(range(3)):
