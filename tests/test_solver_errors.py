@@ -65,3 +65,23 @@ def test_nan_load_is_refused_before_running():
     with pytest.raises(ValueError, match=r"Control.node_force is NaN or infinite at nodes \[3\]"):
         solver.solve_step(LoadStep("bad", ctrl))
     assert solver.results == []
+
+
+def test_a_residual_spread_over_many_nodes_is_caught_by_the_net_force_test():
+    """A uniform residual d on n free nodes has norm d sqrt(n) but sum d n: the part's net residual
+    sets the measured residual, so a state far from balance cannot pass on its small norm."""
+    mesh = box("hexahedron", (4, 4, 4), (4.0, 4.0, 4.0))
+    model = Model.from_mesh(mesh, {"block": NeoHookean(1.0, 0.3, 1e-9)}, fixed=[FixedDofs("zmin")])
+    ctrl = model.control().add_total_force("zmax", np.array([0.0, 0.0, -10.0]))
+    solver = Solver(model)
+    solver._set_control(ctrl)
+    free = model.node_free_np.all(axis=1)
+    r = np.zeros((model.n_nodes, 3))
+    d = 1e-3
+    r[free, 2] = d
+    solver.state.node_r.from_numpy(r)
+    residual = solver._measure(ctrl, np.zeros((model.n_nodes, 3)))[0]
+    f_scale = np.linalg.norm(ctrl.node_force)
+    n = int(free.sum())
+    assert residual == pytest.approx(d * n / f_scale, rel=1e-12)
+    assert residual > 5 * d * np.sqrt(n) / f_scale  # the norm alone would have been this small

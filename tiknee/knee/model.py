@@ -48,11 +48,11 @@ class KneeModelSettings:
         cartilage and the fibula are then tied to the tibia (dual mortar), the ligament insertions,
         meniscal horns and anchor rings to the nearest bone surface (node ties), and the load
         acts through a coupling on the distal tibia. The femur is rigid and fixed in both.
-        EXPERIMENTAL: the deformable mode runs and converges (2 mm knee at 0 N m: residual
-        1.5e-3), but its tibial contact, ligament and attachment forces along the tibial axis then
-        leave 50 N (13 %) of the axial load unaccounted for, so a load path is missed by the
-        balance or wrong in the model; its results are not to be used until that is found (a
-        warning says so when it is built).
+        EXPERIMENTAL: the deformable mode does not converge. On the 2 mm knee at 0 N m its
+        residual norm falls to 1.5e-3, but the tibia's net residual stays near 1.6 % of the load
+        after 30 000 increments (a slow mode of the stiff, light bone against its distal
+        coupling), and that net residual is what its force balance missed; its results are not
+        to be used (a warning says so when it is built).
     tibia_density : tonne/mm^3 of the rigid tibia body. A quasi-static answer does not depend on
         it; it only places the tibia's rigid-body frequencies among the tissue's, which sets how
         fast the relaxation converges (a physical bone density, 1.9e-9, makes the tibia the
@@ -124,9 +124,9 @@ class KneeModel:
             bodies.append(RigidBody("tibia", part=TIBIA_PARTS, nodes=tib_nodes, ref_point=tuple(self.knee_centre),
                                     fixed_dofs=(3,), density=st.tibia_density))
         else:
-            warnings.warn("KneeModelSettings(rigid_bones=False) is experimental: its tibial force balance does not "
-                          "close (13 % of the axial load unaccounted for on the 2 mm knee at 0 N m, at a converged "
-                          "residual); do not use its results", UserWarning, stacklevel=2)
+            warnings.warn("KneeModelSettings(rigid_bones=False) is experimental: the deformable tibia's net residual "
+                          "stays near 1.6 % of the load (2 mm knee, 0 N m, 30 000 increments), so its states do not "
+                          "converge; do not use its results", UserWarning, stacklevel=2)
             materials.update({p: mats.BONE for p in TIBIA_PARTS})
             anchors = np.concatenate([mesh.part_nodes(p) for p in TIBIA_PARTS[2:]])
             # the LCL's fibular insertion follows the tibia next to it: a node tie to the fibula would
@@ -208,7 +208,10 @@ class KneeModel:
         lig = np.array([-f_int[self._lig_nodes[n]].sum(axis=0) for n in LIGAMENTS])
         attach = -f_int[self._horns].sum(axis=0)
         if self.model.springs.n:
-            anchors = np.concatenate([b for _, b in self.km.springs.values()])
+            # every node of the anchor rings: with deformable bones the rings are elements tied to
+            # the tibia, whose own forces cancel only over all their nodes (the spring ends alone
+            # gave 35 N too much); with rigid bones only the spring ends carry force
+            anchors = np.concatenate([self.km.mesh.part_nodes(p) for p in TIBIA_PARTS[2:]])
             attach = attach - f_int[anchors].sum(axis=0)
         body = result.body
         R, u_ref = body["R"][self.tibia], body["u"][self.tibia]

@@ -3,9 +3,13 @@
 Each step ramps the loads and prescribed motions smoothly (lambda = 3 s^2 - 2 s^3) from the
 previous step's Control to its own, then holds them until equilibrium: the residual norm on the
 free DOFs (and on the free DOFs of every rigid body) below ``tol_force`` times a force scale
-(the largest of the external, reaction and internal force norms), the moment residual of every
-rigid body below ``tol_force`` times a moment scale, and the largest displacement change over the
-last ``check_every`` steps below ``tol_disp`` times the largest displacement.
+(the largest of the external, reaction and internal force norms), the net residual force of
+every part (the sum over its own free nodes) below ``tol_force`` times the same scale, the moment
+residual of every rigid body below ``tol_force`` times a moment scale, and the largest
+displacement change over the last ``check_every`` steps below ``tol_disp`` times the largest
+displacement. The per-part test matters on large parts: a residual spread evenly over n nodes has
+a norm sqrt(n) times smaller than its sum (a deformable tibia was measured with a residual norm of
+0.54 N and a net 12.7 N out of balance over its 1236 nodes).
 """
 
 from __future__ import annotations
@@ -103,6 +107,13 @@ class Solver:
             cp.invalidate_grid()
         model.bodies.reset()  # ... and with its rigid bodies at rest in the reference pose
         self._diag = float(np.linalg.norm(np.ptp(np.asarray(model.mesh.nodes), axis=0)))
+        own = model.node_body_np == -1
+        self._part_own = {}  # part -> its own (not slaved, not tied) nodes, for the net-force test
+        for part in model.mesh.blocks:
+            ids = model.mesh.part_nodes(part)
+            ids = ids[own[ids]]
+            if ids.size:
+                self._part_own[part] = ids
 
     # -- one increment -------------------------------------------------------------------------
     def _increment(self, lam: float, lam_next: float) -> None:
@@ -187,6 +198,9 @@ class Solver:
                       f_scale * self._diag)
         r_own = r[own] * m.node_free_np[own]  # after the tie transfer, unlike the device sum
         r_abs = np.sqrt(float(np.sum(r_own * r_own)) + bf_free ** 2)
+        r_free = r * m.node_free_np
+        net = max((self._norm(r_free[ids].sum(axis=0)) for ids in self._part_own.values()), default=0.0)
+        r_abs = max(r_abs, net)
         residual = r_abs / f_scale if f_scale > 0 else (0.0 if r_abs == 0 else np.inf)
         m_res = bm_free / m_scale if m_scale > 0 else (0.0 if bm_free == 0 else np.inf)
         umax = float(np.abs(u).max(initial=0.0))
