@@ -51,7 +51,9 @@ def build(element_size: float = 2.0, angles=ANGLES, axial_n: float = 20.0):
 
 
 def run(knee, states, tol_force: float = 5e-3, tol_disp: float = 1e-2, max_steps: int = 40_000) -> list[dict]:
+    from tiknee.conventions import MEDIAL_AXIS
     from tiknee.knee.model import LIGAMENTS
+    from tiknee.post.compartments import medial_weight
     from tiknee.solver import LoadStep, Solver
 
     solver = Solver(knee.model)
@@ -62,11 +64,11 @@ def run(knee, states, tol_force: float = 5e-3, tol_disp: float = 1e-2, max_steps
         out = knee.outputs(solver, res)
         med = lat = 0.0
         for name, info in knee.passes_info().items():
-            if info["tibial"]:
-                x = knee.km.mesh.nodes[info["slave_nodes"], 0] - knee.knee_centre[0]
+            if info["tibial"]:  # the post-processor's split: the sagittal plane through the knee centre
+                w = medial_weight(knee.km.mesh.nodes[info["slave_nodes"]], knee.knee_centre, MEDIAL_AXIS)
                 fn = out["contact"][name]["fn"]
-                med += float(fn[x > 0].sum())
-                lat += float(fn[x <= 0].sum())
+                med += float(np.sum(fn * w))
+                lat += float(np.sum(fn * (1.0 - w)))
         kin = out["kinematics"]
         rows.append({"prescribed_flexion_deg": a, "flexion_deg": kin[0], "varus_deg": kin[1],
                      "internal_rotation_deg": kin[2], "medial_mm": kin[3], "anterior_mm": kin[4],

@@ -147,9 +147,16 @@ def tibial_nodes(run: RunFile) -> tuple[np.ndarray, np.ndarray]:
         raise ValueError(f"{run.path}: no contact pass is marked tibial in /model/contact ({sorted(run.contact_passes)})")
     nodes = np.unique(np.concatenate([p["slave_nodes"] for p in passes.values()]))
     attrs = run.model_attrs
-    side = (run.nodes[nodes] - np.asarray(attrs["knee_centre"])) @ np.asarray(attrs["medial_axis"])
-    weight = np.where(side > 0.0, 1.0, np.where(side < 0.0, 0.0, 0.5))
-    return nodes, weight
+    return nodes, medial_weight(run.nodes[nodes], attrs["knee_centre"], attrs["medial_axis"])
+
+
+def medial_weight(X: np.ndarray, knee_centre, medial_axis) -> np.ndarray:
+    """1 for points medial of the sagittal plane through the knee centre, 0 lateral, 0.5 on it.
+
+    X (t, 3) reference positions, mm; knee_centre (3,) mm; medial_axis (3,) unit vector.
+    """
+    side = (np.asarray(X, float) - np.asarray(knee_centre, float)) @ np.asarray(medial_axis, float)
+    return np.where(side > 0.0, 1.0, np.where(side < 0.0, 0.0, 0.5))
 
 
 def nodal_tibial_load(run: RunFile, state: dict) -> tuple[np.ndarray, np.ndarray]:
