@@ -56,11 +56,18 @@ def run(knee, states, tol_force: float = 5e-3, tol_disp: float = 1e-2, max_steps
     from tiknee.post.compartments import medial_weight
     from tiknee.solver import LoadStep, Solver
 
+    from tiknee.solver import NotConvergedError
+
     solver = Solver(knee.model)
     rows = []
     for a, ctrl in states:
-        res = solver.solve_step(LoadStep(f"flexion {a:g} deg", ctrl, ramp_steps=600, max_steps=max_steps,
-                                         tol_force=tol_force, tol_disp=tol_disp))
+        try:
+            res = solver.solve_step(LoadStep(f"flexion {a:g} deg", ctrl, ramp_steps=600, max_steps=max_steps,
+                                             tol_force=tol_force, tol_disp=tol_disp))
+        except NotConvergedError as err:  # keep the angles already solved; the caller reports where it stopped
+            print(f"{a:5.1f} deg: {err}", flush=True)
+            rows.append({"prescribed_flexion_deg": a, "failed": str(err)})
+            break
         out = knee.outputs(solver, res)
         med = lat = 0.0
         for name, info in knee.passes_info().items():
@@ -78,6 +85,10 @@ def run(knee, states, tol_force: float = 5e-3, tol_disp: float = 1e-2, max_steps
         print(f"{a:5.1f} deg: flexion {kin[0]:6.2f}, varus {kin[1]:+.2f}, internal {kin[2]:+.2f} deg; "
               f"medial {kin[3]:+.2f}, anterior {kin[4]:+.2f}, distraction {kin[5]:+.2f} mm; {res.n_steps} steps", flush=True)
     return [{k: (float(v) if isinstance(v, (np.floating, float)) else v) for k, v in r.items()} for r in rows]
+
+
+def _solved(rows: list[dict]) -> list[dict]:
+    return [r for r in rows if "failed" not in r]
 
 
 def plot(rows: list[dict], out_png: Path) -> None:
@@ -116,6 +127,8 @@ def main(argv: list[str] | None = None) -> int:
     knee, states = build(args.element_size, ANGLES, args.axial)
     rows = run(knee, states)
     (out / "passive_flexion.json").write_text(json.dumps(rows, indent=2))
+    failed = [r for r in rows if "failed" in r]
+    rows = _solved(rows)
     plot(rows, out / "passive_flexion.png")
     lines = ["# Passive flexion (0 to 65 deg)", "", f"Element size {args.element_size:g} mm, axial load {args.axial:g} N, "
              f"{time.perf_counter() - t:.0f} s.", "",
@@ -125,9 +138,11 @@ def main(argv: list[str] | None = None) -> int:
         lines.append(f"| {r['prescribed_flexion_deg']:g} | {r['flexion_deg']:.2f} | {r['varus_deg']:+.2f} | "
                      f"{r['internal_rotation_deg']:+.2f} | {r['medial_mm']:+.2f} | {r['anterior_mm']:+.2f} | "
                      f"{r['distraction_mm']:+.2f} | {r['medial_force_N']:.1f} | {r['lateral_force_N']:.1f} | {r['steps']} |")
+    if failed:
+        lines += ["", f"Stopped at {failed[0]['prescribed_flexion_deg']:g} deg: {failed[0]['failed']}"]
     (out / "passive_flexion.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
-    return 0
+    return 1 if failed else 0
 
 
 if __name__ == "__main__":
