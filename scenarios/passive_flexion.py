@@ -54,9 +54,7 @@ def run(knee, states, tol_force: float = 5e-3, tol_disp: float = 1e-2, max_steps
     from tiknee.conventions import MEDIAL_AXIS
     from tiknee.knee.model import LIGAMENTS
     from tiknee.post.compartments import medial_weight
-    from tiknee.solver import LoadStep, Solver
-
-    from tiknee.solver import NotConvergedError
+    from tiknee.solver import LoadStep, NotConvergedError, Solver
 
     solver = Solver(knee.model)
     rows = []
@@ -85,10 +83,6 @@ def run(knee, states, tol_force: float = 5e-3, tol_disp: float = 1e-2, max_steps
         print(f"{a:5.1f} deg: flexion {kin[0]:6.2f}, varus {kin[1]:+.2f}, internal {kin[2]:+.2f} deg; "
               f"medial {kin[3]:+.2f}, anterior {kin[4]:+.2f}, distraction {kin[5]:+.2f} mm; {res.n_steps} steps", flush=True)
     return [{k: (float(v) if isinstance(v, (np.floating, float)) else v) for k, v in r.items()} for r in rows]
-
-
-def _solved(rows: list[dict]) -> list[dict]:
-    return [r for r in rows if "failed" not in r]
 
 
 def plot(rows: list[dict], out_png: Path) -> None:
@@ -128,7 +122,7 @@ def main(argv: list[str] | None = None) -> int:
     rows = run(knee, states)
     (out / "passive_flexion.json").write_text(json.dumps(rows, indent=2))
     failed = [r for r in rows if "failed" in r]
-    rows = _solved(rows)
+    rows = [r for r in rows if "failed" not in r]
     plot(rows, out / "passive_flexion.png")
     lines = ["# Passive flexion (0 to 65 deg)", "", f"Element size {args.element_size:g} mm, axial load {args.axial:g} N, "
              f"{time.perf_counter() - t:.0f} s.", "",

@@ -114,6 +114,7 @@ class KneeModel:
         materials.update({name: mats.stiffest_ligament_material(name) for name in LIGAMENTS})
         sets = mesh.node_sets
         self.knee_centre = km.geometry.knee_centre
+        self._anchors = np.concatenate([mesh.part_nodes(p) for p in TIBIA_PARTS[2:]])  # the anchor rings' nodes
         fem_nodes = np.concatenate([sets["femoral_cartilage_bone"], sets["ligament_femoral_insertions"]])
         bodies = [RigidBody("femur", part="femur", nodes=fem_nodes, fixed_dofs=(0, 1, 2, 3, 4, 5),
                             density=mats.BONE_DENSITY)]
@@ -128,12 +129,11 @@ class KneeModel:
                           "stays near 1.6 % of the load (2 mm knee, 0 N m, 30 000 increments), so its states do not "
                           "converge; do not use its results", UserWarning, stacklevel=2)
             materials.update({p: mats.BONE for p in TIBIA_PARTS})
-            anchors = np.concatenate([mesh.part_nodes(p) for p in TIBIA_PARTS[2:]])
             # the LCL's fibular insertion follows the tibia next to it: a node tie to the fibula would
             # chain onto the fibula-tibia tie (not supported); the tied fibula barely moves relative to it
             mesh.add_node_set("tibial_attachments", np.concatenate(
                 [sets["ligament_tibial_insertions"], sets["ligament_fibular_insertions"], sets["meniscal_horns"],
-                 anchors]), replace=True)
+                 self._anchors]), replace=True)
             ties = [Tie("medial_cartilage_tibia", "medial_tibial_cartilage_bottom", "tibia_plateau"),
                     Tie("lateral_cartilage_tibia", "lateral_tibial_cartilage_bottom", "tibia_plateau"),
                     Tie("fibula_tibia", "fibula_tibial_facet", "tibia_fibular_facet"),
@@ -211,8 +211,7 @@ class KneeModel:
             # every node of the anchor rings: with deformable bones the rings are elements tied to
             # the tibia, whose own forces cancel only over all their nodes (the spring ends alone
             # gave 35 N too much); with rigid bones only the spring ends carry force
-            anchors = np.concatenate([self.km.mesh.part_nodes(p) for p in TIBIA_PARTS[2:]])
-            attach = attach - f_int[anchors].sum(axis=0)
+            attach = attach - f_int[self._anchors].sum(axis=0)
         body = result.body
         R, u_ref = body["R"][self.tibia], body["u"][self.tibia]
         motion = rigid_motion(R, self.knee_centre, u_ref)

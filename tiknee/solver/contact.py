@@ -59,9 +59,9 @@ class ContactPair:
     kappa : the multiplier step k_i = kappa m / dt^2 (dimensionless, 0 < kappa <= 0.25)
     penalty : the penalty (proportional) step k_p = penalty m / dt^2 (dimensionless,
         0 <= penalty <= 0.5); 0 is the plain multiplier update, unstable on weakly held nodes
-    damping : zeta, the fraction of critical damping of the contact spring k_i + k_p (0 <= zeta <= 1)
-    The defaults are stable for every node stiffness the time step allows: check other choices
-    with :func:`contact_step_radius`.
+    damping : zeta, the fraction of critical damping of the contact spring k_i + k_p (0 <= zeta <= 1);
+        the defaults are stable for every node stiffness the time step allows, and gains that are
+        not are refused (:func:`worst_contact_step_radius`)
     smooth_normals : the contact normal interpolated from area-weighted nodal normals of the
         master surface (True), or the facet normal (False). With facet normals the gap of a slave
         on an edge between two facets jumps as its closest facet switches (measured on the knee:

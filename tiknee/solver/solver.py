@@ -196,9 +196,9 @@ class Solver:
             f_scale = float(self._norm(f[own]))
         m_scale = max(self._norm(target.body_load[:, 3:]), self._norm(res_b[:, 3:] * (1 - free6[:, 3:])),
                       f_scale * self._diag)
-        r_own = r[own] * m.node_free_np[own]  # after the tie transfer, unlike the device sum
+        r_free = r * m.node_free_np  # after the tie transfer, unlike the device sum
+        r_own = r_free[own]
         r_abs = np.sqrt(float(np.sum(r_own * r_own)) + bf_free ** 2)
-        r_free = r * m.node_free_np
         net = max((self._norm(r_free[ids].sum(axis=0)) for ids in self._part_own.values()), default=0.0)
         r_abs = max(r_abs, net)
         residual = r_abs / f_scale if f_scale > 0 else (0.0 if r_abs == 0 else np.inf)
