@@ -1,5 +1,5 @@
 """Frictionless contact: uniform punch pressure, force balance, no penetration, two-pass symmetry,
-sub-surface totals, and the closest-point projection against a NumPy twin."""
+a master edge that only two passes keep out, sub-surface totals, and the closest-point projection against a NumPy twin."""
 
 import numpy as np
 import pytest
@@ -11,7 +11,7 @@ from tiknee.mesh import box_hex, box_tet
 from tiknee.solver import ContactPair, FixedDofs, LoadStep, Model, RigidBody, Solver
 from tiknee.solver.contact import A_MAX, contact_step_radius, surface_pressure, worst_contact_step_radius
 from tiknee.solver.errors import NotConvergedError
-from tiknee.solver.contact_geometry import closest_on_triangle, closest_on_triangle_np
+from tiknee.solver.contact_geometry import closest_on_triangle, closest_on_triangle_np, triangles_of
 
 MAT = StVenantKirchhoff(10.0, 0.3, 1e-9)
 SYMMETRY = [FixedDofs("block_zmin", (2,)), FixedDofs("block_xmin", (0,)), FixedDofs("block_ymin", (1,))]
@@ -211,3 +211,82 @@ def test_contact_input_errors():
         ContactPair("c", slave="a", master="b", penalty=-0.1)
     with pytest.raises(ValueError, match="unstable"):
         ContactPair("c", slave="a", master="b", kappa=0.1, penalty=0.0)
+
+
+def _punch_edge_penetration(two_pass) -> float:
+    """Deepest point of a stiff punch's lower edge below a coarse soft surface (mm, > 0 inside).
+
+    Quarter model: a soft block (2 mm elements) pressed 0.2 mm by a stiff 3 x 3 mm punch of
+    1 mm elements whose edges x = 3 and y = 3 fall between the block's surface nodes (2 and 4).
+    The block's top is the slave. The punch's edge nodes are then no slave's concern in one pass.
+    """
+    mesh = combine(block=(box_hex((4, 4, 2), (8.0, 8.0, 4.0)), (0, 0, 0)),
+                   top=(box_hex((3, 3, 1), (3.0, 3.0, 1.0)), (0, 0, 4.0)))
+    fixed = SYMMETRY + [FixedDofs("top_xmin", (0,)), FixedDofs("top_ymin", (1,)), FixedDofs("top_zmax", (2,))]
+    model = Model.from_mesh(mesh, {"block": StVenantKirchhoff(1.0, 0.3, 1e-9), "top": StVenantKirchhoff(100.0, 0.3, 1e-9)},
+                            fixed=fixed, contacts=[ContactPair("c", slave="block_zmax", master="top_zmin",
+                                                               two_pass=two_pass)])
+    ctrl = model.control().prescribe("top_zmax", 2, -0.2)
+    res = Solver(model).solve_step(LoadStep("press", ctrl, ramp_steps=300, tol_force=1e-4, tol_disp=1e-4))
+    x = mesh.nodes + res.u
+    # the slave surface as the contact sees it: its triangles, and the height of the one under
+    # each punch node (barycentric coordinates in the x-y plane)
+    tri = x[triangles_of(mesh.surfaces["block_zmax"])]
+    deepest = -np.inf
+    for p in x[mesh.surfaces["top_zmin"].nodes]:
+        a, b, c = tri[:, 0, :2], tri[:, 1, :2], tri[:, 2, :2]
+        det = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (c[:, 0] - a[:, 0]) * (b[:, 1] - a[:, 1])
+        l1 = ((p[0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (c[:, 0] - a[:, 0]) * (p[1] - a[:, 1])) / det
+        l2 = ((b[:, 0] - a[:, 0]) * (p[1] - a[:, 1]) - (p[0] - a[:, 0]) * (b[:, 1] - a[:, 1])) / det
+        inside = np.flatnonzero((l1 >= -1e-9) & (l2 >= -1e-9) & (l1 + l2 <= 1 + 1e-9))
+        t = inside[0]
+        z = (1 - l1[t] - l2[t]) * tri[t, 0, 2] + l1[t] * tri[t, 1, 2] + l2[t] * tri[t, 2, 2]
+        deepest = max(deepest, z - p[2])
+    return float(deepest)
+
+
+def test_a_master_edge_sinks_into_a_coarse_slave_in_one_pass_but_not_in_two():
+    one, two, edge = (_punch_edge_penetration(t) for t in (False, True, "boundary"))
+    # measured: 0.098 mm of the 0.2 mm press in one pass, 2.5e-7 mm in two; the bounds leave
+    # room for the solver tolerance (1e-4) without letting either case pass as the other.
+    # The boundary nodes alone as reverse slaves suffice: the punch's face is flat
+    assert one > 0.05
+    assert two < 0.01 * one and edge < 0.01 * one
+
+
+def _facets_beyond_the_edge(extension) -> tuple[np.ndarray, np.ndarray]:
+    """Facet found (-1: none) and normal force for a slave node 0.05 mm inside a rigid plate's top
+    plane and moved out past its edge x = 2 in steps of 0.02 mm (mean master edge 1 mm)."""
+    plate = box_hex((2, 2, 1), (2.0, 2.0, 1.0))
+    mesh = combine(plate=(plate, (0, 0, 0)), block=(box_hex((1, 1, 1), (0.2, 0.2, 0.2)), (1.6, 0.9, 0.95)))
+    model = Model.from_mesh(mesh, {"plate": MAT, "block": MAT},
+                            bodies=[RigidBody("plate", part="plate", fixed_dofs=(0, 1, 2, 3, 4, 5))],
+                            contacts=[ContactPair("c", slave="block_zmin", master="plate_zmax", extension=extension)])
+    solver = Solver(model)
+    cp = model.contacts[0]
+    block = mesh.part_nodes("block")
+    node = block[np.argmin(np.linalg.norm(mesh.nodes[block] - [1.8, 1.1, 0.95], axis=1))]
+    s = int(np.flatnonzero(cp.slave_nodes == node)[0])
+    facets, forces = [], []
+    for dx in np.arange(0.0, 0.4001, 0.02):  # the node from x = 1.8 to 2.2
+        u = np.zeros((model.n_nodes, 3))
+        u[block, 0] = dx
+        solver.set_initial_state(u)
+        cp.sl_lambda.fill(0.0)
+        cp.update(model.node_X, model.nodes_np, solver.state.node_u, solver.state.node_v, model.node_mass, solver.dt,
+                  model.slot_f, model.node_minv)
+        facets.append(cp.sl_facet.to_numpy()[s])
+        forces.append(cp.sl_fn.to_numpy()[s])
+    return np.array(facets), np.array(forces)
+
+
+def test_no_contact_beyond_the_master_edge_past_the_extension():
+    x = 1.8 + np.arange(0.0, 0.4001, 0.02)
+    facets, forces = _facets_beyond_the_edge(0.1)
+    inside = x <= 2.0 + 1e-9
+    beyond = x > 2.1 + 1e-9  # past the extension: 0.1 x the 1 mm mean edge
+    assert np.all(facets[inside] >= 0) and np.all(forces[inside] > 0)
+    assert np.all(facets[beyond] == -1) and np.all(forces[beyond] == 0)
+    # without the limit the node is pushed by a surface that ends 0.2 mm before it
+    facets, forces = _facets_beyond_the_edge(None)
+    assert np.all(facets >= 0) and forces[-1] > 0

@@ -7,7 +7,8 @@ Interactions (the paper's Figure 6 and "Boundary conditions"):
   surface; tibia, fibula and the meniscal anchor rings form one rigid body (tibia-fibula tied);
 * frictionless sliding contact, the tibial cartilage articular surfaces (slave) against the
   femoral cartilage and against the underside of the meniscus, and the top of each meniscus
-  (slave) against the femoral cartilage;
+  (slave) against the femoral cartilage; the edges of each meniscus' underside are also slaves
+  against the tibial cartilage (``KneeModelSettings.meniscus_two_pass``);
 * meniscal horns fixed to the tibial plateau (their end-face nodes slaved to the tibia);
 * the peripheral rim of each meniscus on tension-only springs to an anchor ring on the tibia
   (:attr:`tiknee.geometry.knee.KneeGeometry.meniscus_rim_spring`).
@@ -59,6 +60,12 @@ class KneeModelSettings:
         slowest mode by far)
     contact_kappa, contact_penalty, contact_damping : contact multiplier step, penalty step and
         damping (:class:`~tiknee.solver.ContactPair`)
+    meniscus_two_pass : the tibial cartilage / meniscus contact also in reverse for the edges of
+        the meniscus' inferior surface (its free-boundary nodes as slaves against the tibial
+        cartilage; ``ContactPair(two_pass="boundary")``). With one pass (tibial cartilage slaves
+        only) the meniscus' lower rim edge can sink into the cartilage unseen, as no slave node
+        lies on it: in passive flexion at 50 degrees a cartilage node so passed was found
+        0.52 mm inside when the rim slid off it, and its ejection stalled the run.
     dt_target_factor : mass scaling target as a multiple of the unscaled stable step (None: none)
     soft_formulation : element formulation of the soft-tissue hexahedra ("h8": F-bar)
     """
@@ -69,6 +76,7 @@ class KneeModelSettings:
     contact_kappa: float = 0.05
     contact_penalty: float = 0.25
     contact_damping: float = 0.2
+    meniscus_two_pass: bool = True
     dt_target_factor: float | None = 1.5
     soft_formulation: str = "h8r"
 
@@ -81,20 +89,24 @@ class KneeModelSettings:
 
 TIBIAL_TOPS = ("medial_tibial_cartilage_top", "lateral_tibial_cartilage_top")
 MENISCUS_TOPS = ("medial_meniscus_top", "lateral_meniscus_top")
+MENISCUS_BOTTOMS = ("medial_meniscus_bottom", "lateral_meniscus_bottom")
 
 CONTACTS = (
     # name, slave surfaces, master surfaces. One pass per master surface, both compartments
     # together: a pass costs mostly its kernel launches, so few large passes beat many small ones.
     ("femur", TIBIAL_TOPS + MENISCUS_TOPS, ("femoral_cartilage_articular",)),
-    ("tibia_meniscus", TIBIAL_TOPS, ("medial_meniscus_bottom", "lateral_meniscus_bottom")),
+    ("tibia_meniscus", TIBIAL_TOPS, MENISCUS_BOTTOMS),
 )
 
 OUTPUT_PASSES = (
     # reported pass: (solver pass, its slave surfaces, master surfaces, slaves are tibial cartilage
     # and count toward the compartment forces)
     ("tibia_femur", "femur", TIBIAL_TOPS, ("femoral_cartilage_articular",), True),
-    ("tibia_meniscus", "tibia_meniscus", TIBIAL_TOPS, ("medial_meniscus_bottom", "lateral_meniscus_bottom"), True),
+    ("tibia_meniscus", "tibia_meniscus", TIBIAL_TOPS, MENISCUS_BOTTOMS, True),
     ("meniscus_femur", "femur", MENISCUS_TOPS, ("femoral_cartilage_articular",), False),
+    # only with KneeModelSettings.meniscus_two_pass: the edge nodes of the meniscus' inferior
+    # surface against the tibial cartilage (their reactions are already in "tibia_meniscus")
+    ("meniscus_tibia", "tibia_meniscus:reverse", MENISCUS_BOTTOMS, TIBIAL_TOPS, False),
 )
 
 
@@ -143,7 +155,8 @@ class KneeModel:
         springs = [Springs(name, nodes_a=a, nodes_b=b, stiffness=k_total / len(a), tension_only=True)
                    for name, (a, b) in km.springs.items()]
         contacts = [ContactPair(name, slave, master, kappa=st.contact_kappa, penalty=st.contact_penalty,
-                                 damping=st.contact_damping)
+                                 damping=st.contact_damping,
+                                 two_pass="boundary" if st.meniscus_two_pass and name == "tibia_meniscus" else False)
                     for name, slave, master in CONTACTS]
         extra = {} if st.soft_formulation == "h8" else {
             "formulations": {p: "h8r" for p in materials if mesh.blocks[p].cell_type == "hexahedron"}}
@@ -187,12 +200,22 @@ class KneeModel:
             mesh = self.km.mesh
             self._passes = {}
             for name, solver_pass, slaves, masters, tibial in OUTPUT_PASSES:
+                if solver_pass not in passes:  # a reverse pass of a one-pass pair
+                    continue
                 p = passes[solver_pass]
                 mask = np.isin(p.slave_nodes, np.concatenate([mesh.surfaces[n].nodes for n in slaves]))
                 self._passes[name] = {"slave_nodes": p.slave_nodes[mask], "slave_area": p.slave_area[mask],
                                       "slave_surfaces": slaves, "master_surfaces": masters, "tibial": tibial,
                                       "pass": solver_pass, "mask": mask}
         return self._passes
+
+    def _reverse_reaction(self, info: dict, rev: dict) -> np.ndarray:
+        """(k, 3) N: a reverse pass's reactions on the reported slave nodes (its master nodes)."""
+        rev_pass = next(p for p in self.model.contacts if p.name == info["pass"] + ":reverse")
+        idx = np.searchsorted(rev_pass.master_nodes, info["slave_nodes"])
+        idx = np.minimum(idx, len(rev_pass.master_nodes) - 1)
+        found = rev_pass.master_nodes[idx] == info["slave_nodes"]
+        return np.where(found[:, None], rev["master_force"][idx], 0.0)
 
     def outputs(self, solver, result) -> dict:
         """Per-state outputs for the run file: contact, ligament and attachment forces, kinematics, balance."""
@@ -201,9 +224,20 @@ class KneeModel:
         total_tibial = np.zeros(3)
         for name, info in self.passes_info().items():
             res, mask = result.contact[info["pass"]], info["mask"]
-            contact[name] = {"fn": res["normal_force"][mask], "pressure": res["pressure"][mask], "gap": res["gap"][mask]}
+            fn, gap = res["normal_force"][mask], res["gap"][mask]
             if info["tibial"]:
                 total_tibial += res["force"][mask].sum(axis=0)  # fn n: the push on the tibial slaves
+            rev = result.contact.get(info["pass"] + ":reverse")
+            if rev is not None:
+                # the reverse pass pushes on the same nodes as its masters: its reactions join
+                # the slaves' normal forces (frictionless, so a reaction is normal to the
+                # meniscus; its magnitude is counted). Its own slaves are reported as a pass of
+                # their own (OUTPUT_PASSES), not counted again.
+                react = self._reverse_reaction(info, rev)
+                fn = fn + np.linalg.norm(react, axis=1)
+                if info["tibial"]:
+                    total_tibial += react.sum(axis=0)
+            contact[name] = {"fn": fn, "pressure": fn / info["slave_area"], "gap": gap}
         # the force a ligament exerts on the tibia is minus its internal force at the slaved insertion nodes
         lig = np.array([-f_int[self._lig_nodes[n]].sum(axis=0) for n in LIGAMENTS])
         attach = -f_int[self._horns].sum(axis=0)

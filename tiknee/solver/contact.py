@@ -40,7 +40,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import taichi as ti
 
-from .contact_geometry import closest_on_triangle, triangles_of
+from .contact_geometry import boundary_flags, closest_on_triangle, triangles_of
 from ..mesh import Surface
 from .csr import group_by_key
 from .types import INT, REAL, VEC3, int_array, real_array, vec3_array
@@ -55,7 +55,10 @@ class ContactPair:
     name : str
     slave, master : surface names (or tuples of names, joined into one surface: one pass over
         several parts costs far less than a pass per part); the slave nodes may not cross the master
-    two_pass : also the master surface's nodes against the slave surface (symmetric)
+    two_pass : also the master surface's nodes against the slave surface: True (all of them,
+        symmetric) or "boundary" (only the nodes on the master's free boundary: its edges, the
+        only master nodes a one-pass pair leaves free to sink into the slave surface, without
+        the redundant interior constraints of a full second pass, which relax slowly)
     kappa : the multiplier step k_i = kappa m / dt^2 (dimensionless, 0 < kappa <= 0.25)
     penalty : the penalty (proportional) step k_p = penalty m / dt^2 (dimensionless,
         0 <= penalty <= 0.5); 0 is the plain multiplier update, unstable on weakly held nodes
@@ -68,18 +71,26 @@ class ContactPair:
         -0.003 to +0.011 mm across a 3.5 degree edge), and the node chatters between them
     search : mm, largest distance (gap or penetration) at which a pair is considered
         (default: a quarter of the mean master edge length)
+    extension : how far beyond the master surface's free boundary a slave may be and still be in
+        contact, as a fraction of the mean master edge (as Abaqus' extension zone, 0.1). A slave
+        whose closest master point lies on a boundary edge or vertex, offset from it tangentially
+        by more, is out of contact: beyond the edge no surface holds it. Without the limit, slaves
+        at a surface's edge were pushed along the edge's nodal normal by a surface that is not
+        there; on the knee, meniscus and cartilage boundary nodes so pushed chattered at 40-50
+        degrees of flexion (None: no limit)
     sub_surfaces : names of surfaces whose nodes are slave nodes: contact totals per sub-surface
     """
 
     name: str
     slave: str | tuple[str, ...]
     master: str | tuple[str, ...]
-    two_pass: bool = False
+    two_pass: bool | str = False
     kappa: float = 0.05
     penalty: float = 0.25
     damping: float = 0.2
     search: float | None = None
     smooth_normals: bool = True
+    extension: float | None = 0.1
     sub_surfaces: tuple[str, ...] = field(default_factory=tuple)
 
     def __post_init__(self) -> None:
@@ -98,6 +109,10 @@ class ContactPair:
                              f"with (omega dt)^2 = {a:.3g}); the defaults are kappa 0.05, penalty 0.25, damping 0.2")
         if self.slave == self.master:
             raise ValueError(f"ContactPair '{self.name}': slave and master are both '{self.slave}'")
+        if self.two_pass not in (False, True, "boundary"):
+            raise ValueError(f"ContactPair '{self.name}'.two_pass = {self.two_pass!r}: expected False, True or 'boundary'")
+        if self.extension is not None and not self.extension >= 0.0:
+            raise ValueError(f"ContactPair '{self.name}'.extension = {self.extension}: expected >= 0 (or None)")
 
 
 def contact_step_radius(a: float, kappa: float, penalty: float, damping: float, mass_damping: float = 0.0) -> float:
@@ -134,11 +149,17 @@ class ContactPass:
     CHECK_EVERY = 8
 
     def __init__(self, name: str, slave_surface, master_surface, nodes: np.ndarray, spec: ContactPair,
-                 slot_offset: int, sub_surfaces: dict):
+                 slot_offset: int, sub_surfaces: dict, boundary_only: bool = False):
+        # boundary_only: the slaves are only the slave surface's free-boundary nodes
         self.name, self.spec = name, spec
         self.gain = 0.5 if spec.two_pass else 1.0  # both passes of a pair push on the same gap
         self.slave_nodes = np.asarray(slave_surface.nodes, dtype=np.int64)
         self.slave_area = slave_surface.node_areas(nodes)
+        if boundary_only:
+            st = triangles_of(slave_surface)
+            on_edge = np.unique(st[(boundary_flags(st) & 2) != 0])
+            keep = np.isin(self.slave_nodes, on_edge)
+            self.slave_nodes, self.slave_area = self.slave_nodes[keep], self.slave_area[keep]
         tris = triangles_of(master_surface)
         self.master_nodes = np.unique(tris)
         edges = np.concatenate([tris[:, [0, 1]], tris[:, [1, 2]], tris[:, [2, 0]]])
@@ -147,6 +168,9 @@ class ContactPass:
         # a cell of half an edge and a pad of half an edge keep about four per slave node. The
         # search distance need only exceed a node's motion in one increment (quasi-static runs).
         self.search = spec.search if spec.search is not None else 0.25 * mean_edge
+        self.extension = np.inf if spec.extension is None else spec.extension * mean_edge
+        self.tri_edge = ti.Vector.ndarray(3, ti.i32, len(tris))
+        self.tri_edge.from_numpy(boundary_flags(tris))
         self.margin = 0.25 * mean_edge
         self.cell = 0.5 * mean_edge
         self.n_slave, self.n_tri, self.n_master = len(self.slave_nodes), len(tris), len(self.master_nodes)
@@ -233,7 +257,7 @@ class ContactPass:
         _triangle_geometry(self.tri, X, u, self.tri_x, self.tri_sphere)
         _corner_normals(self.mn_start, self.mn_adj, self.tri_x, self.tri_cn, 1 if self.spec.smooth_normals else 0)
         _narrow_phase(self.sl_node, X, u, v, mass, minv if minv is not None else self._zero_minv(mass), self.tri, self.tri_x, self.tri_cn, self.tri_sphere, self.cell_start, self.cell_items, *lo, h, *d,
-                      self.search, self.gain * self.spec.kappa / (dt * dt), self.gain * self.spec.penalty / (dt * dt),
+                      self.search, min(self.extension, 1e30), self.tri_edge, self.gain * self.spec.kappa / (dt * dt), self.gain * self.spec.penalty / (dt * dt),
                       self.spec.damping, self.sl_lambda, self.sl_fn,
                       self.sl_gap, self.sl_facet, self.sl_w, self.sl_n, slot, self.slot_offset)
         _bucket(self.sl_facet, self.tri_count, self.tri_start, self.bucket)
@@ -291,7 +315,8 @@ def contact_passes(spec: ContactPair, mesh, nodes: np.ndarray, slot_offset: int)
     slave, master = _joined_surface(mesh, _names(spec.slave)), _joined_surface(mesh, _names(spec.master))
     passes = [ContactPass(spec.name, slave, master, nodes, spec, slot_offset, subs)]
     if spec.two_pass:
-        passes.append(ContactPass(spec.name + ":reverse", master, slave, nodes, spec, slot_offset + passes[0].n_slots, {}))
+        passes.append(ContactPass(spec.name + ":reverse", master, slave, nodes, spec, slot_offset + passes[0].n_slots, {},
+                                  boundary_only=spec.two_pass == "boundary"))
     return passes
 
 
@@ -418,7 +443,8 @@ def _corner_normals(mn_start: INT, mn_adj: INT, tri_x: VEC3, tri_cn: VEC3, smoot
 def _narrow_phase(sl_node: INT, X: VEC3, u: VEC3, v: VEC3, mass: REAL, minv: REAL, tri: ti.types.ndarray(ndim=1),
                   tri_x: VEC3, tri_cn: VEC3, sphere: ti.types.ndarray(ndim=1), start: INT,
                   items: INT, ox: float, oy: float, oz: float, h: float, nx: ti.i32, ny: ti.i32, nz: ti.i32,
-                  search: float, kappa_dt2: float, penalty_dt2: float, zeta: float, lam: REAL, fn: REAL, gap: REAL, facet: INT,
+                  search: float, extension: float, tri_edge: ti.types.ndarray(ndim=1), kappa_dt2: float,
+                  penalty_dt2: float, zeta: float, lam: REAL, fn: REAL, gap: REAL, facet: INT,
                   w_out: VEC3, n_out: VEC3, slot: VEC3, off: ti.i32):
     for s in range(sl_node.shape[0]):
         i = sl_node[s]
@@ -445,13 +471,29 @@ def _narrow_phase(sl_node: INT, X: VEC3, u: VEC3, v: VEC3, mass: REAL, minv: REA
         n = ti.Vector([0.0, 0.0, 0.0])
         g = 0.0
         if best_t >= 0:
-            ia, ib, ic = tri[best_t][0], tri[best_t][1], tri[best_t][2]
             a = tri_x[3 * best_t]
             b = tri_x[3 * best_t + 1]
             c = tri_x[3 * best_t + 2]
             n = (best_w[0] * tri_cn[3 * best_t] + best_w[1] * tri_cn[3 * best_t + 1]
                  + best_w[2] * tri_cn[3 * best_t + 2]).normalized()
-            g = (x - (best_w[0] * a + best_w[1] * b + best_w[2] * c)).dot(n)
+            d = x - (best_w[0] * a + best_w[1] * b + best_w[2] * c)
+            g = d.dot(n)
+            # closest point on the master's free boundary (an edge whose opposite weight is 0, or
+            # a vertex, weight 1, on a boundary edge), the slave beyond it by more than the
+            # extension: no surface there, no contact
+            flags = tri_edge[best_t]
+            on_boundary = False
+            for k in ti.static(range(3)):
+                if best_w[k] == 0.0 and (flags[k] & 1) != 0:
+                    on_boundary = True
+                if best_w[k] == 1.0 and (flags[k] & 2) != 0:
+                    on_boundary = True
+            if on_boundary and (d - g * n).norm() > extension:
+                best_t = -1
+                g = 0.0
+                n = ti.Vector([0.0, 0.0, 0.0])
+        if best_t >= 0:
+            ia, ib, ic = tri[best_t][0], tri[best_t][1], tri[best_t][2]
             # The steps are scaled by the constraint's effective mass m_c = 1 / (1/m_s + sum_a
             # w_a^2 / m_a), the mass of the gap coordinate: the linearised analysis of
             # contact_step_radius then holds for a deformable master as for a fixed one (scaling by

@@ -92,3 +92,16 @@ def triangles_of(surface) -> np.ndarray:
     if f.shape[1] == 3:
         return f
     return np.concatenate([f[:, [0, 1, 2]], f[:, [0, 2, 3]]])
+
+
+def boundary_flags(tris: np.ndarray) -> np.ndarray:
+    """(n_tri, 3) int32 per triangle corner k: bit 1 if the edge opposite k is on the surface's free
+    boundary (used by no other triangle), bit 2 if vertex k lies on a free-boundary edge."""
+    tris = np.asarray(tris)
+    opposite = np.stack([tris[:, [1, 2]], tris[:, [2, 0]], tris[:, [0, 1]]], axis=1)  # (n, 3, 2)
+    keys = np.sort(opposite.reshape(-1, 2), axis=1)
+    _, inverse, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
+    free_edge = (counts[inverse.ravel()] == 1).reshape(-1, 3)
+    free_vertex = np.zeros(int(tris.max(initial=-1)) + 1, bool)
+    free_vertex[opposite[free_edge].ravel()] = True
+    return (free_edge.astype(np.int32) | (2 * free_vertex[tris]).astype(np.int32)).astype(np.int32)
