@@ -256,7 +256,7 @@ def test_a_master_edge_sinks_into_a_coarse_slave_in_one_pass_but_not_in_two():
 
 def _facets_beyond_the_edge(extension) -> tuple[np.ndarray, np.ndarray]:
     """Facet found (-1: none) and normal force for a slave node 0.05 mm inside a rigid plate's top
-    plane and moved out past its edge x = 2 in steps of 0.02 mm (mean master edge 1 mm)."""
+    plane and moved out past its edge x = 2 in steps of 0.02 mm (1 mm quads)."""
     plate = box_hex((2, 2, 1), (2.0, 2.0, 1.0))
     mesh = combine(plate=(plate, (0, 0, 0)), block=(box_hex((1, 1, 1), (0.2, 0.2, 0.2)), (1.6, 0.9, 0.95)))
     model = Model.from_mesh(mesh, {"plate": MAT, "block": MAT},
@@ -284,9 +284,12 @@ def test_no_contact_beyond_the_master_edge_past_the_extension():
     x = 1.8 + np.arange(0.0, 0.4001, 0.02)
     facets, forces = _facets_beyond_the_edge(0.1)
     inside = x <= 2.0 + 1e-9
-    beyond = x > 2.1 + 1e-9  # past the extension: 0.1 x the 1 mm mean edge
+    beyond = x > 2.115  # past the extension: 0.1 x the mean master edge, 1.14 mm with the quads' diagonals
     assert np.all(facets[inside] >= 0) and np.all(forces[inside] > 0)
     assert np.all(facets[beyond] == -1) and np.all(forces[beyond] == 0)
+    # in the extension the force fades without a jump: it falls step by step to nothing
+    zone = ~inside & ~beyond
+    assert zone.sum() == 5 and np.all(np.diff(forces[~inside]) <= 0) and forces[zone][-1] < 0.1 * forces[inside][-1]
     # without the limit the node is pushed by a surface that ends 0.2 mm before it
     facets, forces = _facets_beyond_the_edge(None)
     assert np.all(facets >= 0) and forces[-1] > 0

@@ -66,6 +66,9 @@ class KneeModelSettings:
         only) the meniscus' lower rim edge can sink into the cartilage unseen, as no slave node
         lies on it: in passive flexion at 50 degrees a cartilage node so passed was found
         0.52 mm inside when the rim slid off it, and its ejection stalled the run.
+    contact_extension : how far past a master surface's free boundary contact still acts, fading,
+        as a fraction of the mean master edge (``ContactPair.extension``; None: no limit, the
+        slave pushed by the boundary's nodal normal however far beyond it lies)
     dt_target_factor : mass scaling target as a multiple of the unscaled stable step (None: none)
     soft_formulation : element formulation of the soft-tissue hexahedra ("h8": F-bar)
     """
@@ -77,6 +80,7 @@ class KneeModelSettings:
     contact_penalty: float = 0.25
     contact_damping: float = 0.2
     meniscus_two_pass: bool = True
+    contact_extension: float | None = 0.1
     dt_target_factor: float | None = 1.5
     soft_formulation: str = "h8r"
 
@@ -155,7 +159,7 @@ class KneeModel:
         springs = [Springs(name, nodes_a=a, nodes_b=b, stiffness=k_total / len(a), tension_only=True)
                    for name, (a, b) in km.springs.items()]
         contacts = [ContactPair(name, slave, master, kappa=st.contact_kappa, penalty=st.contact_penalty,
-                                 damping=st.contact_damping,
+                                 damping=st.contact_damping, extension=st.contact_extension,
                                  two_pass="boundary" if st.meniscus_two_pass and name == "tibia_meniscus" else False)
                     for name, slave, master in CONTACTS]
         extra = {} if st.soft_formulation == "h8" else {

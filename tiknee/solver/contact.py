@@ -74,10 +74,10 @@ class ContactPair:
     extension : how far beyond the master surface's free boundary a slave may be and still be in
         contact, as a fraction of the mean master edge (as Abaqus' extension zone, 0.1). A slave
         whose closest master point lies on a boundary edge or vertex, offset from it tangentially
-        by more, is out of contact: beyond the edge no surface holds it. Without the limit, slaves
-        at a surface's edge were pushed along the edge's nodal normal by a surface that is not
-        there; on the knee, meniscus and cartilage boundary nodes so pushed chattered at 40-50
-        degrees of flexion (None: no limit)
+        by t, feels the force scaled by 1 - t / extension (the contact steps too), and none past
+        it: beyond the edge no surface holds it, and the force fades without a jump. Without the
+        limit (None), a slave beyond the edge is pushed along the edge's nodal normal by a
+        surface that is not there, however far out it lies within the search distance
     sub_surfaces : names of surfaces whose nodes are slave nodes: contact totals per sub-surface
     """
 
@@ -470,6 +470,7 @@ def _narrow_phase(sl_node: INT, X: VEC3, u: VEC3, v: VEC3, mass: REAL, minv: REA
         f = 0.0
         n = ti.Vector([0.0, 0.0, 0.0])
         g = 0.0
+        taper = 1.0
         if best_t >= 0:
             a = tri_x[3 * best_t]
             b = tri_x[3 * best_t + 1]
@@ -488,10 +489,13 @@ def _narrow_phase(sl_node: INT, X: VEC3, u: VEC3, v: VEC3, mass: REAL, minv: REA
                     on_boundary = True
                 if best_w[k] == 1.0 and (flags[k] & 2) != 0:
                     on_boundary = True
-            if on_boundary and (d - g * n).norm() > extension:
-                best_t = -1
-                g = 0.0
-                n = ti.Vector([0.0, 0.0, 0.0])
+            if on_boundary:
+                # the force fades linearly over the extension, so it has no jump where it ends
+                taper = 1.0 - (d - g * n).norm() / extension
+                if taper <= 0.0:
+                    best_t = -1
+                    g = 0.0
+                    n = ti.Vector([0.0, 0.0, 0.0])
         if best_t >= 0:
             ia, ib, ic = tri[best_t][0], tri[best_t][1], tri[best_t][2]
             # The steps are scaled by the constraint's effective mass m_c = 1 / (1/m_s + sum_a
@@ -503,10 +507,10 @@ def _narrow_phase(sl_node: INT, X: VEC3, u: VEC3, v: VEC3, mass: REAL, minv: REA
             inv = minv[i] + best_w[0] ** 2 * minv[ia] + best_w[1] ** 2 * minv[ib] + best_w[2] ** 2 * minv[ic]
             if inv > 0.0:
                 m_eff = 1.0 / inv
-            k_i = kappa_dt2 * m_eff
-            k_p = penalty_dt2 * m_eff
+            k_i = taper * kappa_dt2 * m_eff
+            k_p = taper * penalty_dt2 * m_eff
             lam[s] = ti.max(0.0, lam[s] - k_i * g)
-            f = ti.max(0.0, lam[s] - k_p * g)
+            f = taper * ti.max(0.0, lam[s] - k_p * g)
             if f > 0.0:
                 vrel = (v[i] - (best_w[0] * v[ia] + best_w[1] * v[ib] + best_w[2] * v[ic])).dot(n)
                 f = ti.max(0.0, f - zeta * 2.0 * ti.sqrt((k_i + k_p) * m_eff) * vrel)
