@@ -122,29 +122,39 @@ def test_weakly_held_contact_nodes_converge():
         Solver(model).solve_step(step)
 
 
+def _slide_one_node(master, block_origin, node_at, dxs, **pair) -> dict[str, np.ndarray]:
+    """Gap, facet (-1: none) and normal force of one slave node, a corner of a small block above
+    a rigid fixed ``master`` mesh, moved by each of ``dxs`` along x (one contact update from
+    lambda = 0 each)."""
+    mesh = combine(master=(master, (0, 0, 0)), block=(box_hex((1, 1, 1), (0.2, 0.2, 0.2)), block_origin))
+    model = Model.from_mesh(mesh, {"master": MAT, "block": MAT},
+                            bodies=[RigidBody("master", part="master", fixed_dofs=(0, 1, 2, 3, 4, 5))],
+                            contacts=[ContactPair("c", slave="block_zmin", master="master_zmax", **pair)])
+    solver = Solver(model)
+    cp = model.contacts[0]
+    block = mesh.part_nodes("block")
+    node = block[np.argmin(np.linalg.norm(mesh.nodes[block] - node_at, axis=1))]
+    s = int(np.flatnonzero(cp.slave_nodes == node)[0])
+    out = {"gap": [], "facet": [], "fn": []}
+    for dx in dxs:
+        u = np.zeros((model.n_nodes, 3))
+        u[block, 0] = dx
+        solver.set_initial_state(u)
+        cp.sl_lambda.fill(0.0)
+        cp.update(model.node_X, model.nodes_np, solver.state.node_u, solver.state.node_v, model.node_mass, solver.dt,
+                  model.slot_f, model.node_minv)
+        for k, arr in (("gap", cp.sl_gap), ("facet", cp.sl_facet), ("fn", cp.sl_fn)):
+            out[k].append(arr.to_numpy()[s])
+    return {k: np.array(v) for k, v in out.items()}
+
+
 def _gaps_across_a_ridge(smooth: bool) -> np.ndarray:
     """Gap of one slave node moved across the ridge of a rigid roof (two faces at +-11.3 degrees),
     0.15 mm above it, in steps of 0.01 mm."""
     roof = box_hex((2, 1, 1), (2.0, 1.0, 1.0))
     roof.nodes[:, 2] -= 0.2 * np.abs(roof.nodes[:, 0] - 1.0)
-    mesh = combine(roof=(roof, (0, 0, 0)), block=(box_hex((1, 1, 1), (0.2, 0.2, 0.2)), (0.7, 0.4, 1.15)))
-    model = Model.from_mesh(mesh, {"roof": MAT, "block": MAT},
-                            bodies=[RigidBody("roof", part="roof", fixed_dofs=(0, 1, 2, 3, 4, 5))],
-                            contacts=[ContactPair("c", slave="block_zmin", master="roof_zmax", smooth_normals=smooth)])
-    solver = Solver(model)
-    cp = model.contacts[0]
-    block = mesh.part_nodes("block")
-    node = block[np.argmin(np.linalg.norm(mesh.nodes[block] - [0.7, 0.4, 1.15], axis=1))]
-    s = int(np.flatnonzero(cp.slave_nodes == node)[0])
-    gaps = []
-    for dx in np.arange(0.0, 0.6001, 0.01):
-        u = np.zeros((model.n_nodes, 3))
-        u[block, 0] = dx
-        solver.set_initial_state(u)
-        cp.update(model.node_X, model.nodes_np, solver.state.node_u, solver.state.node_v, model.node_mass, solver.dt,
-                  model.slot_f, model.node_minv)
-        gaps.append(cp.sl_gap.to_numpy()[s])
-    return np.array(gaps)
+    return _slide_one_node(roof, (0.7, 0.4, 1.15), [0.7, 0.4, 1.15], np.arange(0.0, 0.6001, 0.01),
+                           smooth_normals=smooth)["gap"]
 
 
 def test_smooth_normals_keep_the_gap_continuous_across_a_facet_edge():
@@ -256,28 +266,10 @@ def test_a_master_edge_sinks_into_a_coarse_slave_in_one_pass_but_not_in_two():
 
 def _facets_beyond_the_edge(extension) -> tuple[np.ndarray, np.ndarray]:
     """Facet found (-1: none) and normal force for a slave node 0.05 mm inside a rigid plate's top
-    plane and moved out past its edge x = 2 in steps of 0.02 mm (1 mm quads)."""
-    plate = box_hex((2, 2, 1), (2.0, 2.0, 1.0))
-    mesh = combine(plate=(plate, (0, 0, 0)), block=(box_hex((1, 1, 1), (0.2, 0.2, 0.2)), (1.6, 0.9, 0.95)))
-    model = Model.from_mesh(mesh, {"plate": MAT, "block": MAT},
-                            bodies=[RigidBody("plate", part="plate", fixed_dofs=(0, 1, 2, 3, 4, 5))],
-                            contacts=[ContactPair("c", slave="block_zmin", master="plate_zmax", extension=extension)])
-    solver = Solver(model)
-    cp = model.contacts[0]
-    block = mesh.part_nodes("block")
-    node = block[np.argmin(np.linalg.norm(mesh.nodes[block] - [1.8, 1.1, 0.95], axis=1))]
-    s = int(np.flatnonzero(cp.slave_nodes == node)[0])
-    facets, forces = [], []
-    for dx in np.arange(0.0, 0.4001, 0.02):  # the node from x = 1.8 to 2.2
-        u = np.zeros((model.n_nodes, 3))
-        u[block, 0] = dx
-        solver.set_initial_state(u)
-        cp.sl_lambda.fill(0.0)
-        cp.update(model.node_X, model.nodes_np, solver.state.node_u, solver.state.node_v, model.node_mass, solver.dt,
-                  model.slot_f, model.node_minv)
-        facets.append(cp.sl_facet.to_numpy()[s])
-        forces.append(cp.sl_fn.to_numpy()[s])
-    return np.array(facets), np.array(forces)
+    plane and moved out past its edge x = 2 in steps of 0.02 mm (1 mm quads), from x = 1.8 to 2.2."""
+    out = _slide_one_node(box_hex((2, 2, 1), (2.0, 2.0, 1.0)), (1.6, 0.9, 0.95), [1.8, 1.1, 0.95],
+                          np.arange(0.0, 0.4001, 0.02), extension=extension)
+    return out["facet"], out["fn"]
 
 
 def test_no_contact_beyond_the_master_edge_past_the_extension():
