@@ -197,8 +197,9 @@ class KneeModel:
 
     # -- outputs ------------------------------------------------------------------------------
     def passes_info(self) -> dict:
-        """The reported contact passes: slave nodes and areas, surface names, tibial flag, and the
-        solver pass and slave mask each is cut from."""
+        """The reported contact passes: slave nodes and areas, surface names, tibial flag, the
+        solver pass and slave mask each is cut from, and, where that pass has a reverse pass,
+        ``reverse_master``: the slaves' indices among its master nodes and whether each is one."""
         if getattr(self, "_passes", None) is None:
             passes = {p.name: p for p in self.model.contacts}
             mesh = self.km.mesh
@@ -211,15 +212,12 @@ class KneeModel:
                 self._passes[name] = {"slave_nodes": p.slave_nodes[mask], "slave_area": p.slave_area[mask],
                                       "slave_surfaces": slaves, "master_surfaces": masters, "tibial": tibial,
                                       "pass": solver_pass, "mask": mask}
+                rev = passes.get(solver_pass + ":reverse")
+                if rev is not None:  # where the reported slaves sit among the reverse pass' masters
+                    nodes = self._passes[name]["slave_nodes"]
+                    idx = np.minimum(np.searchsorted(rev.master_nodes, nodes), len(rev.master_nodes) - 1)
+                    self._passes[name]["reverse_master"] = (idx, rev.master_nodes[idx] == nodes)
         return self._passes
-
-    def _reverse_reaction(self, info: dict, rev: dict) -> np.ndarray:
-        """(k, 3) N: a reverse pass's reactions on the reported slave nodes (its master nodes)."""
-        rev_pass = next(p for p in self.model.contacts if p.name == info["pass"] + ":reverse")
-        idx = np.searchsorted(rev_pass.master_nodes, info["slave_nodes"])
-        idx = np.minimum(idx, len(rev_pass.master_nodes) - 1)
-        found = rev_pass.master_nodes[idx] == info["slave_nodes"]
-        return np.where(found[:, None], rev["master_force"][idx], 0.0)
 
     def outputs(self, solver, result) -> dict:
         """Per-state outputs for the run file: contact, ligament and attachment forces, kinematics, balance."""
@@ -231,13 +229,13 @@ class KneeModel:
             fn, gap = res["normal_force"][mask], res["gap"][mask]
             if info["tibial"]:
                 total_tibial += res["force"][mask].sum(axis=0)  # fn n: the push on the tibial slaves
-            rev = result.contact.get(info["pass"] + ":reverse")
-            if rev is not None:
+            if "reverse_master" in info:
                 # the reverse pass pushes on the same nodes as its masters: its reactions join
                 # the slaves' normal forces (frictionless, so a reaction is normal to the
                 # meniscus; its magnitude is counted). Its own slaves are reported as a pass of
                 # their own (OUTPUT_PASSES), not counted again.
-                react = self._reverse_reaction(info, rev)
+                idx, found = info["reverse_master"]
+                react = np.where(found[:, None], result.contact[info["pass"] + ":reverse"]["master_force"][idx], 0.0)
                 fn = fn + np.linalg.norm(react, axis=1)
                 if info["tibial"]:
                     total_tibial += react.sum(axis=0)

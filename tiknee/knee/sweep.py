@@ -41,9 +41,9 @@ class SweepScenario:
     element_size : cartilage and meniscus element size, mm (paper's Case 3: 1 mm)
     tol_force, tol_disp : equilibrium tolerances (:class:`~tiknee.solver.LoadStep`). 2e-3 of the
         load is a residual of 0.75 N on 374 N, in norm over all nodes and in every part's net
-        force; 30 of the 31 default states reach it (500-5350 increments, measured; -11 N m
-        stalls at 3.7e-3 and is accepted, flagged). The compartment forces differ from a 5e-3
-        run by at most 3.6 N. What a tighter tolerance
+        force; all 31 default states reach it (450-1550 increments, measured). The compartment
+        forces differed from a 5e-3 run by at most 3.6 N (measured before the meniscus-edge
+        contact). What a tighter tolerance
         changes is measured by ``scenarios/tolerance_effect.py``; the tibia's axial balance is
         tested (tests/test_knee.py)
     accept_force, stall_steps : a state whose residual stalls (no 5 % gain in ``stall_steps``

@@ -168,7 +168,8 @@ class ContactPass:
         # a cell of half an edge and a pad of half an edge keep about four per slave node. The
         # search distance need only exceed a node's motion in one increment (quasi-static runs).
         self.search = spec.search if spec.search is not None else 0.25 * mean_edge
-        self.extension = np.inf if spec.extension is None else spec.extension * mean_edge
+        # mm; "no limit" as a finite number, since the kernel takes it as a float every increment
+        self.extension = 1e30 if spec.extension is None else spec.extension * mean_edge
         self.tri_edge = ti.Vector.ndarray(3, ti.i32, len(tris))
         self.tri_edge.from_numpy(boundary_flags(tris))
         self.margin = 0.25 * mean_edge
@@ -257,7 +258,7 @@ class ContactPass:
         _triangle_geometry(self.tri, X, u, self.tri_x, self.tri_sphere)
         _corner_normals(self.mn_start, self.mn_adj, self.tri_x, self.tri_cn, 1 if self.spec.smooth_normals else 0)
         _narrow_phase(self.sl_node, X, u, v, mass, minv if minv is not None else self._zero_minv(mass), self.tri, self.tri_x, self.tri_cn, self.tri_sphere, self.cell_start, self.cell_items, *lo, h, *d,
-                      self.search, min(self.extension, 1e30), self.tri_edge, self.gain * self.spec.kappa / (dt * dt), self.gain * self.spec.penalty / (dt * dt),
+                      self.search, self.extension, self.tri_edge, self.gain * self.spec.kappa / (dt * dt), self.gain * self.spec.penalty / (dt * dt),
                       self.spec.damping, self.sl_lambda, self.sl_fn,
                       self.sl_gap, self.sl_facet, self.sl_w, self.sl_n, slot, self.slot_offset)
         _bucket(self.sl_facet, self.tri_count, self.tri_start, self.bucket)
@@ -480,8 +481,8 @@ def _narrow_phase(sl_node: INT, X: VEC3, u: VEC3, v: VEC3, mass: REAL, minv: REA
             d = x - (best_w[0] * a + best_w[1] * b + best_w[2] * c)
             g = d.dot(n)
             # closest point on the master's free boundary (an edge whose opposite weight is 0, or
-            # a vertex, weight 1, on a boundary edge), the slave beyond it by more than the
-            # extension: no surface there, no contact
+            # a vertex, weight 1, on a boundary edge): the slave beyond it by t feels the force
+            # scaled by 1 - t / extension, and none past the extension (no surface there)
             flags = tri_edge[best_t]
             on_boundary = False
             for k in ti.static(range(3)):
