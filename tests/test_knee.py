@@ -38,6 +38,33 @@ def test_mesh_parts_sets_and_lever_arms():
     assert np.allclose(np.linalg.norm(fib, axis=1), 1.0) and np.abs(fib[:, 2]).max() < 0.5
 
 
+def test_ligament_lengths_in_a_rigid_flexion_about_the_flexion_axis():
+    """The femur flexed by the geometry equals the extended knee's tibia turned about the flexion
+    axis; in that motion the collaterals are isometric, the ACL shortens and the PCL lengthens
+    (the design rule of the femoral insertions, :func:`tiknee.geometry.knee._default_ligaments`)."""
+    ext = KneeGeometry(flexion_deg=0.0)
+    c = ext.flexion_axis_point
+    assert np.isclose(c[2], 0.5 * (ext.medial.axis_z + ext.lateral.axis_z))
+
+    def rot_x(deg):
+        a = np.radians(deg)
+        return np.array([[1.0, 0.0, 0.0], [0.0, np.cos(a), -np.sin(a)], [0.0, np.sin(a), np.cos(a)]])
+
+    angles = np.arange(0.0, 70.0, 5.0)
+    strain = {}
+    for lig in ext.ligaments:
+        f, t = ext.femur_point(lig.femoral), np.asarray(lig.tibial)
+        lengths = np.array([np.linalg.norm(f - (c + (t - c) @ rot_x(-a).T)) for a in angles])
+        strain[lig.name] = lengths / lengths[0] - 1.0
+        # the same length in the knee built at 20 deg (the femur turned instead of the tibia)
+        flexed = KneeGeometry(flexion_deg=20.0)
+        assert np.isclose(np.linalg.norm(flexed.femur_point(lig.femoral) - t), lengths[4], rtol=1e-12), lig.name
+    for name in ("mcl", "lcl"):
+        assert np.abs(strain[name]).max() < 1e-12, name
+    assert np.all(np.diff(strain["acl"]) < 0) and -0.2 < strain["acl"][-1] < -0.05
+    assert np.all(np.diff(strain["pcl"]) > 0) and 0.05 < strain["pcl"][-1] < 0.2
+
+
 def test_table4_moduli_are_linear_in_the_moment():
     assert ligament_modulus("mcl", 15.0) == 10.0 and ligament_modulus("mcl", -15.0) == 60.0
     assert ligament_modulus("mcl", 0.0) == 43.0

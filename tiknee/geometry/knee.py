@@ -5,7 +5,9 @@ z proximal, origin on the tibial subchondral plateau midway between the compartm
 tibial subchondral plateau is the plane z = 0; the knee centre is on the joint line above it.
 The femur is placed at the paper's 20 degrees of flexion by rotating its proximal geometry
 (shaft, femoral ligament insertions, epicondyles) about the flexion axis; the condyles are tori
-about that axis, so their articular surfaces do not change with the flexion angle.
+about axes parallel to it through their sagittal centres, and the default flexion axis runs
+midway between those (the medial centre is 3.5 mm higher than the lateral), so the articular
+surfaces are those of a femur turned about its condyles.
 
 Lever arms of the paper's own frontal statics (Mootanah et al. 2014, Figure 13, measured on
 the specimen's MRI): plateau ends 40 mm medial and lateral of the knee centre, collateral
@@ -139,18 +141,27 @@ class Ligament:
 
 def _default_ligaments() -> tuple[Ligament, ...]:
     # Insertions: collaterals on the paper's 45 mm lever arms (Figure 13); cruciates in the notch
-    # (typical positions, Girgis et al. 1975, Clin Orthop 106:216). Sections: ACL about 45 mm^2,
-    # PCL about 60 mm^2 (Harner et al. 1995, Arthroscopy 11:526), superficial MCL about 10 mm wide
-    # (LaPrade et al. 2007, J Bone Joint Surg Am 89:2000), LCL about 4-5 mm across (Meister et al.
-    # 2000, Am J Sports Med 28:869). Lengths follow from the insertions: ACL ~33, PCL ~38, MCL ~80,
-    # LCL ~58 mm (typical: ACL 31-38, PCL 32-38, sMCL ~ 95, LCL ~ 60 mm).
+    # (tibial insertions: typical positions, Girgis et al. 1975, Clin Orthop 106:216). Sections: ACL
+    # about 45 mm^2, PCL about 60 mm^2 (Harner et al. 1995, Arthroscopy 11:526), superficial MCL
+    # about 10 mm wide (LaPrade et al. 2007, J Bone Joint Surg Am 89:2000), LCL about 4-5 mm across
+    # (Meister et al. 2000, Am J Sports Med 28:869).
+    # Femoral insertions are placed for their function in flexion, relative to the model's flexion
+    # axis (the condyles' sagittal centre, 34.75 mm above the plateau for the default condyles):
+    # the collaterals' origins are the epicondyles on that axis, so a rigid flexion about it keeps
+    # them isometric (the collaterals' middle fibres change length least in flexion: in vivo lunge,
+    # PMC4368498); the cruciates' centres lie 6-7 mm from it, so that from 0 to 65 deg the ACL
+    # shortens and the PCL lengthens by about 12-15 % (the directions measured: the ACL is longest
+    # near extension, e.g. doi:10.1186/s12891-020-03560-3; the PCL's anterolateral fibres lengthen
+    # in passive flexion, Hosseini Nasab et al. 2016, PLoS ONE 11:e0167106); the rule is tested in
+    # tests/test_knee.py. Lengths: ACL ~36, PCL ~45, MCL ~83, LCL ~63 mm (typical: ACL 31-38,
+    # PCL 32-38, sMCL ~ 95, LCL ~ 60-66 mm).
     return (
-        Ligament("mcl", femoral=(45.0, 2.0, 30.0), tibial=(44.5, 6.0, -48.0), width=10.0, thickness=2.5),
-        Ligament("lcl", femoral=(-45.0, -2.0, 28.0), tibial=(-45.5, -14.0, -27.0), width=4.5, thickness=4.5,
+        Ligament("mcl", femoral=(45.0, -2.0, 34.75), tibial=(44.5, 6.0, -48.0), width=10.0, thickness=2.5),
+        Ligament("lcl", femoral=(-45.0, -2.0, 34.75), tibial=(-45.5, -14.0, -27.0), width=4.5, thickness=4.5,
                  on_fibula=True),
-        Ligament("acl", femoral=(-7.0, -14.0, 24.0), tibial=(3.0, 10.0, 0.5), width=7.5, thickness=6.0,
+        Ligament("acl", femoral=(-7.0, -6.8, 30.4), tibial=(3.0, 10.0, 0.5), width=7.5, thickness=6.0,
                  width_dir=(1.0, 0.0, 0.0)),
-        Ligament("pcl", femoral=(7.0, 8.0, 22.0), tibial=(0.0, -24.0, -6.0), width=10.0, thickness=6.0,
+        Ligament("pcl", femoral=(7.0, 2.0, 29.6), tibial=(0.0, -24.0, -6.0), width=10.0, thickness=6.0,
                  width_dir=(1.0, 0.0, 0.0)),
     )
 
@@ -169,7 +180,9 @@ class KneeGeometry:
     shaft_width : tibial and femoral shaft width (typical 25-30 mm)
     fibula_width : fibular section (typical 12-15 mm at the head)
     flexion_deg : the femur's flexion relative to the tibia (paper: 20 deg)
-    flexion_axis_z : height of the flexion (transepicondylar) axis above the plateau
+    flexion_axis_z : height of the flexion (transepicondylar) axis above the plateau; None (the
+        default) puts it through the condyles' sagittal centres (the mean of the two compartments'
+        ``axis_z``), about which the tibia turns while it keeps contact with both condyles
     epicondyle_half_width : epicondyles medial and lateral of the centre (the collateral origins, 45 mm)
     meniscus_rim_spring : stiffness (N/mm) of the rim attachment of EACH meniscus in all, shared by its
         rim nodes (tension-only). The paper gives no value. 100 N/mm is an assumption of the order of
@@ -194,7 +207,7 @@ class KneeGeometry:
     shaft_width: float = 28.0
     fibula_width: float = 12.0
     flexion_deg: float = 20.0
-    flexion_axis_z: float = 28.0
+    flexion_axis_z: float | None = None
     epicondyle_half_width: float = 45.0
     meniscus_rim_spring: float = 100.0
     rim_spring_length: float = 2.0
@@ -207,6 +220,8 @@ class KneeGeometry:
                   rim_spring_length=self.rim_spring_length, proximal_tibia_height=self.proximal_tibia_height)
         if self.medial.side != 1 or self.lateral.side != -1:
             raise ValueError("KneeGeometry: medial needs side=+1 and lateral side=-1")
+        if self.flexion_axis_z is not None and not np.isfinite(self.flexion_axis_z):
+            raise ValueError(f"KneeGeometry.flexion_axis_z = {self.flexion_axis_z!r}: expected a finite height (mm) or None")
         if not 0.0 <= self.flexion_deg <= 120.0:
             raise ValueError(f"KneeGeometry.flexion_deg = {self.flexion_deg}: expected 0..120")
         for c in (self.medial, self.lateral):
@@ -231,7 +246,11 @@ class KneeGeometry:
 
     @property
     def flexion_axis_point(self) -> np.ndarray:
-        return np.array([0.0, self.knee_centre[1], self.flexion_axis_z])
+        """(3,) mm: where the flexion axis (along x) crosses the sagittal plane x = 0."""
+        z = self.flexion_axis_z
+        if z is None:
+            z = 0.5 * (self.medial.axis_z + self.lateral.axis_z)
+        return np.array([0.0, self.knee_centre[1], z])
 
     def femur_rotation(self) -> np.ndarray:
         """(3, 3) rotation of the femur from full extension to the flexion angle, about +x.

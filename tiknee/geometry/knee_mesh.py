@@ -315,7 +315,7 @@ def build_knee_mesh(geom: KneeGeometry | None = None, settings: KneeMeshSettings
         fem_off += len(bn)
     # femoral shaft, built at full extension and rotated to the flexion angle
     sw = geom.shaft_width / 2
-    zc = geom.flexion_axis_z
+    zc = float(geom.flexion_axis_point[2])
     sn, sc = _voxel_tets(_axis(-sw, sw, st.bone_size), _axis(-sw, sw, st.bone_size),
                          _axis(zc + 8.0, geom.truncation, st.bone_size), lambda x, y, z: np.ones_like(x, bool))
     sn = geom.femur_point(sn + np.array([0.0, geom.knee_centre[1], 0.0]))
