@@ -10,21 +10,61 @@ et al. 2014, "Ligament tuning"). Ligament moduli are the 0 N m values of Table 4
 per-angle tuned moduli, its Figure 9, are given only as a plot). Reported per angle: the six
 Grood-Suntay kinematics, the compartment forces and the ligament forces.
 
-Output: OUT/passive_flexion.json, OUT/passive_flexion.md and OUT/passive_flexion.png.
+Output: OUT/run.h5 (the run file of :mod:`tiknee.io.runfile`, one state per solved angle, each
+written when it converges, with the snapshot ``--resume`` continues from), and from it
+OUT/passive_flexion.json, OUT/passive_flexion.md and OUT/passive_flexion.png.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
 import warnings
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 ANGLES = tuple(float(a) for a in range(0, 70, 5))
+
+
+@dataclass(frozen=True)
+class PassiveFlexionScenario:
+    """Passive flexion settings (stored in the run file; ``--resume`` requires them unchanged).
+
+    angles_deg : prescribed flexion of the states, each from the previous equilibrium
+    axial_n : compressive load along the tibia's long axis, N (small: the robot's minimum load)
+    element_size : cartilage and meniscus element size, mm
+    tol_force, tol_disp, ramp_steps, max_steps : :class:`~tiknee.solver.LoadStep` settings per state
+    damping : "kinetic" (:class:`~tiknee.solver.KineticDamping`, the default here) or "adaptive".
+        Measured on the 2 mm knee from the same converged states: 10 deg converges in 4100
+        increments with kinetic damping and 7500 with adaptive, 50 deg in 6650 and 36 150, and 55
+        deg reaches a residual of 0.015 in 8000 kinetic increments but only 0.037 in 16 000
+        adaptive ones. The adaptive estimate of c follows the contact and ligament modes (about
+        3e4 1/s) and so overdamps the slow sliding of the menisci and the ligaments' own modes
+        (the residual then decays at about 35 1/s); fixed damping below it (4e3, 1.2e4 1/s) rings
+        and does not converge
+    """
+
+    name: str = "passive_flexion"
+    angles_deg: tuple[float, ...] = ANGLES
+    axial_n: float = 20.0
+    element_size: float = 2.0
+    tol_force: float = 5e-3
+    tol_disp: float = 1e-2
+    ramp_steps: int = 600
+    max_steps: int = 100_000
+    damping: str = "kinetic"
+
+    def __post_init__(self) -> None:
+        if self.damping not in ("kinetic", "adaptive"):
+            raise ValueError(f"PassiveFlexionScenario.damping = {self.damping!r}: expected 'kinetic' or 'adaptive'")
+
+    def as_dict(self) -> dict:
+        return dataclasses.asdict(self)
 
 
 def build(element_size: float = 2.0, angles=ANGLES, axial_n: float = 20.0):
@@ -50,22 +90,27 @@ def build(element_size: float = 2.0, angles=ANGLES, axial_n: float = 20.0):
     return knee, states
 
 
-def run(knee, states, tol_force: float = 5e-3, tol_disp: float = 1e-2, max_steps: int = 40_000) -> list[dict]:
-    from tiknee.conventions import MEDIAL_AXIS
-    from tiknee.knee.model import LIGAMENTS
-    from tiknee.post.compartments import medial_weight
-    from tiknee.solver import LoadStep, NotConvergedError, Solver
+def run(knee, states, sc: PassiveFlexionScenario, writer, solver, stop_after: int | None = None) -> str | None:
+    """Solve the states the run file lacks, writing each as it converges; the failure message, or None.
 
-    solver = Solver(knee.model)
-    rows = []
-    for a, ctrl in states:
-        try:
-            res = solver.solve_step(LoadStep(f"flexion {a:g} deg", ctrl, ramp_steps=600, max_steps=max_steps,
-                                             tol_force=tol_force, tol_disp=tol_disp))
-        except NotConvergedError as err:  # keep the angles already solved; the caller reports where it stopped
-            print(f"{a:5.1f} deg: {err}", flush=True)
-            rows.append({"prescribed_flexion_deg": a, "failed": str(err)})
+    ``stop_after`` ends the call after that many states (to test interruption and resume).
+    """
+    from tiknee.conventions import MEDIAL_AXIS
+    from tiknee.knee.sweep import flatten_snapshot
+    from tiknee.post.compartments import medial_weight
+    from tiknee.solver import LoadStep, NotConvergedError
+
+    first = writer.n_complete
+    for i in range(first, len(states)):
+        if stop_after is not None and i - first >= stop_after:
             break
+        a, ctrl = states[i]
+        try:
+            res = solver.solve_step(LoadStep(f"flexion {a:g} deg", ctrl, ramp_steps=sc.ramp_steps, max_steps=sc.max_steps,
+                                             tol_force=sc.tol_force, tol_disp=sc.tol_disp))
+        except NotConvergedError as err:  # the angles already solved stay in the run file
+            print(f"{a:5.1f} deg: {err}", flush=True)
+            return str(err)
         out = knee.outputs(solver, res)
         med = lat = 0.0
         for name, info in knee.passes_info().items():
@@ -74,15 +119,65 @@ def run(knee, states, tol_force: float = 5e-3, tol_disp: float = 1e-2, max_steps
                 fn = out["contact"][name]["fn"]
                 med += float(np.sum(fn * w))
                 lat += float(np.sum(fn * (1.0 - w)))
+        attrs = {"name": res.name, "moment_Nm": 0.0, "axial_N": sc.axial_n, "n_steps": res.n_steps, "time": res.time,
+                 "residual": res.residual, "disp_change": res.disp_change, "kinetic_energy": res.kinetic_energy,
+                 "internal_energy": res.internal_energy, "ke_ie_ratio": res.ke_ie_ratio, "wall_s": res.wall_s,
+                 "dt": res.dt, "damping_c": res.damping_c, "converged": bool(res.converged),
+                 "prescribed_flexion_deg": a, "medial_force_N": med, "lateral_force_N": lat}
+        datasets = {"u": res.u, "contact": out["contact"], "ligament_force": out["ligament_force"],
+                    "kinematics": out["kinematics"], "attachment_force": out["attachment_force"],
+                    "tibial_contact_force": out["tibial_contact_force"],
+                    "tibia_rotation": res.body["rotation"][knee.tibia], "tibia_u": res.body["u"][knee.tibia]}
+        writer.write_state(i, attrs, datasets, restart=flatten_snapshot(solver.snapshot()))
         kin = out["kinematics"]
-        rows.append({"prescribed_flexion_deg": a, "flexion_deg": kin[0], "varus_deg": kin[1],
-                     "internal_rotation_deg": kin[2], "medial_mm": kin[3], "anterior_mm": kin[4],
-                     "distraction_mm": kin[5], "medial_force_N": med, "lateral_force_N": lat,
-                     "ligament_force_N": {n: float(np.linalg.norm(f)) for n, f in zip(LIGAMENTS, out["ligament_force"])},
-                     "steps": res.n_steps, "residual": res.residual, "wall_s": res.wall_s})
         print(f"{a:5.1f} deg: flexion {kin[0]:6.2f}, varus {kin[1]:+.2f}, internal {kin[2]:+.2f} deg; "
               f"medial {kin[3]:+.2f}, anterior {kin[4]:+.2f}, distraction {kin[5]:+.2f} mm; {res.n_steps} steps", flush=True)
-    return [{k: (float(v) if isinstance(v, (np.floating, float)) else v) for k, v in r.items()} for r in rows]
+    return None
+
+
+def solve(sc: PassiveFlexionScenario, path: Path, resume: bool = False, metadata: dict | None = None,
+          stop_after: int | None = None) -> tuple[str | None, int]:
+    """Build and run (or resume) the scenario into the run file ``path`` (Taichi initialised).
+
+    Returns the failure message (None if every angle converged) and the number of solved angles.
+    """
+    from tiknee.io import RunWriter
+    from tiknee.knee.sweep import open_run_file, unflatten_snapshot
+    from tiknee.solver import AdaptiveDamping, KineticDamping, Solver
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    knee, states = build(sc.element_size, sc.angles_deg, sc.axial_n)
+    if resume and path.exists():
+        writer = RunWriter.resume(path, sc.as_dict())
+    else:
+        writer = open_run_file(path, knee, sc.name, sc.as_dict(), metadata or {})
+    solver = Solver(knee.model, damping=KineticDamping() if sc.damping == "kinetic" else AdaptiveDamping())
+    if writer.n_complete:
+        solver.restore(unflatten_snapshot(writer.restart(writer.n_complete - 1)))
+    try:
+        failed = run(knee, states, sc, writer, solver, stop_after)
+        return failed, writer.n_complete
+    finally:
+        writer.close()
+
+
+def rows_from(path: Path) -> list[dict]:
+    """The table rows of a passive-flexion run file (read without Taichi)."""
+    from tiknee.io import RunFile
+    from tiknee.io.runfile import KINEMATICS_NAMES
+
+    rows = []
+    with RunFile(path) as rf:
+        names = rf.ligament_names
+        for i in range(rf.n_states):
+            st = rf.state(i)
+            row = {"prescribed_flexion_deg": float(st["prescribed_flexion_deg"])}
+            row.update({k: float(v) for k, v in zip(KINEMATICS_NAMES, st["kinematics"])})
+            row.update({"medial_force_N": float(st["medial_force_N"]), "lateral_force_N": float(st["lateral_force_N"]),
+                        "ligament_force_N": {n: float(np.linalg.norm(f)) for n, f in zip(names, st["ligament_force"])},
+                        "steps": int(st["n_steps"]), "residual": float(st["residual"]), "wall_s": float(st["wall_s"])})
+            rows.append(row)
+    return rows
 
 
 def plot(rows: list[dict], out_png: Path) -> None:
@@ -110,33 +205,38 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", default="output/passive_flexion")
     p.add_argument("--element-size", type=float, default=2.0)
     p.add_argument("--axial", type=float, default=20.0, help="axial load, N")
+    p.add_argument("--damping", choices=("kinetic", "adaptive"), default="kinetic")
+    p.add_argument("--resume", action="store_true", help="continue OUT/run.h5 from its last solved angle")
     p.add_argument("--backend", choices=("cpu", "cuda"), default="cpu")
     args = p.parse_args(argv)
     from tiknee.cli import init_taichi
 
     init_taichi(args.backend)
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     t = time.perf_counter()
-    knee, states = build(args.element_size, ANGLES, args.axial)
-    rows = run(knee, states)
-    (out / "passive_flexion.json").write_text(json.dumps(rows, indent=2))
-    failed = [r for r in rows if "failed" in r]
-    rows = [r for r in rows if "failed" not in r]
+    sc = PassiveFlexionScenario(axial_n=args.axial, element_size=args.element_size, damping=args.damping)
+    path = out / "run.h5"
+    failed, n_done = solve(sc, path, resume=args.resume, metadata={"backend": args.backend})
+    rows = rows_from(path)
+    stopped = None if failed is None else {"prescribed_flexion_deg": sc.angles_deg[n_done], "failed": failed}
+    (out / "passive_flexion.json").write_text(json.dumps(rows + ([stopped] if stopped else []), indent=2))
     plot(rows, out / "passive_flexion.png")
-    lines = ["# Passive flexion (0 to 65 deg)", "", f"Element size {args.element_size:g} mm, axial load {args.axial:g} N, "
-             f"{time.perf_counter() - t:.0f} s.", "",
-             "| prescribed | flexion | varus | internal rot. | medial mm | anterior mm | distraction mm | medial N | lateral N | steps |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+    lines = ["# Passive flexion (0 to 65 deg)", "", f"Element size {sc.element_size:g} mm, axial load {sc.axial_n:g} N, {sc.damping} damping, "
+             f"{time.perf_counter() - t:.0f} s in this call{' (resumed)' if args.resume else ''}; run file {path}.", "",
+             "| prescribed | flexion | varus | internal rot. | medial mm | anterior mm | distraction mm | medial N | lateral N | "
+             "MCL N | LCL N | ACL N | PCL N | steps |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
+        lf = r["ligament_force_N"]
         lines.append(f"| {r['prescribed_flexion_deg']:g} | {r['flexion_deg']:.2f} | {r['varus_deg']:+.2f} | "
                      f"{r['internal_rotation_deg']:+.2f} | {r['medial_mm']:+.2f} | {r['anterior_mm']:+.2f} | "
-                     f"{r['distraction_mm']:+.2f} | {r['medial_force_N']:.1f} | {r['lateral_force_N']:.1f} | {r['steps']} |")
-    if failed:
-        lines += ["", f"Stopped at {failed[0]['prescribed_flexion_deg']:g} deg: {failed[0]['failed']}"]
+                     f"{r['distraction_mm']:+.2f} | {r['medial_force_N']:.1f} | {r['lateral_force_N']:.1f} | "
+                     f"{lf['mcl']:.1f} | {lf['lcl']:.1f} | {lf['acl']:.1f} | {lf['pcl']:.1f} | {r['steps']} |")
+    if stopped:
+        lines += ["", f"Stopped at {stopped['prescribed_flexion_deg']:g} deg: {failed}"]
     (out / "passive_flexion.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
-    return 1 if failed else 0
+    return 1 if stopped else 0
 
 
 if __name__ == "__main__":

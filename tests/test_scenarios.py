@@ -51,3 +51,31 @@ def test_passive_flexion_build_prescribes_flexion_and_follows_the_tibia():
     # the femoral cartilage reaches back far enough for the contact at 65 degrees
     x = knee.km.mesh.nodes[knee.km.mesh.part_nodes("femoral_cartilage")]
     assert x[:, 1].min() < -25.0
+
+
+def test_passive_flexion_run_file_resumes_to_the_uninterrupted_result(tmp_path):
+    """Each solved angle is written to the run file; a run stopped after one angle and resumed
+    gives the same displacements and kinematics, bit for bit, as one uninterrupted run."""
+    import numpy as np
+
+    import passive_flexion
+    from tiknee.io import RunFile
+
+    sc = passive_flexion.PassiveFlexionScenario(angles_deg=(0.0, 5.0), element_size=2.5)
+    whole, part = tmp_path / "whole" / "run.h5", tmp_path / "part" / "run.h5"
+    assert passive_flexion.solve(sc, whole) == (None, 2)
+    assert passive_flexion.solve(sc, part, stop_after=1) == (None, 1)
+    assert passive_flexion.solve(sc, part, resume=True) == (None, 2)
+    with RunFile(whole) as a, RunFile(part) as b:
+        assert a.n_states == b.n_states == 2 and a.meta["scenario_name"] == "passive_flexion"
+        for key in ("u", "kinematics", "ligament_force"):
+            assert np.array_equal(a.state(1)[key], b.state(1)[key]), key
+    import pytest
+
+    from tiknee.post.report import make_report
+
+    with pytest.raises(ValueError, match="passive-flexion run"):
+        make_report(part, tmp_path / "report")
+    rows = passive_flexion.rows_from(part)
+    assert [r["prescribed_flexion_deg"] for r in rows] == [0.0, 5.0]
+    assert abs(rows[1]["flexion_deg"] - 5.0) < 0.05 and rows[1]["medial_force_N"] > 0

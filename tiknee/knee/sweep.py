@@ -100,11 +100,13 @@ class SweepScenario:
                                 meniscus_layers=self.meniscus_layers)
 
 
-def _flat(snap: dict) -> dict:
+def flatten_snapshot(snap: dict) -> dict:
+    """A :meth:`Solver.snapshot` as the flat ``restart`` arrays of a run-file state."""
     return {k.replace("/", "."): v for k, v in snap.items()}
 
 
-def _unflat(snap: dict) -> dict:
+def unflatten_snapshot(snap: dict) -> dict:
+    """The inverse of :func:`flatten_snapshot`: a run-file state's ``restart`` arrays for :meth:`Solver.restore`."""
     return {k.replace(".", "/"): v for k, v in snap.items()}
 
 
@@ -114,16 +116,17 @@ def build(scenario: SweepScenario, geometry: KneeGeometry | None = None) -> Knee
     return KneeModel(km, scenario.model)
 
 
-def _writer(path: Path, knee: KneeModel, scenario: SweepScenario, metadata: dict) -> RunWriter:
+def open_run_file(path: Path, knee: KneeModel, name: str, settings: dict, metadata: dict) -> RunWriter:
+    """A new run file for a knee scenario: mesh, reported contact passes, axes, landmarks, ligaments."""
     mesh = knee.km.mesh
     surfaces = {k: s.facets for k, s in mesh.surfaces.items()}
     passes = {}
-    for name, info in knee.passes_info().items():
+    for pass_name, info in knee.passes_info().items():
         slave, master = "+".join(info["slave_surfaces"]), "+".join(info["master_surfaces"])
         for joined in (slave, master):
             if joined not in surfaces:
                 surfaces[joined] = np.concatenate([mesh.surfaces[n].facets for n in joined.split("+")])
-        passes[name] = {"slave_nodes": info["slave_nodes"], "slave_area": info["slave_area"], "slave_surface": slave,
+        passes[pass_name] = {"slave_nodes": info["slave_nodes"], "slave_area": info["slave_area"], "slave_surface": slave,
                         "master_surface": master, "tibial": info["tibial"]}
     ts = knee.model.time_step
     model_attrs = {"knee_centre": knee.knee_centre, "medial_axis": MEDIAL_AXIS, "anterior_axis": ANTERIOR_AXIS,
@@ -132,7 +135,7 @@ def _writer(path: Path, knee: KneeModel, scenario: SweepScenario, metadata: dict
                        b.n_elements for b in mesh.blocks.values() if b.cell_type == "hexahedron"))}
     return RunWriter.create(path, mesh_nodes=mesh.nodes,
                             parts={p: (b.cell_type, b.conn) for p, b in mesh.blocks.items()},
-                            model_attrs=model_attrs, scenario_name=scenario.name, scenario=scenario.as_dict(),
+                            model_attrs=model_attrs, scenario_name=name, scenario=settings,
                             node_sets=dict(mesh.node_sets), surfaces=surfaces, landmarks=knee.km.landmarks,
                             contact_passes=passes, ligament_names=list(LIGAMENTS), metadata=metadata,
                             overwrite=True)
@@ -154,7 +157,7 @@ def run_sweep(scenario: SweepScenario, path: str | Path, *, resume: bool = False
     if resume and path.exists():
         writer = RunWriter.resume(path, scenario.as_dict())
     else:
-        writer = _writer(path, knee, scenario, meta)
+        writer = open_run_file(path, knee, scenario.name, scenario.as_dict(), meta)
     solver = Solver(knee.model)
     parents = scenario.parents()
     start = writer.n_complete
@@ -162,7 +165,7 @@ def run_sweep(scenario: SweepScenario, path: str | Path, *, resume: bool = False
         writer.close()
         return path
     if start > 0:
-        solver.restore(_unflat(writer.restart(parents[start])))
+        solver.restore(unflatten_snapshot(writer.restart(parents[start])))
     bar = None
     if progress:
         from tqdm import tqdm
@@ -175,7 +178,7 @@ def run_sweep(scenario: SweepScenario, path: str | Path, *, resume: bool = False
             parent = parents[i]
             if i > start and parent != i - 1:
                 snap = branch.get(parent)
-                solver.restore(snap if snap is not None else _unflat(writer.restart(parent)))
+                solver.restore(snap if snap is not None else unflatten_snapshot(writer.restart(parent)))
             moduli = knee.set_ligament_moduli(m)
             step = LoadStep(f"{m:+g} Nm", knee.control(scenario.axial_n, m), ramp_steps=scenario.ramp_steps,
                             max_steps=scenario.max_steps, tol_force=scenario.tol_force, tol_disp=scenario.tol_disp,
@@ -201,7 +204,7 @@ def run_sweep(scenario: SweepScenario, path: str | Path, *, resume: bool = False
                         "tibial_contact_force": out["tibial_contact_force"],
                         "ligament_modulus": np.array([moduli[n] for n in LIGAMENTS]),
                         "tibia_rotation": res.body["rotation"][knee.tibia], "tibia_u": res.body["u"][knee.tibia]}
-            writer.write_state(i, attrs, datasets, restart=_flat(snap))
+            writer.write_state(i, attrs, datasets, restart=flatten_snapshot(snap))
             written += 1
             if bar is not None:
                 bar.update(1)

@@ -195,6 +195,10 @@ def make_report(h5_path: str | Path, out_dir: str | Path) -> Path:
     with RunFile(h5_path) as run:
         if run.n_states == 0:
             raise ValueError(f"{h5_path}: no complete state to report")
+        if "prescribed_flexion_deg" in run.state_attrs(0):
+            raise ValueError(f"{h5_path}: a passive-flexion run ('{run.meta.get('scenario_name')}'); this report compares "
+                             "a varus/valgus sweep with Table 5, and passive flexion writes its own table "
+                             "(OUT/passive_flexion.md)")
         all_curves = compartment_curves(run)
         curves, dropped = all_curves.unique_by_moment()
         plot_normalised(curves, out / "fig11_normalised.png")
