@@ -96,7 +96,7 @@ def run(knee, states, sc: PassiveFlexionScenario, writer, solver, stop_after: in
     ``stop_after`` ends the call after that many states (to test interruption and resume).
     """
     from tiknee.conventions import MEDIAL_AXIS
-    from tiknee.knee.sweep import flatten_snapshot
+    from tiknee.knee.sweep import flatten_snapshot, state_record
     from tiknee.post.compartments import medial_weight
     from tiknee.solver import LoadStep, NotConvergedError
 
@@ -119,15 +119,9 @@ def run(knee, states, sc: PassiveFlexionScenario, writer, solver, stop_after: in
                 fn = out["contact"][name]["fn"]
                 med += float(np.sum(fn * w))
                 lat += float(np.sum(fn * (1.0 - w)))
-        attrs = {"name": res.name, "moment_Nm": 0.0, "axial_N": sc.axial_n, "n_steps": res.n_steps, "time": res.time,
-                 "residual": res.residual, "disp_change": res.disp_change, "kinetic_energy": res.kinetic_energy,
-                 "internal_energy": res.internal_energy, "ke_ie_ratio": res.ke_ie_ratio, "wall_s": res.wall_s,
-                 "dt": res.dt, "damping_c": res.damping_c, "converged": bool(res.converged),
-                 "prescribed_flexion_deg": a, "medial_force_N": med, "lateral_force_N": lat}
-        datasets = {"u": res.u, "contact": out["contact"], "ligament_force": out["ligament_force"],
-                    "kinematics": out["kinematics"], "attachment_force": out["attachment_force"],
-                    "tibial_contact_force": out["tibial_contact_force"],
-                    "tibia_rotation": res.body["rotation"][knee.tibia], "tibia_u": res.body["u"][knee.tibia]}
+        attrs, datasets = state_record(knee, res, out)
+        attrs.update({"moment_Nm": 0.0, "axial_N": sc.axial_n, "prescribed_flexion_deg": a,
+                      "medial_force_N": med, "lateral_force_N": lat})
         writer.write_state(i, attrs, datasets, restart=flatten_snapshot(solver.snapshot()))
         kin = out["kinematics"]
         print(f"{a:5.1f} deg: flexion {kin[0]:6.2f}, varus {kin[1]:+.2f}, internal {kin[2]:+.2f} deg; "

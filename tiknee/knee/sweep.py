@@ -141,6 +141,21 @@ def open_run_file(path: Path, knee: KneeModel, name: str, settings: dict, metada
                             overwrite=True)
 
 
+def state_record(knee: KneeModel, res, out: dict) -> tuple[dict, dict]:
+    """The attrs and datasets every knee scenario writes for a converged state (the caller adds
+    ``moment_Nm``, ``axial_N`` and its own): solver statistics, displacements, contact, ligament
+    and attachment forces, kinematics, the tibia's motion."""
+    attrs = {"name": res.name, "n_steps": res.n_steps, "time": res.time, "residual": res.residual,
+             "disp_change": res.disp_change, "kinetic_energy": res.kinetic_energy, "internal_energy": res.internal_energy,
+             "ke_ie_ratio": res.ke_ie_ratio, "wall_s": res.wall_s, "dt": res.dt, "damping_c": res.damping_c,
+             "converged": bool(res.converged)}
+    datasets = {"u": res.u, "contact": out["contact"], "ligament_force": out["ligament_force"],
+                "kinematics": out["kinematics"], "attachment_force": out["attachment_force"],
+                "tibial_contact_force": out["tibial_contact_force"],
+                "tibia_rotation": res.body["rotation"][knee.tibia], "tibia_u": res.body["u"][knee.tibia]}
+    return attrs, datasets
+
+
 def run_sweep(scenario: SweepScenario, path: str | Path, *, resume: bool = False, progress: bool = True,
               stop_after: int | None = None, metadata: dict | None = None, knee: KneeModel | None = None) -> Path:
     """Run (or resume) the sweep into the run file ``path``; returns the path.
@@ -194,16 +209,9 @@ def run_sweep(scenario: SweepScenario, path: str | Path, *, resume: bool = False
             snap = solver.snapshot()
             if i in parents[i + 1:]:
                 branch[i] = snap
-            attrs = {"name": res.name, "moment_Nm": m, "axial_N": scenario.axial_n, "n_steps": res.n_steps,
-                     "time": res.time, "residual": res.residual, "disp_change": res.disp_change,
-                     "kinetic_energy": res.kinetic_energy, "internal_energy": res.internal_energy,
-                     "ke_ie_ratio": res.ke_ie_ratio, "wall_s": res.wall_s, "dt": res.dt, "parent": parent,
-                     "damping_c": res.damping_c, "converged": bool(res.converged), "tol_force": scenario.tol_force}
-            datasets = {"u": res.u, "contact": out["contact"], "ligament_force": out["ligament_force"],
-                        "kinematics": out["kinematics"], "attachment_force": out["attachment_force"],
-                        "tibial_contact_force": out["tibial_contact_force"],
-                        "ligament_modulus": np.array([moduli[n] for n in LIGAMENTS]),
-                        "tibia_rotation": res.body["rotation"][knee.tibia], "tibia_u": res.body["u"][knee.tibia]}
+            attrs, datasets = state_record(knee, res, out)
+            attrs.update({"moment_Nm": m, "axial_N": scenario.axial_n, "parent": parent, "tol_force": scenario.tol_force})
+            datasets["ligament_modulus"] = np.array([moduli[n] for n in LIGAMENTS])
             writer.write_state(i, attrs, datasets, restart=flatten_snapshot(snap))
             written += 1
             if bar is not None:
