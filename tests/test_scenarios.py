@@ -25,6 +25,9 @@ def test_mootanah2014_build_states_and_parents():
 
     with pytest.raises(ValueError, match="first state must be 0"):
         mootanah2014.SweepScenario(moments_nm=(1.0, 0.0))
+    assert full.damping == "kinetic"
+    with pytest.raises(ValueError, match="expected 'kinetic' or 'adaptive'"):
+        mootanah2014.SweepScenario(damping="fire")
 
 
 def test_mesh_sensitivity_build_and_table():

@@ -32,6 +32,8 @@ def run_scenario(args: argparse.Namespace) -> Path:
         kw["moments_nm"] = moments
     if getattr(args, "tol_force", None) is not None:
         kw["tol_force"] = args.tol_force
+    if getattr(args, "damping", None) is not None:
+        kw["damping"] = args.damping
     scenario = SweepScenario(**kw)
     out = Path(args.out)
     init_taichi(args.backend, args.precision)
@@ -53,6 +55,8 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--resume", action="store_true", help="continue an interrupted run from its last state")
     r.add_argument("--tol-force", type=float, default=None,
                    help="equilibrium tolerance on the residual force norm, relative to the load (default: the scenario's)")
+    r.add_argument("--damping", choices=("kinetic", "adaptive"), default=None,
+                   help="dynamic-relaxation damping scheme (default: the scenario's, kinetic)")
     r.add_argument("--backend", choices=("cpu", "cuda"), default="cpu")
     r.add_argument("--precision", choices=("f64", "f32"), default="f64")
     r.add_argument("--quiet", action="store_true", help="no progress bar")

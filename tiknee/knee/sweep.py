@@ -21,7 +21,7 @@ from ..conventions import ANTERIOR_AXIS, MEDIAL_AXIS, PROXIMAL_AXIS
 from ..geometry.knee import KneeGeometry
 from ..geometry.knee_mesh import KneeMeshSettings, build_knee_mesh
 from ..io import RunWriter
-from ..solver import LoadStep, Solver
+from ..solver import AdaptiveDamping, KineticDamping, LoadStep, Solver
 from .model import LIGAMENTS, KneeModel, KneeModelSettings
 
 
@@ -41,7 +41,7 @@ class SweepScenario:
     element_size : cartilage and meniscus element size, mm (paper's Case 3: 1 mm)
     tol_force, tol_disp : equilibrium tolerances (:class:`~tiknee.solver.LoadStep`). 2e-3 of the
         load is a residual of 0.75 N on 374 N, in norm over all nodes and in every part's net
-        force; all 31 default states reach it (450-1550 increments, measured). The compartment
+        force; all 31 default states reach it (300-1350 increments with kinetic damping, measured). The compartment
         forces differed from a 5e-3 run by at most 3.6 N (measured before the meniscus-edge
         contact). What a tighter tolerance
         changes is measured by ``scenarios/tolerance_effect.py``; the tibia's axial balance is
@@ -50,6 +50,10 @@ class SweepScenario:
         increments) below ``accept_force`` is kept, marked ``converged = False`` in the run file
         and the report (:class:`~tiknee.solver.LoadStep`); None makes such a state an error
     ramp_steps, max_steps, check_every : increments per state
+    damping : "kinetic" (:class:`~tiknee.solver.KineticDamping`, the default here) or "adaptive"
+        (the solver's default). Measured on the 1 mm knee, states 0, 3, 6, 9, 12 N m: 4450
+        increments in all with kinetic damping, 6300 with adaptive (54.6 s against 75.6 s), the
+        varus angle within 0.025 deg of each other
     model : :class:`KneeModelSettings`; mesh : :class:`KneeMeshSettings` other than element_size
     """
 
@@ -64,6 +68,7 @@ class SweepScenario:
     ramp_steps: int = 300
     max_steps: int = 40_000
     check_every: int = 50
+    damping: str = "kinetic"
     model: KneeModelSettings = field(default_factory=KneeModelSettings)
     cartilage_layers: int = 2
     meniscus_layers: int = 2
@@ -77,6 +82,8 @@ class SweepScenario:
         if m[1:] != varus + valgus or varus != sorted(varus) or valgus != sorted(valgus, reverse=True) or 0.0 in m[1:]:
             raise ValueError(f"SweepScenario.moments_nm = {self.moments_nm}: expected 0, increasing varus (> 0), "
                              "then decreasing valgus (< 0) moments, each once")
+        if self.damping not in ("kinetic", "adaptive"):
+            raise ValueError(f"SweepScenario.damping = {self.damping!r}: expected 'kinetic' or 'adaptive'")
         if not (np.isfinite(self.axial_n) and self.axial_n > 0):
             raise ValueError(f"SweepScenario.axial_n = {self.axial_n}: expected a compressive load > 0 N")
 
@@ -173,7 +180,7 @@ def run_sweep(scenario: SweepScenario, path: str | Path, *, resume: bool = False
         writer = RunWriter.resume(path, scenario.as_dict())
     else:
         writer = open_run_file(path, knee, scenario.name, scenario.as_dict(), meta)
-    solver = Solver(knee.model)
+    solver = Solver(knee.model, damping=KineticDamping() if scenario.damping == "kinetic" else AdaptiveDamping())
     parents = scenario.parents()
     start = writer.n_complete
     if start >= len(scenario.moments_nm):
