@@ -60,8 +60,9 @@ class PassiveFlexionScenario:
     damping: str = "kinetic"
 
     def __post_init__(self) -> None:
-        if self.damping not in ("kinetic", "adaptive"):
-            raise ValueError(f"PassiveFlexionScenario.damping = {self.damping!r}: expected 'kinetic' or 'adaptive'")
+        from tiknee.knee.sweep import check_damping
+
+        check_damping("PassiveFlexionScenario", self.damping)
 
     def as_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -95,9 +96,7 @@ def run(knee, states, sc: PassiveFlexionScenario, writer, solver, stop_after: in
 
     ``stop_after`` ends the call after that many states (to test interruption and resume).
     """
-    from tiknee.conventions import MEDIAL_AXIS
     from tiknee.knee.sweep import flatten_snapshot, state_record
-    from tiknee.post.compartments import medial_weight
     from tiknee.solver import LoadStep, NotConvergedError
 
     first = writer.n_complete
@@ -112,16 +111,8 @@ def run(knee, states, sc: PassiveFlexionScenario, writer, solver, stop_after: in
             print(f"{a:5.1f} deg: {err}", flush=True)
             return str(err)
         out = knee.outputs(solver, res)
-        med = lat = 0.0
-        for name, info in knee.passes_info().items():
-            if info["tibial"]:  # the post-processor's split: the sagittal plane through the knee centre
-                w = medial_weight(knee.km.mesh.nodes[info["slave_nodes"]], knee.knee_centre, MEDIAL_AXIS)
-                fn = out["contact"][name]["fn"]
-                med += float(np.sum(fn * w))
-                lat += float(np.sum(fn * (1.0 - w)))
         attrs, datasets = state_record(knee, res, out)
-        attrs.update({"moment_Nm": 0.0, "axial_N": sc.axial_n, "prescribed_flexion_deg": a,
-                      "medial_force_N": med, "lateral_force_N": lat})
+        attrs.update({"moment_Nm": 0.0, "axial_N": sc.axial_n, "prescribed_flexion_deg": a})
         writer.write_state(i, attrs, datasets, restart=flatten_snapshot(solver.snapshot()))
         kin = out["kinematics"]
         print(f"{a:5.1f} deg: flexion {kin[0]:6.2f}, varus {kin[1]:+.2f}, internal {kin[2]:+.2f} deg; "
@@ -136,8 +127,8 @@ def solve(sc: PassiveFlexionScenario, path: Path, resume: bool = False, metadata
     Returns the failure message (None if every angle converged) and the number of solved angles.
     """
     from tiknee.io import RunWriter
-    from tiknee.knee.sweep import open_run_file, unflatten_snapshot
-    from tiknee.solver import AdaptiveDamping, KineticDamping, Solver
+    from tiknee.knee.sweep import DAMPING_SCHEMES, open_run_file, unflatten_snapshot
+    from tiknee.solver import Solver
 
     path.parent.mkdir(parents=True, exist_ok=True)
     knee, states = build(sc.element_size, sc.angles_deg, sc.axial_n)
@@ -145,7 +136,7 @@ def solve(sc: PassiveFlexionScenario, path: Path, resume: bool = False, metadata
         writer = RunWriter.resume(path, sc.as_dict())
     else:
         writer = open_run_file(path, knee, sc.name, sc.as_dict(), metadata or {})
-    solver = Solver(knee.model, damping=KineticDamping() if sc.damping == "kinetic" else AdaptiveDamping())
+    solver = Solver(knee.model, damping=DAMPING_SCHEMES[sc.damping]())
     if writer.n_complete:
         solver.restore(unflatten_snapshot(writer.restart(writer.n_complete - 1)))
     try:
@@ -156,18 +147,21 @@ def solve(sc: PassiveFlexionScenario, path: Path, resume: bool = False, metadata
 
 
 def rows_from(path: Path) -> list[dict]:
-    """The table rows of a passive-flexion run file (read without Taichi)."""
+    """The table rows of a passive-flexion run file (read without Taichi); the compartment forces
+    are the post-processor's (:func:`tiknee.post.compartment_curves`)."""
     from tiknee.io import RunFile
     from tiknee.io.runfile import KINEMATICS_NAMES
+    from tiknee.post import compartment_curves
 
     rows = []
     with RunFile(path) as rf:
         names = rf.ligament_names
+        curves = compartment_curves(rf)
         for i in range(rf.n_states):
             st = rf.state(i)
             row = {"prescribed_flexion_deg": float(st["prescribed_flexion_deg"])}
             row.update({k: float(v) for k, v in zip(KINEMATICS_NAMES, st["kinematics"])})
-            row.update({"medial_force_N": float(st["medial_force_N"]), "lateral_force_N": float(st["lateral_force_N"]),
+            row.update({"medial_force_N": float(curves.medial_force[i]), "lateral_force_N": float(curves.lateral_force[i]),
                         "ligament_force_N": {n: float(np.linalg.norm(f)) for n, f in zip(names, st["ligament_force"])},
                         "steps": int(st["n_steps"]), "residual": float(st["residual"]), "wall_s": float(st["wall_s"])})
             rows.append(row)

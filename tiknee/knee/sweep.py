@@ -25,6 +25,15 @@ from ..solver import AdaptiveDamping, KineticDamping, LoadStep, Solver
 from .model import LIGAMENTS, KneeModel, KneeModelSettings
 
 
+DAMPING_SCHEMES = {"kinetic": KineticDamping, "adaptive": AdaptiveDamping}
+"""The damping schemes a knee scenario may name (its ``damping`` field)."""
+
+
+def check_damping(owner: str, name: str) -> None:
+    if name not in DAMPING_SCHEMES:
+        raise ValueError(f"{owner}.damping = {name!r}: expected 'kinetic' or 'adaptive'")
+
+
 def default_moments() -> tuple[float, ...]:
     return tuple(float(m) for m in range(0, 16)) + tuple(-float(m) for m in range(1, 16))
 
@@ -82,8 +91,7 @@ class SweepScenario:
         if m[1:] != varus + valgus or varus != sorted(varus) or valgus != sorted(valgus, reverse=True) or 0.0 in m[1:]:
             raise ValueError(f"SweepScenario.moments_nm = {self.moments_nm}: expected 0, increasing varus (> 0), "
                              "then decreasing valgus (< 0) moments, each once")
-        if self.damping not in ("kinetic", "adaptive"):
-            raise ValueError(f"SweepScenario.damping = {self.damping!r}: expected 'kinetic' or 'adaptive'")
+        check_damping("SweepScenario", self.damping)
         if not (np.isfinite(self.axial_n) and self.axial_n > 0):
             raise ValueError(f"SweepScenario.axial_n = {self.axial_n}: expected a compressive load > 0 N")
 
@@ -180,7 +188,7 @@ def run_sweep(scenario: SweepScenario, path: str | Path, *, resume: bool = False
         writer = RunWriter.resume(path, scenario.as_dict())
     else:
         writer = open_run_file(path, knee, scenario.name, scenario.as_dict(), meta)
-    solver = Solver(knee.model, damping=KineticDamping() if scenario.damping == "kinetic" else AdaptiveDamping())
+    solver = Solver(knee.model, damping=DAMPING_SCHEMES[scenario.damping]())
     parents = scenario.parents()
     start = writer.n_complete
     if start >= len(scenario.moments_nm):
