@@ -16,6 +16,7 @@ from .types import INT_2D, MAT3, REAL, VEC3
 
 NODES = 4
 DEVICE_FIELDS = ("Dm_inv", "vol")
+LANES = 2  # elements per iteration of the force kernel
 
 
 def reference_data(nodes: np.ndarray, conn: np.ndarray) -> dict[str, np.ndarray]:
@@ -50,18 +51,30 @@ def kernels_for(material_cls):
     @ti.kernel
     def forces(conn: INT_2D, Dm_inv: MAT3, vol: REAL, params: REAL, fibre: VEC3, u: VEC3, slot: VEC3,
                off: ti.i32):
-        for e in range(conn.shape[0]):
-            F = deformation(conn, Dm_inv, u, e)
-            a = fibre_of(fibre, e, fib)
-            H = vol[e] * pk1(F, a, param_vector(params, n_par)) @ Dm_inv[e].transpose()  # (3, 3): nodes 1..3
-            f1 = ti.Vector([H[0, 0], H[1, 0], H[2, 0]])
-            f2 = ti.Vector([H[0, 1], H[1, 1], H[2, 1]])
-            f3 = ti.Vector([H[0, 2], H[1, 2], H[2, 2]])
-            base = off + 4 * e
-            slot[base] = -(f1 + f2 + f3)
-            slot[base + 1] = f1
-            slot[base + 2] = f2
-            slot[base + 3] = f3
+        # LANES elements per iteration, their stress updates written one after the other: each
+        # update is a long chain of dependent operations (pow in the neo-Hookean law), and two
+        # independent chains side by side let the core overlap them (T4 neo-Hookean float64,
+        # 1e5 elements of scenarios/bench_elements.py's block, one thread: 47.7 ns per element
+        # against 61.9 with one lane; four lanes were no faster). Each element's arithmetic is
+        # unchanged, so results stay identical from run to run.
+        n = conn.shape[0]
+        p = param_vector(params, n_par)
+        for eb in range((n + LANES - 1) // LANES):
+            es = [ti.min(eb * LANES + k, n - 1) for k in ti.static(range(LANES))]
+            Fs = [deformation(conn, Dm_inv, u, es[k]) for k in ti.static(range(LANES))]
+            Ps = [pk1(Fs[k], fibre_of(fibre, es[k], fib), p) for k in ti.static(range(LANES))]
+            for k in ti.static(range(LANES)):
+                e = es[k]
+                H = vol[e] * Ps[k] @ Dm_inv[e].transpose()  # (3, 3): nodes 1..3
+                f1 = ti.Vector([H[0, 0], H[1, 0], H[2, 0]])
+                f2 = ti.Vector([H[0, 1], H[1, 1], H[2, 1]])
+                f3 = ti.Vector([H[0, 2], H[1, 2], H[2, 2]])
+                if eb * LANES + k < n:  # the last pair of an odd count repeats its element
+                    base = off + 4 * e
+                    slot[base] = -(f1 + f2 + f3)
+                    slot[base + 1] = f1
+                    slot[base + 2] = f2
+                    slot[base + 3] = f3
 
     @ti.kernel
     def energies(conn: INT_2D, Dm_inv: MAT3, vol: REAL, params: REAL, fibre: VEC3, u: VEC3, out: REAL,
