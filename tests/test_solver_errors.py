@@ -85,3 +85,20 @@ def test_a_residual_spread_over_many_nodes_is_caught_by_the_net_force_test():
     n = int(free.sum())
     assert residual == pytest.approx(d * n / f_scale, rel=1e-12)
     assert residual > 5 * d * np.sqrt(n) / f_scale  # the norm alone would have been this small
+
+
+def test_stall_test_compares_the_last_window_with_the_one_before():
+    """A step is judged stalled only when its residual stopped falling, not when it is still
+    falling back toward a low value it passed right after the ramp."""
+    from tiknee.solver.solver import _stalled
+
+    w = 1000
+    checks = range(0, 5001, 50)
+    flat = [(i, 1e-2 * (1.0 + 0.01 * np.sin(i))) for i in checks]
+    assert not _stalled(flat[:20], 950, w)  # under two windows of history: never stalled
+    assert _stalled(flat, 5000, w)
+    # low at the first check, up after the ramp, then falling by 10 % per window: progressing
+    rising_then_falling = [(0, 5e-3)] + [(i, 5e-2 * 0.9 ** (i / w)) for i in checks[1:]]
+    assert not _stalled(rising_then_falling, 5000, w)
+    # a best-ever test (the former one) would have stopped it: no check 5 % below the first
+    assert min(r for _, r in rising_then_falling[1:]) > 0.95 * 5e-3

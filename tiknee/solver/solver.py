@@ -32,10 +32,14 @@ from .timestep import max_frequency
 class LoadStep:
     """One step of the load path: ramp to ``control`` over ``ramp_steps`` increments, then relax.
 
-    With ``accept_force`` set, a step whose residual has not fallen by 5 % for ``stall_steps``
-    increments while it is below ``accept_force`` ends there, and its result says
-    ``converged=False`` (the relaxation has stalled above ``tol_force``, near equilibrium); by
-    default such a step runs on to ``max_steps`` and raises :class:`NotConvergedError`.
+    With ``accept_force`` set, a step whose residual is below ``accept_force`` and whose lowest
+    residual over the last ``stall_steps`` increments is not 5 % below the lowest over the
+    ``stall_steps`` before them ends there, and its result says ``converged=False`` (the
+    relaxation has stalled above ``tol_force``, near equilibrium); by default such a step runs on
+    to ``max_steps`` and raises :class:`NotConvergedError`. The two windows compare the trend, so
+    a residual that rose after the ramp and is falling back is not taken for a stalled one (a
+    deformable-bone knee state so judged against its first residual was cut short while it was
+    still converging).
     """
 
     name: str
@@ -87,6 +91,16 @@ class StepResult:
     def ke_ie_ratio(self) -> float:
         return self.kinetic_energy / self.internal_energy if self.internal_energy > 0 else 0.0
 
+
+
+def _stalled(history: list[tuple[int, float]], it: int, window: int) -> bool:
+    """Whether the lowest residual of the last ``window`` increments is not 5 % below the lowest of
+    the ``window`` before them (False until the checks span two windows)."""
+    if not history or it - history[0][0] < 2 * window:
+        return False
+    recent = min(r for i, r in history if i > it - window)
+    before = min((r for i, r in history if it - 2 * window < i <= it - window), default=np.inf)
+    return bool(np.isfinite(before) and recent >= 0.95 * before)
 
 class Solver:
     """Damped central-difference integrator that relaxes a :class:`Model` through load steps."""
@@ -222,7 +236,7 @@ class Solver:
         lam_of = lambda i: (lambda s: s * s * (3.0 - 2.0 * s))(min(i / step.ramp_steps, 1.0))  # noqa: E731
         ke_prev = None
         last = None  # the last measured (residual, moment residual, displacement change)
-        best_res, best_it = np.inf, 0  # for the stall test
+        history: list[tuple[int, float]] = []  # (increment, residual) of each check after the ramp: the stall test
         n_check = 0
         for it in range(step.max_steps):
             self._increment(lam_of(it), lam_of(it + 1))
@@ -251,11 +265,11 @@ class Solver:
                 monitor(it + 1, max(residual, m_res))
             u_last = u
             worst = max(residual, m_res)
-            if worst < 0.95 * best_res:
-                best_res, best_it = worst, it
             converged = residual <= step.tol_force and m_res <= step.tol_force and disp_change <= step.tol_disp
-            stalled = (step.accept_force is not None and it - best_it >= step.stall_steps
-                       and worst <= step.accept_force)
+            stalled = False
+            if step.accept_force is not None:
+                history.append((it, worst))
+                stalled = worst <= step.accept_force and _stalled(history, it, step.stall_steps)
             if converged or stalled:
                 spr = self.model.springs
                 result = StepResult(step.name, it + 1, self.time, max(residual, m_res), disp_change, ke_prev, ie,
