@@ -82,3 +82,34 @@ def test_passive_flexion_run_file_resumes_to_the_uninterrupted_result(tmp_path):
     rows = passive_flexion.rows_from(part)
     assert [r["prescribed_flexion_deg"] for r in rows] == [0.0, 5.0]
     assert abs(rows[1]["flexion_deg"] - 5.0) < 0.05 and rows[1]["medial_force_N"] > 0
+
+
+def test_bone_model_builds_both_scenarios_and_compares_like_table2():
+    from types import SimpleNamespace
+
+    import numpy as np
+    import pytest
+
+    import bone_model
+
+    scs = bone_model.build(element_size=2.0, moments=(0, 5, -5))
+    assert scs["rigid"].model.rigid_bones and not scs["deformable"].model.rigid_bones
+    assert scs["rigid"].moments_nm == scs["deformable"].moments_nm == (0.0, 5.0, -5.0)
+    m = np.array([0.0, 5.0, -5.0])
+
+    def curves(shift):
+        return SimpleNamespace(moment_Nm=m, lateral_force=np.array([150.0, 80.0, 220.0]) + shift,
+                               medial_force=np.array([200.0, 300.0, 120.0]) - shift,
+                               lateral_peak_pressure=np.array([1.0, 0.8, 1.4]), medial_peak_pressure=np.array([1.2, 1.9, 0.9]),
+                               medial_share=np.array([57.0, 79.0, 35.0]))
+
+    kin = {"rigid": np.zeros((3, 6)), "deformable": np.full((3, 6), 0.1)}
+    res = bone_model.compare({"rigid": curves(0.0), "deformable": curves(3.0)}, kin, {"rigid": m, "deformable": m})
+    lat = next(r for r in res["rows"] if r["quantity"] == "lateral_force")
+    # RMSE of a uniform 3 N shift is 3 N; FSE over the larger maximum (223 N)
+    assert lat["rmse"] == pytest.approx(3.0) and lat["fse_pct"] == pytest.approx(300.0 / 223.0)
+    assert next(r for r in res["rows"] if r["quantity"] == "medial_peak_pressure")["rmse"] == 0.0
+    assert res["kinematics_max_abs_diff"]["varus_deg"] == pytest.approx(0.1)
+    assert "| %FSE |" in bone_model.table(res)
+    with pytest.raises(ValueError, match="different states"):
+        bone_model.compare({"rigid": curves(0.0), "deformable": curves(0.0)}, kin, {"rigid": m, "deformable": m[:2]})

@@ -34,6 +34,10 @@ def run_scenario(args: argparse.Namespace) -> Path:
         kw["tol_force"] = args.tol_force
     if getattr(args, "damping", None) is not None:
         kw["damping"] = args.damping
+    if getattr(args, "bones", None) is not None:
+        from .knee.model import KneeModelSettings
+
+        kw["model"] = KneeModelSettings(rigid_bones=args.bones == "rigid")
     scenario = SweepScenario(**kw)
     out = Path(args.out)
     init_taichi(args.backend, args.precision)
@@ -57,6 +61,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="equilibrium tolerance on the residual force norm, relative to the load (default: the scenario's)")
     r.add_argument("--damping", choices=("kinetic", "adaptive"), default=None,
                    help="dynamic-relaxation damping scheme (default: the scenario's, kinetic)")
+    r.add_argument("--bones", choices=("rigid", "deformable"), default=None,
+                   help="tibia and fibula rigid bodies or deformable T4 bone (default: the scenario's, rigid)")
     r.add_argument("--backend", choices=("cpu", "cuda"), default="cpu")
     r.add_argument("--precision", choices=("f64", "f32"), default="f64")
     r.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -74,6 +74,10 @@ def _run_section(run: RunFile, path: Path) -> list[str]:
         lines.append("- " + ", ".join(f"{k}: {v}" for k, v in sorted(extra.items())))
     parts = ", ".join(f"{name} {cells.shape[0]} {ct}" for name, (ct, cells) in run.parts.items())
     lines.append(f"- mesh: {model.get('n_elements')} elements, {model.get('n_nodes')} nodes ({parts})")
+    rigid = meta.get("scenario", {}).get("model", {}).get("rigid_bones")
+    if rigid is not None:
+        lines.append("- bones: " + ("tibia and fibula rigid" if rigid else "tibia and fibula deformable (T4, Table 3 bone)")
+                     + "; femur rigid and fixed")
     lines.append(f"- states: {run.n_states}; total wall time {wall:.1f} s")
     if attrs:
         last = attrs[-1]

@@ -1,0 +1,152 @@
+"""Rigid against deformable bones: what rigid bones change, in the manner of Mootanah et al. 2014, Table 2.
+
+Physics: the main job's knee and loads (:mod:`scenarios.mootanah2014`), solved twice on one mesh:
+with the tibia and fibula rigid (``KneeModelSettings(rigid_bones=True)``, the default of the
+main job) and deformable (linear tetrahedra, Table 3 bone, E = 1000 MPa, nu = 0.3; the tibial
+cartilage and the fibula tied to the tibia, the load through a coupling on the distal tibia).
+The femur is rigid and fixed in both. The paper's Table 2 compares two bone element types by the
+RMSE between them over the sweep, the maximum value and the percent full-scale error; this
+script reports the same three for the medial and lateral compartment force and peak pressure,
+rigid against deformable, and the largest difference of each of the six kinematics.
+
+Output: OUT/rigid/run.h5, OUT/deformable/run.h5, OUT/bone_model.json and OUT/bone_model.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+
+MODELS = ("rigid", "deformable")
+QUANTITIES = (("lateral_force", "N"), ("medial_force", "N"), ("lateral_peak_pressure", "MPa"),
+              ("medial_peak_pressure", "MPa"))
+
+
+def build(element_size: float = 1.0, moments=None):
+    """The two scenarios of the study: {"rigid": SweepScenario, "deformable": SweepScenario}."""
+    from tiknee.knee.model import KneeModelSettings
+    from tiknee.knee.sweep import SweepScenario
+
+    base = SweepScenario(name="bone_model", element_size=float(element_size))
+    if moments is not None:
+        base = dataclasses.replace(base, moments_nm=tuple(float(m) for m in moments))
+    return {name: dataclasses.replace(base, model=KneeModelSettings(rigid_bones=(name == "rigid")))
+            for name in MODELS}
+
+
+def compare(curves: dict, kinematics: dict, moments: dict) -> dict:
+    """The Table-2-style comparison of the two runs' curves (no Taichi).
+
+    ``curves``: model -> :class:`~tiknee.post.CompartmentCurves`; ``kinematics``: model ->
+    (n_states, 6) array; ``moments``: model -> the states' moments (must agree).
+    """
+    import numpy as np
+
+    from tiknee.io import KINEMATICS_NAMES
+    from tiknee.post.metrics import fse_percent, rmse
+
+    a, b = (np.asarray(moments[m], float) for m in MODELS)
+    if a.shape != b.shape or not np.array_equal(a, b):
+        raise ValueError(f"the two runs have different states: rigid {a.tolist()}, deformable {b.tolist()}")
+    rows = []
+    for q, unit in QUANTITIES:
+        r, d = (np.asarray(getattr(curves[m], q), float) for m in MODELS)
+        rows.append({"quantity": q, "unit": unit, "rmse": rmse(r, d), "max_rigid": float(r.max()),
+                     "max_deformable": float(d.max()), "fse_pct": fse_percent(r, d),
+                     "max_abs_diff": float(np.abs(r - d).max()),
+                     "moment_of_max_diff_Nm": float(a[int(np.argmax(np.abs(r - d)))])})
+    kr, kd = (np.asarray(kinematics[m], float) for m in MODELS)
+    kin = {name: float(np.abs(kr[:, j] - kd[:, j]).max()) for j, name in enumerate(KINEMATICS_NAMES)}
+    share = {m: np.asarray(curves[m].medial_share, float) for m in MODELS}
+    return {"moments_Nm": a.tolist(), "rows": rows, "kinematics_max_abs_diff": kin,
+            "medial_share_max_abs_diff_pct": float(np.abs(share["rigid"] - share["deformable"]).max())}
+
+
+def summarise(runs: dict[str, Path]) -> dict:
+    """Read both run files and compare them; adds each run's element counts, increments and time."""
+    import numpy as np
+
+    from tiknee.io import RunFile
+    from tiknee.post import compartment_curves
+
+    curves, kin, moments, info = {}, {}, {}, {}
+    for m, path in runs.items():
+        with RunFile(path) as r:
+            curves[m] = compartment_curves(r)
+            kin[m] = np.array([r.state(i)["kinematics"] for i in range(r.n_states)])
+            moments[m] = curves[m].moment_Nm
+            attrs = [r.state_attrs(i) for i in range(r.n_states)]
+            info[m] = {"elements": int(sum(len(cells) for _, cells in r.parts.values())),
+                       "bone_elements": int(sum(len(r.parts[p][1]) for p in ("tibia", "fibula") if p in r.parts)),
+                       "increments": [int(s["n_steps"]) for s in attrs],
+                       "converged": [bool(s["converged"]) for s in attrs],
+                       "solve_s": float(sum(s["wall_s"] for s in attrs))}
+    out = compare(curves, kin, moments)
+    out["runs"] = info
+    return out
+
+
+def table(result: dict) -> str:
+    lines = ["| | " + " | ".join(f"{q.replace('_', ' ')} ({u})" for q, u in QUANTITIES) + " |",
+             "|---" * (len(QUANTITIES) + 1) + "|"]
+    rows = result["rows"]
+    lines.append("| RMSE (rigid vs deformable) | " + " | ".join(f"{r['rmse']:.4g}" for r in rows) + " |")
+    lines.append("| maximum value | " + " | ".join(f"{max(r['max_rigid'], r['max_deformable']):.4g}" for r in rows)
+                 + " |")
+    lines.append("| %FSE | " + " | ".join(f"{r['fse_pct']:.2f} %" for r in rows) + " |")
+    lines.append("| largest difference (at N m) | " + " | ".join(
+        f"{r['max_abs_diff']:.3g} ({r['moment_of_max_diff_Nm']:+g})" for r in rows) + " |")
+    kin = result["kinematics_max_abs_diff"]
+    lines += ["", "Largest kinematic differences: " + ", ".join(f"{k} {v:.3g}" for k, v in kin.items())
+              + f"; medial share {result['medial_share_max_abs_diff_pct']:.2f} points."]
+    runs = result.get("runs")
+    if runs:
+        lines += ["", "| bones | elements | of which bone | states converged | increments (min / mean / max) | "
+                      "solve s |", "|---|---|---|---|---|---|"]
+        for m, r in runs.items():
+            inc = r["increments"]
+            lines.append(f"| {m} | {r['elements']} | {r['bone_elements']} | {sum(r['converged'])} / {len(inc)} | "
+                         f"{min(inc)} / {sum(inc) / len(inc):.0f} / {max(inc)} | {r['solve_s']:.0f} |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--out", default="output/bone_model")
+    p.add_argument("--element-size", type=float, default=1.0, help="cartilage and meniscus element size, mm")
+    p.add_argument("--moments", default=None, help="comma-separated moments in N m (default: the 31-state sweep)")
+    p.add_argument("--resume", action="store_true", help="continue interrupted runs from their last state")
+    p.add_argument("--backend", choices=("cpu", "cuda"), default="cpu")
+    args = p.parse_args(argv)
+    import warnings
+
+    from tiknee.cli import init_taichi
+    from tiknee.knee.sweep import run_sweep
+
+    init_taichi(args.backend)
+    out = Path(args.out)
+    moments = None if args.moments is None else [float(m) for m in args.moments.split(",")]
+    runs = {}
+    for name, sc in build(args.element_size, moments).items():
+        t = time.perf_counter()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)  # the deformable mode's notice: this script is its study
+            path = run_sweep(sc, out / name / "run.h5", resume=args.resume, progress=False)
+        print(f"{name} bones: {time.perf_counter() - t:.0f} s", flush=True)
+        runs[name] = path
+    result = summarise(runs)
+    result["element_size_mm"] = args.element_size
+    (out / "bone_model.json").write_text(json.dumps(result, indent=2))
+    md = ("# Rigid against deformable bones (Mootanah et al. 2014, Table 2 style)\n\n"
+          f"Element size {args.element_size:g} mm in cartilage and menisci.\n\n" + table(result) + "\n")
+    (out / "bone_model.md").write_text(md)
+    print(md)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
