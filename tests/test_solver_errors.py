@@ -97,8 +97,12 @@ def test_stall_test_compares_the_last_window_with_the_one_before():
     flat = [(i, 1e-2 * (1.0 + 0.01 * np.sin(i))) for i in checks]
     assert not _stalled(flat[:20], 950, w)  # under two windows of history: never stalled
     assert _stalled(flat, 5000, w)
-    # low at the first check, up after the ramp, then falling by 10 % per window: progressing
-    rising_then_falling = [(0, 5e-3)] + [(i, 5e-2 * 0.9 ** (i / w)) for i in checks[1:]]
-    assert not _stalled(rising_then_falling, 5000, w)
-    # a best-ever test (the former one) would have stopped it: no check 5 % below the first
-    assert min(r for _, r in rising_then_falling[1:]) > 0.95 * 5e-3
+    # as a deformable-bone knee state did: a dip to 5e-3 right after the ramp, up to 5e-2, then
+    # falling by 20 % per window, still above the dip when judged: progressing, not stalled
+    dip = [(i, 5e-3 if i <= 200 else 5e-2 * 0.8 ** (i / w)) for i in checks if i <= 2000]
+    assert not _stalled(dip, 2000, w)
+    # the lowest residual of the last window is not 5 % below the lowest of the one before (the
+    # dip): a test on the lowest residuals would have stopped it here
+    assert min(r for i, r in dip if i > 1000) > 0.95 * min(r for i, r in dip if 0 < i <= 1000)
+    # noise around a flat level, with the same dip: stalled
+    assert _stalled([(i, 5e-3 if i <= 200 else r) for i, r in flat], 5000, w)

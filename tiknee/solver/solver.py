@@ -32,14 +32,15 @@ from .timestep import max_frequency
 class LoadStep:
     """One step of the load path: ramp to ``control`` over ``ramp_steps`` increments, then relax.
 
-    With ``accept_force`` set, a step whose residual is below ``accept_force`` and whose lowest
-    residual over the last ``stall_steps`` increments is not 5 % below the lowest over the
+    With ``accept_force`` set, a step whose residual is below ``accept_force`` and whose median
+    residual over the last ``stall_steps`` increments is not 5 % below the median over the
     ``stall_steps`` before them ends there, and its result says ``converged=False`` (the
     relaxation has stalled above ``tol_force``, near equilibrium); by default such a step runs on
-    to ``max_steps`` and raises :class:`NotConvergedError`. The two windows compare the trend, so
-    a residual that rose after the ramp and is falling back is not taken for a stalled one (a
-    deformable-bone knee state so judged against its first residual was cut short while it was
-    still converging).
+    to ``max_steps`` and raises :class:`NotConvergedError`. Medians of two windows compare the
+    trend: a residual that dipped right after the ramp, rose and is falling back is not taken for
+    a stalled one (a deformable-bone knee state judged by its lowest residual, first against the
+    best since the ramp and then window against window, was cut short while it was still
+    converging).
     """
 
     name: str
@@ -94,13 +95,13 @@ class StepResult:
 
 
 def _stalled(history: list[tuple[int, float]], it: int, window: int) -> bool:
-    """Whether the lowest residual of the last ``window`` increments is not 5 % below the lowest of
+    """Whether the median residual of the last ``window`` increments is not 5 % below the median of
     the ``window`` before them (False until the checks span two windows)."""
     if not history or it - history[0][0] < 2 * window:
         return False
-    recent = min(r for i, r in history if i > it - window)
-    before = min((r for i, r in history if it - 2 * window < i <= it - window), default=np.inf)
-    return bool(np.isfinite(before) and recent >= 0.95 * before)
+    recent = [r for i, r in history if i > it - window]
+    before = [r for i, r in history if it - 2 * window < i <= it - window]
+    return bool(before and np.median(recent) >= 0.95 * np.median(before))
 
 class Solver:
     """Damped central-difference integrator that relaxes a :class:`Model` through load steps."""
