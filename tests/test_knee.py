@@ -126,3 +126,40 @@ def test_resume_gives_the_uninterrupted_results(coarse_run):
             assert np.array_equal(sa["u"], sb["u"]), i
             for name in sa["contact"]:
                 assert np.array_equal(sa["contact"][name]["fn"], sb["contact"][name]["fn"]), (i, name)
+
+
+def test_deformable_bones_converge_and_balance(tmp_path):
+    """The tibia and fibula as deformable T4 bone (tied cartilage, load through a distal
+    coupling): every state reaches the sweep's tolerance, the tibia balances as with rigid bones
+    and the compartments follow the moment."""
+    from tiknee.knee.model import KneeModelSettings
+
+    moments = (0.0, 6.0)
+    scenario = SweepScenario(element_size=2.5, moments_nm=moments, max_steps=20_000,
+                             model=KneeModelSettings(rigid_bones=False))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        path = run_sweep(scenario, tmp_path / "deformable.h5", progress=False)
+    with RunFile(path) as r:
+        assert r.n_states == len(moments)
+        assert {"tibia", "fibula"} <= set(r.parts) and r.parts["tibia"][0] == "tetra"
+        for i in range(r.n_states):
+            a, s = r.state_attrs(i), r.state(i)
+            assert a["converged"] and a["residual"] <= scenario.tol_force, (i, a["residual"])
+            axial = s["axial_N"]
+            total = axial + s["tibial_contact_force"][2] + s["ligament_force"][:, 2].sum() + s["attachment_force"][2]
+            assert abs(total) < 0.01 * axial, (i, total)
+        c = compartment_curves(r)
+    assert c.medial_force[1] > c.medial_force[0] and c.lateral_force[1] < c.lateral_force[0]
+
+
+def test_bone_model_summary_reads_run_files(coarse_run):
+    """The Table-2-style comparison on real run files: one run against itself differs by nothing."""
+    import bone_model
+
+    full, *_ = coarse_run
+    result = bone_model.summarise({"rigid": full, "deformable": full})
+    assert result["moments_Nm"] == list(MOMENTS)
+    assert all(row["rmse"] == 0.0 and row["fse_pct"] == 0.0 for row in result["rows"])
+    assert result["runs"]["rigid"]["converged"] == [True] * len(MOMENTS)
+    assert result["runs"]["rigid"]["bone_elements"] > 0

@@ -58,8 +58,8 @@ def kernels_for(material_cls):
         # against 61.9 with one lane; four lanes were no faster). Each element's arithmetic is
         # unchanged, so results stay identical from run to run.
         n = conn.shape[0]
-        p = param_vector(params, n_par)
         for eb in range((n + LANES - 1) // LANES):
+            p = param_vector(params, n_par)
             es = [ti.min(eb * LANES + k, n - 1) for k in ti.static(range(LANES))]
             Fs = [deformation(conn, Dm_inv, u, es[k]) for k in ti.static(range(LANES))]
             Ps = [pk1(Fs[k], fibre_of(fibre, es[k], fib), p) for k in ti.static(range(LANES))]
