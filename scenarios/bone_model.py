@@ -122,8 +122,6 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--resume", action="store_true", help="continue interrupted runs from their last state")
     p.add_argument("--backend", choices=("cpu", "cuda"), default="cpu")
     args = p.parse_args(argv)
-    import warnings
-
     from tiknee.cli import init_taichi
     from tiknee.knee.sweep import run_sweep
 
@@ -133,9 +131,7 @@ def main(argv: list[str] | None = None) -> int:
     runs = {}
     for name, sc in build(args.element_size, moments).items():
         t = time.perf_counter()
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", UserWarning)  # the deformable mode's notice: this script is its study
-            path = run_sweep(sc, out / name / "run.h5", resume=args.resume, progress=False)
+        path = run_sweep(sc, out / name / "run.h5", resume=args.resume, progress=False)
         print(f"{name} bones: {time.perf_counter() - t:.0f} s", flush=True)
         runs[name] = path
     result = summarise(runs)

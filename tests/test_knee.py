@@ -137,9 +137,7 @@ def test_deformable_bones_converge_and_balance(tmp_path):
     moments = (0.0, 6.0)
     scenario = SweepScenario(element_size=2.5, moments_nm=moments, max_steps=20_000,
                              model=KneeModelSettings(rigid_bones=False))
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        path = run_sweep(scenario, tmp_path / "deformable.h5", progress=False)
+    path = run_sweep(scenario, tmp_path / "deformable.h5", progress=False)
     with RunFile(path) as r:
         assert r.n_states == len(moments)
         assert {"tibia", "fibula"} <= set(r.parts) and r.parts["tibia"][0] == "tetra"

@@ -87,6 +87,32 @@ def test_a_residual_spread_over_many_nodes_is_caught_by_the_net_force_test():
     assert residual > 5 * d * np.sqrt(n) / f_scale  # the norm alone would have been this small
 
 
+def test_a_residual_couple_is_caught_by_the_net_moment_test():
+    """A residual couple (+d and -d in x on the top layer and on the lowest free layer) has no net
+    force and a small norm; the part's net residual moment about its centroid sets the moment
+    residual."""
+    mesh = box("hexahedron", (4, 4, 4), (4.0, 4.0, 4.0))
+    model = Model.from_mesh(mesh, {"block": NeoHookean(1.0, 0.3, 1e-9)}, fixed=[FixedDofs("zmin")])
+    ctrl = model.control().add_total_force("zmax", np.array([0.0, 0.0, -10.0]))
+    solver = Solver(model)
+    solver._set_control(ctrl)
+    free = model.node_free_np.all(axis=1)
+    x = model.nodes_np
+    r = np.zeros((model.n_nodes, 3))
+    d = 1e-2
+    r[free & np.isclose(x[:, 2], 4.0), 0] = d
+    r[free & np.isclose(x[:, 2], 1.0), 0] = -d
+    solver.state.node_r.from_numpy(r)
+    residual, m_res = solver._measure(ctrl, np.zeros((model.n_nodes, 3)))[:2]
+    own = free
+    xc = x[own] - x[own].mean(axis=0)
+    moment = np.linalg.norm(np.cross(xc, r[own]).sum(axis=0))
+    assert np.allclose(r[own].sum(axis=0), 0.0, atol=1e-15) and moment > 0
+    # the moment scale: the applied force norm (no reactions in r, no bodies) times the model's diagonal
+    assert m_res == pytest.approx(moment / (np.linalg.norm(ctrl.node_force) * solver._diag), rel=1e-12)
+    assert m_res > residual  # the couple, not the residual norm, keeps this state from passing
+
+
 def test_stall_test_compares_the_last_window_with_the_one_before():
     """A step is judged stalled only when its residual stopped falling, not when it is still
     falling back toward a low value it passed right after the ramp."""

@@ -33,8 +33,10 @@ class KneeMeshSettings:
     """Element sizes (mm) and layer counts.
 
     ``element_size`` applies in cartilage and menisci (the paper's Table 1 sizes: 2, 1.5, 1
-    (its chosen Case 3), 0.75 mm). Bones are coarse: they are rigid, so their mesh only places
-    the landmarks and shows the bones in pictures.
+    (its chosen Case 3), 0.75 mm). Bones are coarse (``bone_size``): rigid by default, their
+    mesh then only places the landmarks and shows the bones in pictures; deformable bones
+    (``KneeModelSettings.rigid_bones = False``) are solved on this mesh, tied to the finer
+    cartilage by dual mortar.
     """
 
     element_size: float = 1.0

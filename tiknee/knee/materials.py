@@ -24,6 +24,8 @@ BONE_DENSITY = 1.9e-9
 LIGAMENT_NU = 0.45
 
 BONE = StVenantKirchhoff(E=1000.0, nu=0.3, density=BONE_DENSITY)  # Table 3
+# the meniscal anchor rings with deformable bones: tied spring ends, not tissue (KneeModel)
+ANCHOR_PLACEHOLDER = StVenantKirchhoff(E=1e-3, nu=0.3, density=BONE_DENSITY)
 CARTILAGE = StVenantKirchhoff(E=25.0, nu=0.45, density=SOFT_DENSITY)  # Table 3
 MENISCUS = TransverselyIsotropic(density=SOFT_DENSITY, E1=120.0, E2=20.0, G12=57.7, G23=8.33, nu12=0.3, nu23=0.2)
 

@@ -2,9 +2,11 @@
 
 Interactions (the paper's Figure 6 and "Boundary conditions"):
 
-* cartilage-bone and ligament-bone attachments: with rigid bones (the default and, for now, the
-  only mode) the attached nodes are slaved to the bone's rigid body, which is the tie to a rigid
-  surface; tibia, fibula and the meniscal anchor rings form one rigid body (tibia-fibula tied);
+* cartilage-bone and ligament-bone attachments: with rigid bones (the default) the attached
+  nodes are slaved to the bone's rigid body, which is the tie to a rigid surface; tibia, fibula
+  and the meniscal anchor rings form one rigid body (tibia-fibula tied). With deformable bones
+  (``KneeModelSettings.rigid_bones = False``) the tibial cartilage and the fibula are tied to
+  the tibia by dual mortar, the insertions, horns and anchor rings by node ties;
 * frictionless sliding contact, the tibial cartilage articular surfaces (slave) against the
   femoral cartilage and against the underside of the meniscus, and the top of each meniscus
   (slave) against the femoral cartilage; the edges of each meniscus' underside are also slaves
@@ -23,7 +25,6 @@ of the reference pose); the tibia turns by a few degrees under the largest momen
 
 from __future__ import annotations
 
-import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -49,11 +50,14 @@ class KneeModelSettings:
         cartilage and the fibula are then tied to the tibia (dual mortar), the ligament insertions,
         meniscal horns and anchor rings to the nearest bone surface (node ties), and the load
         acts through a coupling on the distal tibia. The femur is rigid and fixed in both.
-        EXPERIMENTAL: the deformable mode does not converge. On the 2 mm knee at 0 N m its
-        residual norm falls to 1.5e-3, but the tibia's net residual stays near 1.6 % of the load
-        after 30 000 increments (a slow mode of the stiff, light bone against its distal
-        coupling), and that net residual is what its force balance missed; its results are not
-        to be used (a warning says so when it is built).
+        The deformable bone keeps its physical density: its smallest elements (0.78 mm
+        altitude) set the time step near the soft tissues' own, so mass scaling cannot make
+        it lighter, and the heavy tibia's rigid-body motion against the soft restraints is the
+        slowest mode. With kinetic damping the states converge to the sweep's tolerance in
+        1650-9300 increments on the 1 mm knee (rigid: 300-1350), each increment about twice
+        the cost (``scenarios/bone_model.py`` measures what rigid bones change). Before kinetic
+        damping (adaptive damping overdamps that mode) the tibia's net residual stayed near
+        1.6 % of the load after 30 000 increments.
     tibia_density : tonne/mm^3 of the rigid tibia body. A quasi-static answer does not depend on
         it; it only places the tibia's rigid-body frequencies among the tissue's, which sets how
         fast the relaxation converges (a physical bone density, 1.9e-9, makes the tibia the
@@ -141,10 +145,14 @@ class KneeModel:
             bodies.append(RigidBody("tibia", part=TIBIA_PARTS, nodes=tib_nodes, ref_point=tuple(self.knee_centre),
                                     fixed_dofs=(3,), density=st.tibia_density))
         else:
-            warnings.warn("KneeModelSettings(rigid_bones=False) is experimental: the deformable tibia's net residual "
-                          "stays near 1.6 % of the load (2 mm knee, 0 N m, 30 000 increments), so its states do not "
-                          "converge; do not use its results", UserWarning, stacklevel=2)
             materials.update({p: mats.BONE for p in TIBIA_PARTS})
+            # The anchor rings stand for the rim springs' far ends only. Their nodes follow the tibial
+            # surface through node ties, which pass translations and forces but not the moment of a
+            # force about a tie point up to 11 mm away; as stiff bone the tied rings strained under
+            # the bone's rotation and their offset forces took 5.6 N m of a 15 N m varus moment out of
+            # the balance (the femur received 8.1 N m). A negligible stiffness leaves them the spring
+            # ends they are meant to be.
+            materials.update({p: mats.ANCHOR_PLACEHOLDER for p in TIBIA_PARTS[2:]})
             # the LCL's fibular insertion follows the tibia next to it: a node tie to the fibula would
             # chain onto the fibula-tibia tie (not supported); the tied fibula barely moves relative to it
             mesh.add_node_set("tibial_attachments", np.concatenate(

@@ -5,11 +5,14 @@ previous step's Control to its own, then holds them until equilibrium: the resid
 free DOFs (and on the free DOFs of every rigid body) below ``tol_force`` times a force scale
 (the largest of the external, reaction and internal force norms), the net residual force of
 every part (the sum over its own free nodes) below ``tol_force`` times the same scale, the moment
-residual of every rigid body below ``tol_force`` times a moment scale, and the largest
+residual of every rigid body and the net residual moment of every part (about its centroid)
+below ``tol_force`` times a moment scale, and the largest
 displacement change over the last ``check_every`` steps below ``tol_disp`` times the largest
 displacement. The per-part test matters on large parts: a residual spread evenly over n nodes has
 a norm sqrt(n) times smaller than its sum (a deformable tibia was measured with a residual norm of
-0.54 N and a net 12.7 N out of balance over its 1236 nodes).
+0.54 N and a net 12.7 N out of balance over its 1236 nodes), and so does its moment: a deformable
+tibia that passed the force tests at 15 N m varus still turned slowly, its residual a couple of
+several N m with no net force.
 """
 
 from __future__ import annotations
@@ -217,6 +220,14 @@ class Solver:
         net = max((self._norm(r_free[ids].sum(axis=0)) for ids in self._part_own.values()), default=0.0)
         r_abs = max(r_abs, net)
         residual = r_abs / f_scale if f_scale > 0 else (0.0 if r_abs == 0 else np.inf)
+        # every part's net residual moment too: a residual couple (a slowly turning heavy part)
+        # has no net force and, spread over many nodes, a small norm
+        x = m.nodes_np + u
+        net_m = 0.0
+        for ids in self._part_own.values():
+            xi = x[ids]
+            net_m = max(net_m, self._norm(np.cross(xi - xi.mean(axis=0), r_free[ids]).sum(axis=0)))
+        bm_free = max(bm_free, net_m)
         m_res = bm_free / m_scale if m_scale > 0 else (0.0 if bm_free == 0 else np.inf)
         umax = float(np.abs(u).max(initial=0.0))
         du = float(np.abs(u - u_last).max(initial=0.0))
