@@ -74,6 +74,21 @@ def test_table4_moduli_are_linear_in_the_moment():
         ligament_modulus("patellar", 0.0)
 
 
+def assert_femur_takes_the_load(s):
+    """The whole knee's balance: the load the tissues pass to the fixed femur equals the load on
+    the tibia, the axial force and, about the frontal and axial directions, the applied moment plus
+    the moment of the axial force at the displaced reference node (about the flexion direction the
+    held rotation takes a reaction too)."""
+    from tiknee.conventions import NM_TO_NMM, PROXIMAL_AXIS, varus_moment_vector
+
+    force = s["axial_N"] * PROXIMAL_AXIS
+    moment = varus_moment_vector(s["moment_Nm"] * NM_TO_NMM) + np.cross(s["tibia_u"], force)
+    got = s["femur_load"]
+    scale = abs(s["moment_Nm"]) * NM_TO_NMM + s["axial_N"] * 40.0  # N mm: the moment and the axial load at the plateau edge
+    assert np.allclose(got[:3], force, atol=0.01 * s["axial_N"]), (got[:3], force)
+    assert np.allclose(got[4:], moment[1:], atol=0.01 * scale), (got[3:], moment)
+
+
 @pytest.fixture(scope="module")
 def coarse_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("knee")
@@ -111,6 +126,7 @@ def test_tibia_is_in_equilibrium_and_nothing_penetrates(coarse_run):
             # along the tibial axis: applied load + cartilage contact + ligaments + meniscal attachments = 0
             total = axial + s["tibial_contact_force"][2] + s["ligament_force"][:, 2].sum() + s["attachment_force"][2]
             assert abs(total) < 0.01 * axial, (i, total)
+            assert_femur_takes_the_load(s)
             for name, c in s["contact"].items():
                 # penetration tolerance: 2 % of the 2.5 mm cartilage thickness
                 assert c["gap"][c["fn"] > 0].min(initial=0.0) > -0.05, name
@@ -147,6 +163,7 @@ def test_deformable_bones_converge_and_balance(tmp_path):
             axial = s["axial_N"]
             total = axial + s["tibial_contact_force"][2] + s["ligament_force"][:, 2].sum() + s["attachment_force"][2]
             assert abs(total) < 0.01 * axial, (i, total)
+            assert_femur_takes_the_load(s)
         c = compartment_curves(r)
     assert c.medial_force[1] > c.medial_force[0] and c.lateral_force[1] < c.lateral_force[0]
 

@@ -32,6 +32,9 @@ Layout (schema ``tiknee-run/1``; all floating-point data float64, all ids int64 
         kinematics           (6,) attr names = (flexion_deg, varus_deg, internal_rotation_deg,
                              medial_mm, anterior_mm, distraction_mm)
         attachment_force     (3,) meniscal horn + rim spring force on the tibia, N
+        (knee scenarios also write tibial_contact_force (3,) N, tibia_rotation (3,) rad and
+        tibia_u (3,) mm of the tibia's reference node, and femur_load (6,): the force, N, and
+        the moment about the knee centre, N mm, that the tissues exert on the fixed femur)
         restart/<key>        arrays the solver needs to resume exactly (opaque here)
 
 A state counts only once its ``complete`` attr is set; the writer flushes the file after it, so a

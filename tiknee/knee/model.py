@@ -175,6 +175,7 @@ class KneeModel:
         self.model = Model.from_mesh(mesh, materials, fibres=km.fibres, bodies=bodies, springs=springs,
                                      contacts=contacts, ties=ties, dt_target_factor=st.dt_target_factor, **extra)
         self.tibia = self.model.body_names.index("tibia")
+        self._femur_ref = np.asarray(self.model.bodies._ref_points[self.model.body_names.index("femur")], float)
         self._groups = {g.part: g for g in self.model.groups}
         self._lig_nodes = {name: sets[f"{name}_tibial_insertion"] for name in LIGAMENTS}
         self._horns = sets["meniscal_horns"]
@@ -257,10 +258,16 @@ class KneeModel:
             # gave 35 N too much); with rigid bones only the spring ends carry force
             attach = attach - f_int[self._anchors].sum(axis=0)
         body = result.body
+        # what the tissues exert on the fixed femur (its body residual), the moment taken about
+        # the knee centre: the load path's check, as it must balance the load on the tibia
+        fem = self.model.body_names.index("femur")
+        res_f = np.asarray(body["residual"][fem], float)
+        arm = self._femur_ref - self.knee_centre
+        femur_load = np.concatenate([res_f[:3], res_f[3:] + np.cross(arm, res_f[:3])])
         R, u_ref = body["R"][self.tibia], body["u"][self.tibia]
         motion = rigid_motion(R, self.knee_centre, u_ref)
         kin = joint_kinematics(self.femur_landmarks, motion.landmarks(self.tibia_landmarks)).relative_to(
             self.kinematics_reference)
         return {"contact": contact, "ligament_force": lig, "attachment_force": attach,
                 "tibial_contact_force": total_tibial, "kinematics": kin.as_array(),
-                "spring_force": np.asarray(result.spring_force, float)}
+                "spring_force": np.asarray(result.spring_force, float), "femur_load": femur_load}

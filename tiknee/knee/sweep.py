@@ -167,7 +167,8 @@ def state_record(knee: KneeModel, res, out: dict) -> tuple[dict, dict]:
     datasets = {"u": res.u, "contact": out["contact"], "ligament_force": out["ligament_force"],
                 "kinematics": out["kinematics"], "attachment_force": out["attachment_force"],
                 "tibial_contact_force": out["tibial_contact_force"],
-                "tibia_rotation": res.body["rotation"][knee.tibia], "tibia_u": res.body["u"][knee.tibia]}
+                "tibia_rotation": res.body["rotation"][knee.tibia], "tibia_u": res.body["u"][knee.tibia],
+                "femur_load": out["femur_load"]}
     return attrs, datasets
 
 
