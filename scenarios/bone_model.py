@@ -20,6 +20,7 @@ import json
 import sys
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 MODELS = ("rigid", "deformable")
 QUANTITIES = (("lateral_force", "N"), ("medial_force", "N"), ("lateral_peak_pressure", "MPa"),
@@ -85,8 +86,18 @@ def summarise(runs: dict[str, Path]) -> dict:
                        "increments": [int(s["n_steps"]) for s in attrs],
                        "converged": [bool(s["converged"]) for s in attrs],
                        "solve_s": float(sum(s["wall_s"] for s in attrs))}
-    out = compare(curves, kin, moments)
+    # compare the states both runs have (an interrupted run, to be resumed, has fewer)
+    common = [float(m) for m in moments["rigid"] if m in set(np.asarray(moments["deformable"]).tolist())]
+    missing = {k: [float(m) for m in moments[k] if m not in common] for k in MODELS}
+    sub_c, sub_k = {}, {}
+    for k in MODELS:
+        idx = [int(np.flatnonzero(np.asarray(moments[k]) == m)[0]) for m in common]
+        sub_c[k] = SimpleNamespace(moment_Nm=np.asarray(common), medial_share=np.asarray(curves[k].medial_share)[idx],
+                                   **{q: np.asarray(getattr(curves[k], q))[idx] for q, _ in QUANTITIES})
+        sub_k[k] = kin[k][idx]
+    out = compare(sub_c, sub_k, {k: common for k in MODELS})
     out["runs"] = info
+    out["not_compared_Nm"] = missing
     return out
 
 
@@ -103,6 +114,10 @@ def table(result: dict) -> str:
     kin = result["kinematics_max_abs_diff"]
     lines += ["", "Largest kinematic differences: " + ", ".join(f"{k} {v:.3g}" for k, v in kin.items())
               + f"; medial share {result['medial_share_max_abs_diff_pct']:.2f} points."]
+    skipped = {k: v for k, v in result.get("not_compared_Nm", {}).items() if v}
+    if skipped:
+        lines += ["", "Not compared (states only one run has, e.g. an interrupted run to resume): "
+                  + "; ".join(f"{k} {', '.join(f'{m:+g}' for m in v)} N m" for k, v in skipped.items()) + "."]
     runs = result.get("runs")
     if runs:
         lines += ["", "| bones | elements | of which bone | states converged | increments (min / mean / max) | "

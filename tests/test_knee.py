@@ -168,13 +168,21 @@ def test_deformable_bones_converge_and_balance(tmp_path):
     assert c.medial_force[1] > c.medial_force[0] and c.lateral_force[1] < c.lateral_force[0]
 
 
-def test_bone_model_summary_reads_run_files(coarse_run):
+def test_bone_model_summary_reads_run_files(coarse_run, tmp_path):
     """The Table-2-style comparison on real run files: one run against itself differs by nothing."""
     import bone_model
 
-    full, *_ = coarse_run
+    full, _, _, knee = coarse_run
     result = bone_model.summarise({"rigid": full, "deformable": full})
     assert result["moments_Nm"] == list(MOMENTS)
     assert all(row["rmse"] == 0.0 and row["fse_pct"] == 0.0 for row in result["rows"])
     assert result["runs"]["rigid"]["converged"] == [True] * len(MOMENTS)
     assert result["runs"]["rigid"]["bone_elements"] > 0
+    # against an interrupted run (its first state only): the common state is compared, the rest listed
+    scenario = SweepScenario(element_size=H, moments_nm=MOMENTS, max_steps=15_000)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        one = run_sweep(scenario, tmp_path / "one.h5", progress=False, stop_after=1, knee=knee)
+    result = bone_model.summarise({"rigid": full, "deformable": one})
+    assert result["moments_Nm"] == [MOMENTS[0]] and result["not_compared_Nm"]["rigid"] == list(MOMENTS[1:])
+    assert "Not compared" in bone_model.table(result)
