@@ -113,3 +113,15 @@ def test_bone_model_builds_both_scenarios_and_compares_like_table2():
     assert "| %FSE |" in bone_model.table(res)
     with pytest.raises(ValueError, match="different states"):
         bone_model.compare({"rigid": curves(0.0), "deformable": curves(0.0)}, kin, {"rigid": m, "deformable": m[:2]})
+
+
+def test_tiknee_run_options_reach_the_scenario():
+    from tiknee.cli import build_parser, scenario_from_args
+
+    parse = build_parser().parse_args
+    default = scenario_from_args(parse(["run", "mootanah2014"]))
+    assert default.model.rigid_bones and default.element_size == 1.0 and len(default.moments_nm) == 31
+    sc = scenario_from_args(parse(["run", "mootanah2014", "--bones", "deformable", "--element-size", "2",
+                                   "--moments", "0,3,-3", "--damping", "adaptive", "--tol-force", "5e-3"]))
+    assert not sc.model.rigid_bones and sc.element_size == 2.0 and sc.moments_nm == (0.0, 3.0, -3.0)
+    assert sc.damping == "adaptive" and sc.tol_force == 5e-3

@@ -22,9 +22,9 @@ def init_taichi(backend: str, precision: str = "f64") -> None:
     ti.init(arch=arch, default_fp=ti.f64 if precision == "f64" else ti.f32, log_level=ti.WARN)
 
 
-def run_scenario(args: argparse.Namespace) -> Path:
-    from .knee.sweep import SweepScenario, run_sweep
-    from .post.report import make_report
+def scenario_from_args(args: argparse.Namespace):
+    """The :class:`~tiknee.knee.sweep.SweepScenario` of ``tiknee run``'s options (unset ones: the scenario's defaults)."""
+    from .knee.sweep import SweepScenario
 
     moments = tuple(float(m) for m in args.moments.split(",")) if args.moments else None
     kw = {"element_size": args.element_size}
@@ -38,7 +38,14 @@ def run_scenario(args: argparse.Namespace) -> Path:
         from .knee.model import KneeModelSettings
 
         kw["model"] = KneeModelSettings(rigid_bones=args.bones == "rigid")
-    scenario = SweepScenario(**kw)
+    return SweepScenario(**kw)
+
+
+def run_scenario(args: argparse.Namespace) -> Path:
+    from .knee.sweep import run_sweep
+    from .post.report import make_report
+
+    scenario = scenario_from_args(args)
     out = Path(args.out)
     init_taichi(args.backend, args.precision)
     h5 = run_sweep(scenario, out / "run.h5", resume=args.resume, progress=not args.quiet,
@@ -48,7 +55,8 @@ def run_scenario(args: argparse.Namespace) -> Path:
     return h5
 
 
-def main(argv: list[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
+    """The ``tiknee`` command line: ``run SCENARIO [options]`` and ``report RUN.h5``."""
     parser = argparse.ArgumentParser(prog="tiknee", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
     r = sub.add_parser("run", help="run a scenario")
@@ -69,7 +77,11 @@ def main(argv: list[str] | None = None) -> int:
     p = sub.add_parser("report", help="post-process a run file (no Taichi)")
     p.add_argument("run", help="the run's HDF5 file")
     p.add_argument("--out", default=None, help="folder for report.md and figures (default: the file's folder)")
-    args = parser.parse_args(argv)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
     if args.command == "run":
         run_scenario(args)
     else:

@@ -50,14 +50,15 @@ class KneeModelSettings:
         cartilage and the fibula are then tied to the tibia (dual mortar), the ligament insertions,
         meniscal horns and anchor rings to the nearest bone surface (node ties), and the load
         acts through a coupling on the distal tibia. The femur is rigid and fixed in both.
-        The deformable bone keeps its physical density: its smallest elements (0.78 mm
-        altitude) set the time step near the soft tissues' own, so mass scaling cannot make
-        it lighter, and the heavy tibia's rigid-body motion against the soft restraints is the
-        slowest mode. With kinetic damping the states converge to the sweep's tolerance in
-        1650-9300 increments on the 1 mm knee (rigid: 300-1350), each increment about twice
-        the cost (``scenarios/bone_model.py`` measures what rigid bones change). Before kinetic
-        damping (adaptive damping overdamps that mode) the tibia's net residual stayed near
-        1.6 % of the load after 30 000 increments.
+        The anchor rings are then placeholder spring ends of negligible stiffness (see
+        ``KneeModel``). The deformable bone keeps its physical density (1.9e-9 tonne/mm^3), so the
+        heavy tibia's rigid-body motion against the soft restraints is the slowest mode: with
+        kinetic damping the 1 mm knee's states before lift-off converge to the sweep's tolerance
+        in 1600-7600 increments (rigid: 300-1350), those past it, where only the collateral
+        ligament holds the turning tibia, in over 20 000, each increment about twice the cost
+        (``scenarios/bone_model.py`` measures what rigid bones change). A lighter bone would need
+        the mass-scaling target taken from the soft tissues' stable step rather than the model's
+        (``dt_target_factor`` multiplies the latter, which a light bone lowers).
     tibia_density : tonne/mm^3 of the rigid tibia body. A quasi-static answer does not depend on
         it; it only places the tibia's rigid-body frequencies among the tissue's, which sets how
         fast the relaxation converges (a physical bone density, 1.9e-9, makes the tibia the
