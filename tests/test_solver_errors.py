@@ -67,15 +67,20 @@ def test_nan_load_is_refused_before_running():
     assert solver.results == []
 
 
-def test_a_residual_spread_over_many_nodes_is_caught_by_the_net_force_test():
-    """A uniform residual d on n free nodes has norm d sqrt(n) but sum d n: the part's net residual
-    sets the measured residual, so a state far from balance cannot pass on its small norm."""
+def _loaded_block():
+    """A 4 mm block on its base, 10 N on its top, a solver set to that load; and its free nodes."""
     mesh = box("hexahedron", (4, 4, 4), (4.0, 4.0, 4.0))
     model = Model.from_mesh(mesh, {"block": NeoHookean(1.0, 0.3, 1e-9)}, fixed=[FixedDofs("zmin")])
     ctrl = model.control().add_total_force("zmax", np.array([0.0, 0.0, -10.0]))
     solver = Solver(model)
     solver._set_control(ctrl)
-    free = model.node_free_np.all(axis=1)
+    return model, ctrl, solver, model.node_free_np.all(axis=1)
+
+
+def test_a_residual_spread_over_many_nodes_is_caught_by_the_net_force_test():
+    """A uniform residual d on n free nodes has norm d sqrt(n) but sum d n: the part's net residual
+    sets the measured residual, so a state far from balance cannot pass on its small norm."""
+    model, ctrl, solver, free = _loaded_block()
     r = np.zeros((model.n_nodes, 3))
     d = 1e-3
     r[free, 2] = d
@@ -91,12 +96,7 @@ def test_a_residual_couple_is_caught_by_the_net_moment_test():
     """A residual couple (+d and -d in x on the top layer and on the lowest free layer) has no net
     force and a small norm; the part's net residual moment about its centroid sets the moment
     residual."""
-    mesh = box("hexahedron", (4, 4, 4), (4.0, 4.0, 4.0))
-    model = Model.from_mesh(mesh, {"block": NeoHookean(1.0, 0.3, 1e-9)}, fixed=[FixedDofs("zmin")])
-    ctrl = model.control().add_total_force("zmax", np.array([0.0, 0.0, -10.0]))
-    solver = Solver(model)
-    solver._set_control(ctrl)
-    free = model.node_free_np.all(axis=1)
+    model, ctrl, solver, free = _loaded_block()
     x = model.nodes_np
     r = np.zeros((model.n_nodes, 3))
     d = 1e-2
