@@ -74,6 +74,13 @@ def test_table4_moduli_are_linear_in_the_moment():
         ligament_modulus("patellar", 0.0)
 
 
+def assert_tibia_balances(s):
+    """Along the tibial axis: applied load + cartilage contact + ligaments + meniscal attachments = 0, within 1 %."""
+    axial = s["axial_N"]
+    total = axial + s["tibial_contact_force"][2] + s["ligament_force"][:, 2].sum() + s["attachment_force"][2]
+    assert abs(total) < 0.01 * axial, (s["moment_Nm"], total)
+
+
 def assert_femur_takes_the_load(s):
     """The whole knee's balance: the load the tissues pass to the fixed femur equals the load on
     the tibia, the axial force and, about the frontal and axial directions, the applied moment plus
@@ -122,10 +129,7 @@ def test_tibia_is_in_equilibrium_and_nothing_penetrates(coarse_run):
     with RunFile(full) as r:
         for i in range(r.n_states):
             s = r.state(i)
-            axial = s["axial_N"]
-            # along the tibial axis: applied load + cartilage contact + ligaments + meniscal attachments = 0
-            total = axial + s["tibial_contact_force"][2] + s["ligament_force"][:, 2].sum() + s["attachment_force"][2]
-            assert abs(total) < 0.01 * axial, (i, total)
+            assert_tibia_balances(s)
             assert_femur_takes_the_load(s)
             for name, c in s["contact"].items():
                 # penetration tolerance: 2 % of the 2.5 mm cartilage thickness
@@ -160,9 +164,7 @@ def test_deformable_bones_converge_and_balance(tmp_path):
         for i in range(r.n_states):
             a, s = r.state_attrs(i), r.state(i)
             assert a["converged"] and a["residual"] <= scenario.tol_force, (i, a["residual"])
-            axial = s["axial_N"]
-            total = axial + s["tibial_contact_force"][2] + s["ligament_force"][:, 2].sum() + s["attachment_force"][2]
-            assert abs(total) < 0.01 * axial, (i, total)
+            assert_tibia_balances(s)
             assert_femur_takes_the_load(s)
         c = compartment_curves(r)
     assert c.medial_force[1] > c.medial_force[0] and c.lateral_force[1] < c.lateral_force[0]

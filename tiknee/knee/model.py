@@ -176,7 +176,8 @@ class KneeModel:
         self.model = Model.from_mesh(mesh, materials, fibres=km.fibres, bodies=bodies, springs=springs,
                                      contacts=contacts, ties=ties, dt_target_factor=st.dt_target_factor, **extra)
         self.tibia = self.model.body_names.index("tibia")
-        self._femur_ref = np.asarray(self.model.bodies._ref_points[self.model.body_names.index("femur")], float)
+        self.femur = self.model.body_names.index("femur")
+        self._femur_ref = np.asarray(self.model.bodies.rb_X.to_numpy()[self.femur], float)  # fixed: it stays there
         self._groups = {g.part: g for g in self.model.groups}
         self._lig_nodes = {name: sets[f"{name}_tibial_insertion"] for name in LIGAMENTS}
         self._horns = sets["meniscal_horns"]
@@ -261,8 +262,7 @@ class KneeModel:
         body = result.body
         # what the tissues exert on the fixed femur (its body residual), the moment taken about
         # the knee centre: the load path's check, as it must balance the load on the tibia
-        fem = self.model.body_names.index("femur")
-        res_f = np.asarray(body["residual"][fem], float)
+        res_f = np.asarray(body["residual"][self.femur], float)
         arm = self._femur_ref - self.knee_centre
         femur_load = np.concatenate([res_f[:3], res_f[3:] + np.cross(arm, res_f[:3])])
         R, u_ref = body["R"][self.tibia], body["u"][self.tibia]

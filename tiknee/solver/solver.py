@@ -10,9 +10,8 @@ below ``tol_force`` times a moment scale, and the largest
 displacement change over the last ``check_every`` steps below ``tol_disp`` times the largest
 displacement. The per-part test matters on large parts: a residual spread evenly over n nodes has
 a norm sqrt(n) times smaller than its sum (a deformable tibia was measured with a residual norm of
-0.54 N and a net 12.7 N out of balance over its 1236 nodes), and so does its moment: a deformable
-tibia that passed the force tests at 15 N m varus still turned slowly, its residual a couple of
-several N m with no net force.
+0.54 N and a net 12.7 N out of balance over its 1236 nodes). The per-part moment test guards the
+same way against a residual couple, which has no net force at all.
 """
 
 from __future__ import annotations
@@ -96,7 +95,6 @@ class StepResult:
         return self.kinetic_energy / self.internal_energy if self.internal_energy > 0 else 0.0
 
 
-
 def _stalled(history: list[tuple[int, float]], it: int, window: int) -> bool:
     """Whether the median residual of the last ``window`` increments is not 5 % below the median of
     the ``window`` before them (False until the checks span two windows)."""
@@ -105,6 +103,7 @@ def _stalled(history: list[tuple[int, float]], it: int, window: int) -> bool:
     recent = [r for i, r in history if i > it - window]
     before = [r for i, r in history if it - 2 * window < i <= it - window]
     return bool(before and np.median(recent) >= 0.95 * np.median(before))
+
 
 class Solver:
     """Damped central-difference integrator that relaxes a :class:`Model` through load steps."""
