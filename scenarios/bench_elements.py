@@ -21,6 +21,13 @@ TransverselyIsotropic with its defaults (the meniscus of Mootanah et al. 2014, T
 ``tiknee.materials.trans_iso``), fibres circumferential about a z axis through (-1, -1, 0) mm,
 outside the box so that no centroid lies on it.
 
+Numbering: each box is timed in its generator's order (nodes and cells row by row, x fastest)
+and renumbered by ``tiknee.mesh.locality_order`` (nodes along a Morton curve, elements by their
+lowest node), the order a large imported mesh should be given before a run; ``--order`` picks
+one. Both orders load the same displacement field (drawn in the generator's numbering and carried
+over), and the second order's nodal forces are compared with the first's ("vs 1st order":
+rounding only, the gather sums in another order).
+
 Sizes: about 1e3, 1e4, 1e5, 1e6 elements (near-cubic boxes, see :func:`box_shape`); ``--quick``
 runs 1e3-1e5 only. Each precision (float32, float64 as Taichi ``default_fp``) runs in its own
 process, since ``ti.init`` resets the runtime: the script re-executes itself with ``--precision``.
@@ -54,9 +61,10 @@ timed ("other", from ``bench_env.OtherLoad``); the JSON's meta records the commi
 uncommitted tiknee edits (``bench_env.code_version``).
 
 Target (issue): at >= 1e5 elements, >= 2.5e7 T4 neo-Hookean element updates per second on the
-2-core CPU; checked per precision.
+2-core CPU; checked per precision and per order.
 
-Run: ``python scenarios/bench_elements.py [--quick] [--arch cpu|cuda] [--out output/bench_elements/]``.
+Run: ``python scenarios/bench_elements.py [--quick] [--order both|locality|generator] [--arch cpu|cuda]
+[--out output/bench_elements/]``.
 Writes ``bench_elements.json`` (both precisions) and ``bench_elements_<f32|f64>.json`` (each).
 """
 
@@ -78,7 +86,7 @@ import taichi as ti
 from bench_env import OtherLoad, code_version
 from tiknee.materials import (NeoHookean, StVenantKirchhoff, TransverselyIsotropic, circumferential_fibres,
                               element_centroids)
-from tiknee.mesh import box_hex, box_tet
+from tiknee.mesh import box_hex, box_tet, locality_order
 from tiknee.solver.element_funcs import param_vector
 from tiknee.solver.element_group import ElementGroup
 from tiknee.solver.kernels import nodal_sum
@@ -95,6 +103,7 @@ MATERIALS = {
 }
 STRAIN = 1e-3
 CELL_MM = 1.0
+ORDERS = ("locality", "generator")  # numberings timed by default (see make_mesh)
 MIN_REPS = 10
 N_REPEAT = 5  # runs of the gather update compared bitwise
 N_REPEAT_ATOMIC = 20  # runs of the atomic scatter compared bitwise (its order changes only now and then)
@@ -176,22 +185,34 @@ class Case:
     adj_start: object
     adj: object
     dtype: type  # NumPy twin of the run's default_fp
+    order: str = "locality"  # node and element numbering: "generator" or "locality" (see make_mesh)
+    node_order: np.ndarray | None = None  # new node id -> generator node id (None: generator order)
 
     @property
     def n_elem(self) -> int:
         return self.group.n_elem
 
 
-def make_mesh(cell: str, n_target: int):
+def make_mesh(cell: str, n_target: int, order: str = "locality"):
+    """(mesh, shape, node_order): the box in generator order, or renumbered by
+    ``tiknee.mesh.locality_order`` (node_order maps new node ids to the generator's; None for
+    the generator order)."""
     _, generate, per_cell = CELLS[cell]
     shape = box_shape(max(1, round(n_target / per_cell)))
-    return generate(shape, tuple(CELL_MM * s for s in shape)), shape
+    mesh = generate(shape, tuple(CELL_MM * s for s in shape))
+    if order == "generator":
+        return mesh, shape, None
+    ren = locality_order(mesh)
+    return ren.mesh, shape, ren.node_order
 
 
 def build(cell: str = "T4", material: str = "neo_hookean", n_target: int = 1000, seed: int = 0,
-          mesh_and_shape=None) -> Case:
-    """A :class:`Case` of about ``n_target`` elements (Taichi must be initialised by the caller)."""
-    mesh, shape = mesh_and_shape or make_mesh(cell, n_target)
+          mesh_and_shape=None, order: str = "locality") -> Case:
+    """A :class:`Case` of about ``n_target`` elements (Taichi must be initialised by the caller).
+
+    The displacement field is drawn in the generator's node numbering and carried to the
+    renumbered nodes, so both orders load the same physical field."""
+    mesh, shape, node_order = mesh_and_shape or make_mesh(cell, n_target, order)
     cell_type = CELLS[cell][0]
     conn = np.asarray(mesh.blocks["block"].conn)
     nodes = np.asarray(mesh.nodes, float)
@@ -204,13 +225,14 @@ def build(cell: str = "T4", material: str = "neo_hookean", n_target: int = 1000,
     rng = np.random.default_rng(seed)
     u = ti.Vector.ndarray(3, float, n)
     dtype = u.to_numpy().dtype.type
-    u.from_numpy((rng.uniform(-0.5, 0.5, (n, 3)) * STRAIN * CELL_MM).astype(dtype))
+    u_gen = rng.uniform(-0.5, 0.5, (n, 3)) * STRAIN * CELL_MM
+    u.from_numpy((u_gen if node_order is None else u_gen[node_order]).astype(dtype))
     # node -> slot CSR, as in Model._build_slots (stable argsort of the slots' node ids)
     slot_node = conn.ravel()
-    order = np.argsort(slot_node, kind="stable")
-    start = np.searchsorted(slot_node[order], np.arange(n + 1))
+    adj = np.argsort(slot_node, kind="stable")
+    start = np.searchsorted(slot_node[adj], np.arange(n + 1))
     return Case(cell, material, shape, n, group, u, ti.Vector.ndarray(3, float, group.n_slots),
-                ti.Vector.ndarray(3, float, n), int_array(start), int_array(order), dtype)
+                ti.Vector.ndarray(3, float, n), int_array(start), int_array(adj), dtype, order, node_order)
 
 
 def update(case: Case) -> None:
@@ -342,45 +364,67 @@ def run_precision(args, precision: str) -> dict:
           flush=True)
     bw_gbs = bw["GB_per_s"]  # the start value scales the cases; the end value is a check on it
     sizes = QUICK_SIZES if args.quick else SIZES
+    orders = ORDERS if args.order == "both" else (args.order,)
     cases, scatters = [], []
     for cell in CELLS:
         for n_target in SIZES:
             skip = ("--quick" if n_target not in sizes else
                     "memory" if not fits_in_memory(cell, n_target) else None)
             if skip:
-                cases += [{"cell": cell, "material": m, "n_target": n_target, "skipped": skip} for m in MATERIALS]
+                cases += [{"cell": cell, "material": m, "n_target": n_target, "order": o, "skipped": skip}
+                          for o in orders for m in MATERIALS]
                 continue
-            mesh_and_shape = make_mesh(cell, n_target)
-            for material in MATERIALS:
-                t0 = time.perf_counter()
-                case = build(cell, material, n_target, mesh_and_shape=mesh_and_shape)
-                t_build = time.perf_counter() - t0
-                row = run_case(case, p, args.reps, args.budget, bw_gbs)
-                row.update(n_target=n_target, build_s=t_build)
-                cases.append(row)
-                print(f"[{precision}] {cell} {material:12s} {case.n_elem:>8d} el  {row['rate_per_s']:.3g} upd/s  "
-                      f"({row['reps']} reps, identical {row['identical']})", flush=True)
-                if cell == "T4" and material == "neo_hookean":
-                    s = run_scatter(case, args.reps, args.budget, row["rate_per_s"])
-                    s["n_target"] = n_target
-                    scatters.append(s)
-                    print(f"[{precision}]    atomic scatter {s['rate_per_s']:.3g} upd/s, reproducible "
-                          f"{s['reproducible']} ({s['distinct_results']} distinct of {s['repeats_compared']})",
-                          flush=True)
-                del case
+            first_f = {}  # material -> nodal forces of the first order, in the generator's numbering
+            for order in orders:
+                mesh_and_shape = make_mesh(cell, n_target, order)
+                for material in MATERIALS:
+                    t0 = time.perf_counter()
+                    case = build(cell, material, n_target, mesh_and_shape=mesh_and_shape)
+                    t_build = time.perf_counter() - t0
+                    row = run_case(case, p, args.reps, args.budget, bw_gbs)
+                    row.update(n_target=n_target, build_s=t_build, order=order)
+                    f = generator_numbering(case, case.f.to_numpy())
+                    if material in first_f:  # same field, other numbering: equal to rounding
+                        ref = first_f[material]
+                        row["max_rel_diff_vs_first_order"] = float(np.abs(f - ref).max() / max(np.abs(ref).max(), 1e-300))
+                    else:
+                        first_f[material] = f
+                    cases.append(row)
+                    print(f"[{precision}] {cell} {material:12s} {order:9s} {case.n_elem:>8d} el  "
+                          f"{row['rate_per_s']:.3g} upd/s  ({row['reps']} reps, identical {row['identical']})", flush=True)
+                    if cell == "T4" and material == "neo_hookean":
+                        sc = run_scatter(case, args.reps, args.budget, row["rate_per_s"])
+                        sc.update(n_target=n_target, order=order)
+                        scatters.append(sc)
+                        print(f"[{precision}]    atomic scatter {sc['rate_per_s']:.3g} upd/s, reproducible "
+                              f"{sc['reproducible']} ({sc['distinct_results']} distinct of {sc['repeats_compared']})",
+                              flush=True)
+                    del case
+                    gc.collect()
+                del mesh_and_shape
                 gc.collect()
-            del mesh_and_shape
-            gc.collect()
     bw_end = measure_bandwidth()
     bw["GB_per_s_at_end"] = bw_end["GB_per_s"]
     print(f"[{precision}] triad bandwidth at the end {bw_end['GB_per_s']:.2f} GB/s", flush=True)
-    big = [c for c in cases if c.get("skipped") is None and c["cell"] == "T4" and c["material"] == "neo_hookean"
-           and c["n_elem"] >= TARGET_MIN_ELEM]
-    worst = min((c["rate_per_s"] for c in big), default=None)
-    disturbed = [c["n_elem"] for c in big if (c["other_cores"] or 0.0) > DISTURBED_CORES]
-    return {"precision": precision, "arch_used": str(ti.lang.impl.current_cfg().arch), "bandwidth": bw, "cases": cases, "atomic_scatter": scatters,
-            "target": {"rate_per_s": TARGET_RATE, "min_elements": TARGET_MIN_ELEM, "worst_rate_per_s": worst,
-                       "met": worst is not None and worst >= TARGET_RATE, "disturbed_sizes": disturbed}}
+    by_order = {}
+    for order in orders:
+        big = [c for c in cases if c.get("skipped") is None and c["cell"] == "T4" and c["material"] == "neo_hookean"
+               and c["order"] == order and c["n_elem"] >= TARGET_MIN_ELEM]
+        worst = min((c["rate_per_s"] for c in big), default=None)
+        by_order[order] = {"worst_rate_per_s": worst, "met": worst is not None and worst >= TARGET_RATE,
+                           "disturbed_sizes": [c["n_elem"] for c in big if (c["other_cores"] or 0.0) > DISTURBED_CORES]}
+    return {"precision": precision, "arch_used": str(ti.lang.impl.current_cfg().arch), "bandwidth": bw, "cases": cases,
+            "atomic_scatter": scatters,
+            "target": {"rate_per_s": TARGET_RATE, "min_elements": TARGET_MIN_ELEM, "by_order": by_order}}
+
+
+def generator_numbering(case: Case, node_values: np.ndarray) -> np.ndarray:
+    """Per-node values of a case carried back to the generator's node numbering."""
+    if case.node_order is None:
+        return node_values
+    out = np.empty_like(node_values)
+    out[case.node_order] = node_values
+    return out
 
 
 # --------------------------------------------------------------------------- report
@@ -391,42 +435,47 @@ def fmt_other(x) -> str:
 
 
 def table(results: list[dict]) -> str:
-    head = (f"{'prec':4s} {'cell':4s} {'material':12s} {'n_elem':>8s} {'upd/s':>9s} {'force ms':>9s} "
+    head = (f"{'prec':4s} {'cell':4s} {'material':12s} {'order':9s} {'n_elem':>8s} {'upd/s':>9s} {'force ms':>9s} "
             f"{'gather ms':>9s} {'best/s':>9s} {'reps':>5s} {'identical':>9s} {'B/upd':>6s} {'GB/s':>6s} "
-            f"{'frac BW':>7s} {'other':>5s}")
+            f"{'frac BW':>7s} {'other':>5s} {'vs 1st order':>12s}")
     lines = [head, "-" * len(head)]
     for res in results:
         for c in res["cases"]:
             if c.get("skipped"):
-                lines.append(f"{res['precision']:4s} {c['cell']:4s} {c['material']:12s} {'~%.0e' % c['n_target']:>8s}"
+                lines.append(f"{res['precision']:4s} {c['cell']:4s} {c['material']:12s} {c.get('order', ''):9s} "
+                             f"{'~%.0e' % c['n_target']:>8s}"
                              f"  skipped ({c['skipped']})")
                 continue
-            lines.append(f"{res['precision']:4s} {c['cell']:4s} {c['material']:12s} {c['n_elem']:>8d} "
+            diff = c.get("max_rel_diff_vs_first_order")
+            lines.append(f"{res['precision']:4s} {c['cell']:4s} {c['material']:12s} {c['order']:9s} {c['n_elem']:>8d} "
                          f"{c['rate_per_s']:9.3g} {1e3 * c['force_median_s']:9.3f} {1e3 * c['gather_median_s']:9.3f} "
                          f"{c['best_rate_per_s']:9.3g} {c['reps']:5d} {str(c['identical']):>9s} "
                          f"{c['bytes_per_update']:6.0f} {c['GB_per_s']:6.2f} {c['frac_bandwidth']:7.2f} "
-                         f"{fmt_other(c['other_cores'])}")
+                         f"{fmt_other(c['other_cores'])} {'' if diff is None else f'{diff:12.1e}'}")
     lines += ["", "T4 neo-Hookean: deterministic gather vs float-atomic scatter",
-              f"{'prec':4s} {'n_elem':>8s} {'gather/s':>9s} {'atomic/s':>9s} {'atomic reproducible':>19s} "
+              f"{'prec':4s} {'order':9s} {'n_elem':>8s} {'gather/s':>9s} {'atomic/s':>9s} {'atomic reproducible':>19s} "
               f"{'distinct':>8s} {'max rel diff':>12s} {'other':>5s}"]
     for res in results:
         for s in res["atomic_scatter"]:
             distinct = f"{s['distinct_results']}/{s['repeats_compared']}"
-            lines.append(f"{res['precision']:4s} {s['n_elem']:>8d} {s['gather_rate_per_s']:9.3g} "
+            lines.append(f"{res['precision']:4s} {s['order']:9s} {s['n_elem']:>8d} {s['gather_rate_per_s']:9.3g} "
                          f"{s['rate_per_s']:9.3g} {str(s['reproducible']):>19s} {distinct:>8s} "
                          f"{s['max_rel_diff_vs_gather']:12.2e} "
                          f"{fmt_other(s['other_cores'])}")
     lines += ["", "other = mean number of cores that other processes used while the case was timed "
               f"(timings with other > {DISTURBED_CORES} are disturbed)", ""]
+    lines += ["vs 1st order = max |f - f_first| / max |f_first| of the nodal forces against the first order's, "
+              "same displacement field (rounding only: the gather sums in another order)", ""]
     for res in results:
         bw, t = res["bandwidth"], res["target"]
-        worst = "n/a" if t["worst_rate_per_s"] is None else f"{t['worst_rate_per_s']:.3g}"
         lines.append(f"{res['precision']}: triad bandwidth {bw['GB_per_s']:.2f} GB/s (at the end "
-                     f"{bw.get('GB_per_s_at_end', float('nan')):.2f}); target >= {t['rate_per_s']:.2g} "
-                     f"T4 neo-Hookean upd/s at >= {t['min_elements']:.0e} elements: worst {worst} -> "
-                     f"{'MET' if t['met'] else 'NOT MET'}"
-                     + (f" (other processes disturbed the cases of {t['disturbed_sizes']} elements: rerun on a "
-                        "quiet machine)" if t.get("disturbed_sizes") else ""))
+                     f"{bw.get('GB_per_s_at_end', float('nan')):.2f})")
+        for order, o in t["by_order"].items():
+            worst = "n/a" if o["worst_rate_per_s"] is None else f"{o['worst_rate_per_s']:.3g}"
+            lines.append(f"  {order} order: target >= {t['rate_per_s']:.2g} T4 neo-Hookean upd/s at >= "
+                         f"{t['min_elements']:.0e} elements: worst {worst} -> {'MET' if o['met'] else 'NOT MET'}"
+                         + (f" (other processes disturbed the cases of {o['disturbed_sizes']} elements: rerun "
+                            "on a quiet machine)" if o["disturbed_sizes"] else ""))
     return "\n".join(lines)
 
 
@@ -436,6 +485,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     ap.add_argument("--arch", choices=("cpu", "cuda"), default="cpu")
     ap.add_argument("--precision", choices=("both", "f32", "f64"), default="both",
                     help="'both' re-executes this script once per precision")
+    ap.add_argument("--order", choices=("both",) + ORDERS, default="both",
+                    help="node and element numbering of the boxes (default: both, locality first)")
     ap.add_argument("--quick", action="store_true", help="sizes 1e3-1e5, fewer repetitions (~1 min)")
     ap.add_argument("--reps", type=int, default=None, help="max timed repetitions per case (default 300, quick 50)")
     ap.add_argument("--budget", type=float, default=None,
@@ -456,7 +507,8 @@ def main(argv=None) -> None:
         results = []
         for precision in ("f32", "f64"):
             cmd = [sys.executable, str(Path(__file__).resolve()), "--precision", precision, "--arch", args.arch,
-                   "--out", str(args.out), "--reps", str(args.reps), "--budget", str(args.budget), "--no-table"]
+                   "--out", str(args.out), "--reps", str(args.reps), "--budget", str(args.budget), "--order", args.order,
+                   "--no-table"]
             subprocess.run(cmd + (["--quick"] if args.quick else []), check=True)
             results.append(json.loads((args.out / f"bench_elements_{precision}.json").read_text())["results"][0])
     else:
@@ -464,7 +516,7 @@ def main(argv=None) -> None:
         # ERROR level: in float32, from_numpy of tiknee's float64 reference data warns once per array shape
         ti.init(arch=getattr(ti, args.arch), default_fp=fp, random_seed=0, log_level=ti.ERROR)
         results = [run_precision(args, args.precision)]
-    meta = {"code": code_version(), "other_load": load.report(), "arch": args.arch, "quick": args.quick,
+    meta = {"code": code_version(), "other_load": load.report(), "arch": args.arch, "quick": args.quick, "order": args.order,
             "reps_max": args.reps, "budget_s": args.budget,
             "min_reps": MIN_REPS, "machine": platform.processor() or platform.machine(), "cpus": os.cpu_count(),
             "taichi": ".".join(map(str, ti.__version__)), "wall_s": time.perf_counter() - t0}

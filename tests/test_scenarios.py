@@ -125,3 +125,27 @@ def test_tiknee_run_options_reach_the_scenario():
                                    "--moments", "0,3,-3", "--damping", "adaptive", "--tol-force", "5e-3"]))
     assert not sc.model.rigid_bones and sc.element_size == 2.0 and sc.moments_nm == (0.0, 3.0, -3.0)
     assert sc.damping == "adaptive" and sc.tol_force == 5e-3
+
+
+def test_bench_elements_orders_load_the_same_field():
+    """The element benchmark's two numberings of one box: same element count, the same nodal
+    forces to rounding (1e-12 of the largest: only the gather's summation order differs), and
+    the locality order's elements closer together in node ids (median span under half the
+    generator's one-layer span: 45 against 155 on this 2145-node box, 87 against 3193 at 1e6
+    elements)."""
+    import numpy as np
+
+    import bench_elements
+    from tiknee.mesh import median_node_span
+
+    cases = {o: bench_elements.build("T4", "neo_hookean", 10_000, order=o) for o in ("generator", "locality")}
+    forces = {}
+    for order, case in cases.items():
+        bench_elements.update(case)
+        forces[order] = bench_elements.generator_numbering(case, case.f.to_numpy())
+    assert cases["generator"].n_elem == cases["locality"].n_elem > 5000
+    scale = np.abs(forces["generator"]).max()
+    assert scale > 0
+    assert np.abs(forces["locality"] - forces["generator"]).max() <= 1e-12 * scale
+    spans = {o: median_node_span(bench_elements.make_mesh("T4", 10_000, o)[0]) for o in cases}
+    assert spans["locality"] < 0.5 * spans["generator"]

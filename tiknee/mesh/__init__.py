@@ -2,6 +2,7 @@
 
 from .generate import FACE_NAMES, box_hex, box_tet, distort, graded_axis, grid_hex
 from .mesh import CELL_FACES, CELL_NODES, FACET_NODES, ElementBlock, Mesh, MeshError, Surface, merge_coincident_nodes
+from .reorder import Renumbering, locality_order, median_node_span, morton_codes
 from .validate import element_volumes, validate_mesh
 
 __all__ = [
@@ -11,6 +12,7 @@ __all__ = [
     "FACE_NAMES",
     "ElementBlock",
     "Mesh",
+    "Renumbering",
     "MeshError",
     "Surface",
     "box_hex",
@@ -18,6 +20,9 @@ __all__ = [
     "distort",
     "graded_axis",
     "grid_hex",
+    "locality_order",
+    "median_node_span",
+    "morton_codes",
     "element_volumes",
     "merge_coincident_nodes",
     "validate_mesh",
