@@ -149,3 +149,27 @@ def test_bench_elements_orders_load_the_same_field():
     assert np.abs(forces["locality"] - forces["generator"]).max() <= 1e-12 * scale
     spans = {o: median_node_span(bench_elements.make_mesh("T4", 10_000, o)[0]) for o in cases}
     assert spans["locality"] < 0.5 * spans["generator"]
+
+
+def test_profile_knee_times_every_phase(tmp_path):
+    """One coarse state profiled: every element group, contact pass and integrator phase is timed
+    once per increment, the increments match the run file's, and the phases (disjoint in time)
+    add up to no more than the wall time."""
+    import h5py
+
+    import profile_knee
+
+    res = profile_knee.main(["--out", str(tmp_path), "--element-size", "3", "--moments", "0", "--no-init"])
+    rows = {r["phase"]: r for r in res["rows"]}
+    with h5py.File(tmp_path / "run.h5", "r") as f:
+        steps = sum(int(s.attrs["n_steps"]) for s in f["states"].values())
+    assert res["increments"] == steps > 0
+    per_increment = [p for p in rows if p.startswith(("internal forces", "contact: ", "gather", "ties", "damping",
+                                                       "rigid bodies", "node update"))]
+    assert {p for p in per_increment if p.startswith("internal forces: femoral_cartilage")}
+    assert any(p.startswith("contact: ") for p in per_increment)
+    assert all(rows[p]["calls"] == steps for p in per_increment)
+    timed = sum(r["total_s"] for r in res["rows"] if not r["phase"].startswith("other"))
+    assert 0 < timed <= res["wall_s"]
+    assert abs(sum(g["share"] for g in res["groups"].values()) - 1.0) < 1e-9
+    assert (tmp_path / "profile.md").read_text().startswith("# Where the time goes")

@@ -173,23 +173,27 @@ def state_record(knee: KneeModel, res, out: dict) -> tuple[dict, dict]:
 
 
 def run_sweep(scenario: SweepScenario, path: str | Path, *, resume: bool = False, progress: bool = True,
-              stop_after: int | None = None, metadata: dict | None = None, knee: KneeModel | None = None) -> Path:
+              stop_after: int | None = None, metadata: dict | None = None, knee: KneeModel | None = None,
+              timer=None) -> Path:
     """Run (or resume) the sweep into the run file ``path``; returns the path.
 
     ``stop_after`` ends the run after that many states have been written in this call (to test
-    interruption); ``knee`` reuses an already built model of the same scenario.
+    interruption); ``knee`` reuses an already built model of the same scenario; ``timer`` (a
+    ``tiknee.solver.profile.PhaseTimer``) times the build, the solver's phases, the outputs and
+    the writes (``scenarios/profile_knee.py``).
     """
+    timed = (lambda name, fn: fn) if timer is None else timer.wrap
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     t_build = time.perf_counter()
-    knee = knee or build(scenario)
+    knee = knee or timed("build: knee mesh and model", build)(scenario)
     build_s = time.perf_counter() - t_build
     meta = {"build_s": build_s, **(metadata or {})}
     if resume and path.exists():
         writer = RunWriter.resume(path, scenario.as_dict())
     else:
         writer = open_run_file(path, knee, scenario.name, scenario.as_dict(), meta)
-    solver = Solver(knee.model, damping=DAMPING_SCHEMES[scenario.damping]())
+    solver = Solver(knee.model, damping=DAMPING_SCHEMES[scenario.damping](), timer=timer)
     parents = scenario.parents()
     start = writer.n_complete
     if start >= len(scenario.moments_nm):
@@ -221,14 +225,14 @@ def run_sweep(scenario: SweepScenario, path: str | Path, *, resume: bool = False
             else:
                 monitor = None
             res = solver.solve_step(step, monitor=monitor)
-            out = knee.outputs(solver, res)
+            out = timed("step end: knee outputs (kinematics, loads)", knee.outputs)(solver, res)
             snap = solver.snapshot()
             if i in parents[i + 1:]:
                 branch[i] = snap
             attrs, datasets = state_record(knee, res, out)
             attrs.update({"moment_Nm": m, "axial_N": scenario.axial_n, "parent": parent, "tol_force": scenario.tol_force})
             datasets["ligament_modulus"] = np.array([moduli[n] for n in LIGAMENTS])
-            writer.write_state(i, attrs, datasets, restart=flatten_snapshot(snap))
+            timed("step end: run-file write", writer.write_state)(i, attrs, datasets, restart=flatten_snapshot(snap))
             written += 1
             if bar is not None:
                 bar.update(1)

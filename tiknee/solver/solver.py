@@ -108,7 +108,9 @@ def _stalled(history: list[tuple[int, float]], it: int, window: int) -> bool:
 class Solver:
     """Damped central-difference integrator that relaxes a :class:`Model` through load steps."""
 
-    def __init__(self, model, damping=None):
+    def __init__(self, model, damping=None, timer=None):
+        # timer: an optional tiknee.solver.profile.PhaseTimer that times every phase of an
+        # increment and every convergence check (profiling runs; None in production)
         self.model = model
         self.damping = damping if damping is not None else AdaptiveDamping()
         self.state = State(model.n_nodes)
@@ -131,23 +133,52 @@ class Solver:
             ids = ids[own[ids]]
             if ids.size:
                 self._part_own[part] = ids
+        self._lam = self._lam_next = 0.0  # load factors of the increment being taken
+        self._phases = self._increment_phases()
+        if timer is not None:
+            self._phases = [(name, timer.wrap(name, call)) for name, call in self._phases]
+            for name, method in (("check: energies and inverted elements", "_energies"),
+                                 ("check: residual and displacement change (host)", "_measure"),
+                                 ("check: stable time step", "_check_time_step"),
+                                 ("step end: contact results (host)", "_contact_results"),
+                                 ("step end: snapshot (host)", "snapshot")):
+                setattr(self, method, timer.wrap(name, getattr(self, method)))
 
     # -- one increment -------------------------------------------------------------------------
+    def _increment_phases(self) -> list[tuple[str, object]]:
+        """One increment, term by term and in order, as (name, call) pairs: element and spring
+        forces into the slots, contact, the gather into residuals, tie transfer, damping, rigid
+        bodies, the central-difference update and the tie placement. Each call reads the solver's
+        current dt, load factors and state when it runs."""
+        m, s = self.model, self.state
+        phases = [(f"internal forces: {g.part} ({g.formulation})",
+                   lambda g=g: g.compute_forces(s.node_u, m.slot_f)) for g in m.groups]
+        if m.springs.n:
+            phases.append(("internal forces: springs", lambda: m.springs.compute_forces(m.node_X, s.node_u, m.slot_f)))
+        phases += [(f"contact: {cp.name}",
+                    lambda cp=cp: cp.update(m.node_X, m.nodes_np, s.node_u, s.node_v, m.node_mass, self.dt, m.slot_f,
+                                            m.node_minv)) for cp in m.contacts]
+        phases += [
+            ("gather: nodal forces, residual, sums",
+             lambda: gather_residual(m.n_nodes, self._lam, m.slot_f, m.adj_start, m.adj, s.node_f, s.node_fprev,
+                                     s.node_r, s.fext_a, s.fext_b, s.node_v, m.node_mass, m.node_free, m.node_body,
+                                     self.block_sums, self.glob)),
+            ("ties: residual transfer", lambda: m.ties.transfer(s.node_r)),
+            ("damping", lambda: self.damping.update(self.glob, self.dt)),
+            ("rigid bodies", lambda: m.bodies.step(m.node_X, s.node_u, s.node_v, s.node_r, self.dt, self._lam,
+                                                   self._lam_next, self.glob)),
+            ("node update (central difference)",
+             lambda: update_nodes(m.n_nodes, self.dt, self._lam_next, s.node_u, s.node_v, s.node_r, m.node_minv,
+                                  m.node_free, m.node_body, s.up_a, s.up_b, self.glob)),
+            ("ties: placement", lambda: m.ties.place(s.node_u, s.node_v)),
+        ]
+        return phases
+
     def _increment(self, lam: float, lam_next: float) -> None:
-        m, s, dt = self.model, self.state, self.dt
-        m.compute_internal_forces(s.node_u)
-        for cp in m.contacts:
-            cp.update(m.node_X, m.nodes_np, s.node_u, s.node_v, m.node_mass, dt, m.slot_f, m.node_minv)
-        gather_residual(m.n_nodes, lam, m.slot_f, m.adj_start, m.adj, s.node_f, s.node_fprev, s.node_r,
-                        s.fext_a, s.fext_b, s.node_v, m.node_mass, m.node_free, m.node_body, self.block_sums,
-                        self.glob)
-        m.ties.transfer(s.node_r)
-        self.damping.update(self.glob, dt)
-        m.bodies.step(m.node_X, s.node_u, s.node_v, s.node_r, dt, lam, lam_next, self.glob)
-        update_nodes(m.n_nodes, dt, lam_next, s.node_u, s.node_v, s.node_r, m.node_minv, m.node_free,
-                     m.node_body, s.up_a, s.up_b, self.glob)
-        m.ties.place(s.node_u, s.node_v)
-        self.time += dt
+        self._lam, self._lam_next = lam, lam_next
+        for _, call in self._phases:
+            call()
+        self.time += self.dt
 
     def _set_control(self, target: Control) -> None:
         for name in ("node_force", "node_u", "body_load", "body_u"):
