@@ -43,6 +43,7 @@ import taichi as ti
 from .contact_geometry import boundary_flags, closest_on_triangle, triangles_of
 from ..mesh import Surface
 from .csr import group_by_key
+from .launch import serial_loop
 from .types import INT, REAL, VEC3, int_array, real_array, vec3_array
 
 
@@ -132,6 +133,11 @@ def contact_step_radius(a: float, kappa: float, penalty: float, damping: float, 
     return float(np.max(np.abs(np.linalg.eigvals(A))))
 
 
+# one thread's time per loop item, float64 (tiknee.solver.launch: small loops run on one thread)
+NS_PER_TRIANGLE = 30  # _triangle_geometry
+NS_PER_MASTER_NODE = 40  # _corner_normals, _master_reactions
+NS_PER_SLAVE = 600  # _narrow_phase
+NS_PER_BUCKET_ITEM = 10  # _bucket, _sort_lists (slaves plus facets)
 A_MAX = 0.9 ** 2 * 4.0  # (omega dt)^2 of the stiffest mode at the default time-step safety 0.9
 
 
@@ -198,6 +204,12 @@ class ContactPass:
         self.u_build = vec3_array(np.zeros((len(self.contact_nodes), 3)))
         self.moved = real_array(np.zeros(1))
         self.n_builds = 0
+        # per-increment loops on one thread where small (tiknee.solver.launch); the costs per item
+        # are one thread's, float64, measured on the knee's passes (scenarios/profile_knee.py)
+        self._serial = {"tri": serial_loop(self.n_tri, NS_PER_TRIANGLE),
+                        "master": serial_loop(self.n_master, NS_PER_MASTER_NODE),
+                        "slave": serial_loop(self.n_slave, NS_PER_SLAVE),
+                        "bucket": serial_loop(self.n_slave + self.n_tri, NS_PER_BUCKET_ITEM)}
         self.invalidate_grid()
 
     def invalidate_grid(self) -> None:
@@ -236,7 +248,7 @@ class ContactPass:
         self.cell_items = int_array(np.zeros(max(int(total), 1), np.int64))
         _grid_fill(self.tri, X, u, self.cell_count, self.cell_start, self.cell_items, *lo, h, *dims,
                    self.search + self.margin)
-        _sort_lists(self.cell_start, self.cell_items)
+        _sort_lists(self.cell_start, self.cell_items, False)
         _copy_nodes(self.cn, u, self.u_build)
         self.n_builds += 1
         self._grid_ready = True
@@ -255,16 +267,18 @@ class ContactPass:
         if not self._grid_ready:
             self._build_grid(X, X_np, u)
         lo, h, d = self.grid_origin, self.grid_h, self.grid_dims
-        _triangle_geometry(self.tri, X, u, self.tri_x, self.tri_sphere)
-        _corner_normals(self.mn_start, self.mn_adj, self.tri_x, self.tri_cn, 1 if self.spec.smooth_normals else 0)
+        ser = self._serial
+        _triangle_geometry(self.tri, X, u, self.tri_x, self.tri_sphere, ser["tri"])
+        _corner_normals(self.mn_start, self.mn_adj, self.tri_x, self.tri_cn, 1 if self.spec.smooth_normals else 0,
+                        ser["master"])
         _narrow_phase(self.sl_node, X, u, v, mass, minv if minv is not None else self._zero_minv(mass), self.tri, self.tri_x, self.tri_cn, self.tri_sphere, self.cell_start, self.cell_items, *lo, h, *d,
                       self.search, self.extension, self.tri_edge, self.gain * self.spec.kappa / (dt * dt), self.gain * self.spec.penalty / (dt * dt),
                       self.spec.damping, self.sl_lambda, self.sl_fn,
-                      self.sl_gap, self.sl_facet, self.sl_w, self.sl_n, slot, self.slot_offset)
-        _bucket(self.sl_facet, self.tri_count, self.tri_start, self.bucket)
-        _sort_lists(self.tri_start, self.bucket)
+                      self.sl_gap, self.sl_facet, self.sl_w, self.sl_n, slot, self.slot_offset, ser["slave"])
+        _bucket(self.sl_facet, self.tri_count, self.tri_start, self.bucket, ser["bucket"])
+        _sort_lists(self.tri_start, self.bucket, ser["bucket"])
         _master_reactions(self.mn_start, self.mn_adj, self.tri_start, self.bucket, self.sl_fn, self.sl_w, self.sl_n,
-                          slot, self.slot_offset + self.n_slave)
+                          slot, self.slot_offset + self.n_slave, ser["master"])
 
     # -- outputs -------------------------------------------------------------------------------
     def result(self, X_np: np.ndarray, u_np: np.ndarray, slot_np: np.ndarray) -> dict:
@@ -377,10 +391,10 @@ def _grid_fill(tri: ti.types.ndarray(ndim=1), X: VEC3, u: VEC3, count: INT, star
 
 
 @ti.kernel
-def _sort_lists(start: INT, items: INT):
+def _sort_lists(start: INT, items: INT, serial: ti.template()):
     """Sort each list start[c]..start[c+1] ascending (insertion sort: the lists are short), so the
     order left by the atomic fill does not matter."""
-    ti.loop_config(serialize=True)
+    ti.loop_config(serialize=serial)
     for c in range(start.shape[0] - 1):
         for a in range(start[c] + 1, start[c + 1]):
             key = items[a]
@@ -406,8 +420,9 @@ def _max_moved(ids: INT, u: VEC3, u_build: VEC3, out: REAL):
 
 @ti.kernel
 def _triangle_geometry(tri: ti.types.ndarray(ndim=1), X: VEC3, u: VEC3, tri_x: VEC3,
-                       sphere: ti.types.ndarray(ndim=1)):
+                       sphere: ti.types.ndarray(ndim=1), serial: ti.template()):
     """Current vertices, contiguous per triangle, and a bounding sphere for early rejection."""
+    ti.loop_config(serialize=serial)
     for t in range(tri.shape[0]):
         a = X[tri[t][0]] + u[tri[t][0]]
         b = X[tri[t][1]] + u[tri[t][1]]
@@ -421,10 +436,10 @@ def _triangle_geometry(tri: ti.types.ndarray(ndim=1), X: VEC3, u: VEC3, tri_x: V
 
 
 @ti.kernel
-def _corner_normals(mn_start: INT, mn_adj: INT, tri_x: VEC3, tri_cn: VEC3, smooth: ti.i32):
+def _corner_normals(mn_start: INT, mn_adj: INT, tri_x: VEC3, tri_cn: VEC3, smooth: ti.i32, serial: ti.template()):
     """Each triangle corner's normal: the area-weighted mean of the facet normals around its node
     (smooth), or its own facet's normal. The node lists are in a fixed order: deterministic."""
-    ti.loop_config(serialize=True)
+    ti.loop_config(serialize=serial)
     for j in range(mn_start.shape[0] - 1):
         nj = ti.Vector([0.0, 0.0, 0.0])
         for e in range(mn_start[j], mn_start[j + 1]):
@@ -446,7 +461,8 @@ def _narrow_phase(sl_node: INT, X: VEC3, u: VEC3, v: VEC3, mass: REAL, minv: REA
                   items: INT, ox: float, oy: float, oz: float, h: float, nx: ti.i32, ny: ti.i32, nz: ti.i32,
                   search: float, extension: float, tri_edge: ti.types.ndarray(ndim=1), kappa_dt2: float,
                   penalty_dt2: float, zeta: float, lam: REAL, fn: REAL, gap: REAL, facet: INT,
-                  w_out: VEC3, n_out: VEC3, slot: VEC3, off: ti.i32):
+                  w_out: VEC3, n_out: VEC3, slot: VEC3, off: ti.i32, serial: ti.template()):
+    ti.loop_config(serialize=serial)
     for s in range(sl_node.shape[0]):
         i = sl_node[s]
         x = X[i] + u[i]
@@ -525,21 +541,18 @@ def _narrow_phase(sl_node: INT, X: VEC3, u: VEC3, v: VEC3, mass: REAL, minv: REA
         slot[off + s] = -f * n  # internal-force convention: the slave is pushed out along n
 
 
-# Small per-increment loops run serialised: on the CPU backend a parallel loop costs about
-# 100 us to dispatch (measured on the 2-core machine), more than these loops' work.
-
-
 @ti.kernel
-def _bucket(facet: INT, count: INT, start: INT, bucket: INT):
-    ti.loop_config(serialize=True)
+def _bucket(facet: INT, count: INT, start: INT, bucket: INT, serial: ti.template()):
+    # the slaves of each facet, in any order (_sort_lists orders them); integer atomics
+    ti.loop_config(serialize=serial)
     for t in range(count.shape[0]):
         count[t] = 0
-    ti.loop_config(serialize=True)
+    ti.loop_config(serialize=serial)
     for s in range(facet.shape[0]):
         if facet[s] >= 0:
             ti.atomic_add(count[facet[s]], 1)
     _exclusive_scan(count, start)
-    ti.loop_config(serialize=True)
+    ti.loop_config(serialize=serial)
     for s in range(facet.shape[0]):
         if facet[s] >= 0:
             bucket[start[facet[s]] + ti.atomic_add(count[facet[s]], 1)] = s
@@ -547,8 +560,8 @@ def _bucket(facet: INT, count: INT, start: INT, bucket: INT):
 
 @ti.kernel
 def _master_reactions(mn_start: INT, mn_adj: INT, tri_start: INT, bucket: INT, fn: REAL, w: VEC3, n: VEC3,
-                      slot: VEC3, off: ti.i32):
-    ti.loop_config(serialize=True)
+                      slot: VEC3, off: ti.i32, serial: ti.template()):
+    ti.loop_config(serialize=serial)
     for j in range(mn_start.shape[0] - 1):
         f = ti.Vector([0.0, 0.0, 0.0])
         for e in range(mn_start[j], mn_start[j + 1]):

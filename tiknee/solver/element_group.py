@@ -6,6 +6,7 @@ import numpy as np
 import taichi as ti
 
 from . import hex8, hex8r, tet4
+from .launch import serial_loop
 from .types import int_array, mat3_array, real_array, vec3_array
 
 ELEMENT_MODULES = {"tetra": tet4, "hexahedron": hex8}
@@ -78,6 +79,7 @@ class ElementGroup:
         self.elem_energy = ti.ndarray(float, self.n_elem)
         self.elem_J = ti.ndarray(float, self.n_elem)
         self._forces, self._energies = module.kernels_for(type(material))
+        self._serial = serial_loop(self.n_elem, module.NS_PER_ELEMENT)  # one thread for a small group
 
     def _checked_fibre(self, fibre: np.ndarray | None) -> np.ndarray:
         name = type(self.material).__name__
@@ -99,7 +101,7 @@ class ElementGroup:
 
     def compute_forces(self, u, slot) -> None:
         """Internal nodal forces (N) of every element into ``slot`` (from ``slot_offset``)."""
-        self._forces(self.conn, *self.data, self.params, self.fibre, u, slot, self.slot_offset)
+        self._forces(self.conn, *self.data, self.params, self.fibre, u, slot, self.slot_offset, self._serial)
 
     def set_material(self, material) -> None:
         """Replace the material parameters (same law) between steps, e.g. moment-dependent moduli."""

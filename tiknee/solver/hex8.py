@@ -22,6 +22,7 @@ import taichi as ti
 from .element_funcs import fibre_of, param_vector
 from .types import INT_2D, MAT3_2D, REAL, REAL_2D, VEC3
 
+NS_PER_ELEMENT = 2000  # one thread's force-kernel time per element, float64 (tiknee.solver.launch)
 NODES = 8
 DEVICE_FIELDS = ("Jinv", "wdet", "dn")
 CORNERS = np.array([[-1, -1, -1], [1, -1, -1], [1, 1, -1], [-1, 1, -1],
@@ -102,7 +103,8 @@ def kernels_for(material_cls):
 
     @ti.kernel
     def forces(conn: INT_2D, Jinv: MAT3_2D, wdet: REAL_2D, dn: VEC3, params: REAL, fibre: VEC3, u: VEC3,
-               slot: VEC3, off: ti.i32):
+               slot: VEC3, off: ti.i32, serial: ti.template()):
+        ti.loop_config(serialize=serial)  # small groups on one thread (tiknee.solver.launch)
         for e in range(conn.shape[0]):
             p = param_vector(params, n_par)
             a_fib = fibre_of(fibre, e, fib)

@@ -37,6 +37,7 @@ from .element_funcs import fibre_of, param_vector
 from .hex8 import CORNERS, DN_GAUSS, GAUSS, shape
 from .types import INT_2D, REAL, REAL_2D, VEC3
 
+NS_PER_ELEMENT = 250  # one thread's force-kernel time per element, float64 (tiknee.solver.launch)
 NODES = 8
 DEVICE_FIELDS = ("B", "hx", "vol", "hg")
 HOURGLASS_KAPPA = 0.05
@@ -121,7 +122,8 @@ def kernels_for(material_cls):
 
     @ti.kernel
     def forces(conn: INT_2D, B: REAL_2D, hx: REAL_2D, vol: REAL, hg: REAL, params: REAL, fibre: VEC3, u: VEC3,
-               slot: VEC3, off: ti.i32):
+               slot: VEC3, off: ti.i32, serial: ti.template()):
+        ti.loop_config(serialize=serial)  # small groups on one thread (tiknee.solver.launch)
         for e in range(conn.shape[0]):
             H, HX, q = kinematics(conn, B, hx, u, e)  # (3, 3), (3, 4), (3, 4)
             P = pk1(ti.Matrix.identity(float, 3) + H, fibre_of(fibre, e, fib), param_vector(params, n_par))

@@ -15,6 +15,9 @@ import taichi as ti
 from .types import INT, REAL, VEC3
 
 G_MV2, G_VDF, G_R2, G_KE, G_C, G_RESET, G_KE_PREV = range(7)
+# one thread's time per node, float64 (tiknee.solver.launch: small models run these on one thread)
+NS_PER_NODE_GATHER = 40  # gather_residual (about 20 slots per node)
+NS_PER_NODE_UPDATE = 8  # update_nodes
 N_GLOB = 8
 BLOCK = 128
 
@@ -22,8 +25,9 @@ BLOCK = 128
 @ti.kernel
 def gather_residual(n_nodes: ti.i32, lam: float, slot: VEC3, adj_start: INT, adj: INT, f: VEC3, fprev: VEC3,
                     r: VEC3, fext_a: VEC3, fext_b: VEC3, v: VEC3, mass: REAL, free: VEC3, body: INT,
-                    block_sums: VEC3, glob: REAL):
+                    block_sums: VEC3, glob: REAL, serial: ti.template()):
     n_blocks = (n_nodes + BLOCK - 1) // BLOCK
+    ti.loop_config(serialize=serial)
     for blk in range(n_blocks):
         mv2 = 0.0
         vdf = 0.0
@@ -57,9 +61,10 @@ def gather_residual(n_nodes: ti.i32, lam: float, slot: VEC3, adj_start: INT, adj
 
 @ti.kernel
 def update_nodes(n_nodes: ti.i32, dt: float, lam_next: float, u: VEC3, v: VEC3, r: VEC3, minv: REAL,
-                 free: VEC3, body: INT, up_a: VEC3, up_b: VEC3, glob: REAL):
+                 free: VEC3, body: INT, up_a: VEC3, up_b: VEC3, glob: REAL, serial: ti.template()):
     h = 0.5 * glob[G_C] * dt
     reset = glob[G_RESET]
+    ti.loop_config(serialize=serial)
     for i in range(n_nodes):
         if body[i] == -1:
             vi = v[i] * (1.0 - reset)

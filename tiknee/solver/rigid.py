@@ -14,7 +14,10 @@ import numpy as np
 import taichi as ti
 
 from .kernels import G_C, G_RESET
+from .launch import serial_loop
 from .types import INT, MAT3, REAL, VEC3, VEC6, int_array, mat3_array, real_array, vec3_array
+
+NS_PER_SLAVE_NODE = 10  # one thread's _place_slaves time per slaved node, float64 (tiknee.solver.launch)
 
 
 @ti.func
@@ -97,6 +100,7 @@ class BodyData:
         body = np.repeat(np.arange(self.n), counts)
         self.sl_body = int_array(body)
         self.sl_r0 = vec3_array(np.zeros((self.n_slaves, 3)))
+        self._serial = serial_loop(self.n_slaves, NS_PER_SLAVE_NODE)  # _place_slaves on one thread
         self._ref_points = np.asarray(ref_points, float)
         self._body_of_slave = body
 
@@ -124,7 +128,7 @@ class BodyData:
     def place_slaves(self, node_X, node_u, node_v) -> None:
         if self.n:
             _place_slaves(node_X, node_u, node_v, self.rb_X, self.rb_u, self.rb_R, self.rb_v,
-                          self.rb_w, self.sl_node, self.sl_body, self.sl_r0)
+                          self.rb_w, self.sl_node, self.sl_body, self.sl_r0, self._serial)
 
     def to_numpy(self) -> dict[str, np.ndarray]:
         """Reference-node motion and load balance: u (B,3) mm, rotation (B,3) rad, R, residual (B,6)."""
@@ -191,7 +195,8 @@ def _bodies_step(dt: float, lam_now: float, lam_next: float, glob: REAL, node_r:
 
 @ti.kernel
 def _place_slaves(node_X: VEC3, node_u: VEC3, node_v: VEC3, rb_X: VEC3, rb_u: VEC3, rb_R: MAT3, rb_v: VEC3,
-                  rb_w: VEC3, sl_node: INT, sl_body: INT, sl_r0: VEC3):
+                  rb_w: VEC3, sl_node: INT, sl_body: INT, sl_r0: VEC3, serial: ti.template()):
+    ti.loop_config(serialize=serial)
     for j in range(sl_node.shape[0]):
         b = sl_body[j]
         i = sl_node[j]

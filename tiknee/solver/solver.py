@@ -25,7 +25,9 @@ import taichi as ti
 from .control import Control
 from .damping import AdaptiveDamping
 from .errors import DivergenceError, NotConvergedError
-from .kernels import BLOCK, G_C, G_KE, G_R2, N_GLOB, gather_residual, update_nodes
+from .kernels import (BLOCK, G_C, G_KE, G_R2, N_GLOB, NS_PER_NODE_GATHER, NS_PER_NODE_UPDATE, gather_residual,
+                      update_nodes)
+from .launch import serial_loop
 from .state import State
 from .timestep import max_frequency
 
@@ -151,6 +153,8 @@ class Solver:
         bodies, the central-difference update and the tie placement. Each call reads the solver's
         current dt, load factors and state when it runs."""
         m, s = self.model, self.state
+        ser_gather = serial_loop(m.n_nodes, NS_PER_NODE_GATHER)
+        ser_update = serial_loop(m.n_nodes, NS_PER_NODE_UPDATE)
         phases = [(f"internal forces: {g.part} ({g.formulation})",
                    lambda g=g: g.compute_forces(s.node_u, m.slot_f)) for g in m.groups]
         if m.springs.n:
@@ -162,14 +166,14 @@ class Solver:
             ("gather: nodal forces, residual, sums",
              lambda: gather_residual(m.n_nodes, self._lam, m.slot_f, m.adj_start, m.adj, s.node_f, s.node_fprev,
                                      s.node_r, s.fext_a, s.fext_b, s.node_v, m.node_mass, m.node_free, m.node_body,
-                                     self.block_sums, self.glob)),
+                                     self.block_sums, self.glob, ser_gather)),
             ("ties: residual transfer", lambda: m.ties.transfer(s.node_r)),
             ("damping", lambda: self.damping.update(self.glob, self.dt)),
             ("rigid bodies", lambda: m.bodies.step(m.node_X, s.node_u, s.node_v, s.node_r, self.dt, self._lam,
                                                    self._lam_next, self.glob)),
             ("node update (central difference)",
              lambda: update_nodes(m.n_nodes, self.dt, self._lam_next, s.node_u, s.node_v, s.node_r, m.node_minv,
-                                  m.node_free, m.node_body, s.up_a, s.up_b, self.glob)),
+                                  m.node_free, m.node_body, s.up_a, s.up_b, self.glob, ser_update)),
             ("ties: placement", lambda: m.ties.place(s.node_u, s.node_v)),
         ]
         return phases

@@ -3,7 +3,10 @@
 import numpy as np
 import taichi as ti
 
+from .launch import serial_loop
 from .types import INT, REAL, VEC3, int_array, real_array, vec3_array
+
+NS_PER_SPRING = 20  # one thread's _spring_forces time per spring, float64 (tiknee.solver.launch)
 
 
 class SpringData:
@@ -39,6 +42,7 @@ class SpringData:
             tens.append(np.full(na.shape, int(s.tension_only)))
         self.n = int(sum(len(x) for x in a))
         self.slot_offset = slot_offset
+        self._serial = serial_loop(self.n, NS_PER_SPRING)  # one thread for a few hundred springs
         self.node_a = np.concatenate(a) if a else np.zeros(0, np.int64)
         self.node_b = np.concatenate(b) if b else np.zeros(0, np.int64)
         self.stiffness = np.concatenate(k) if k else np.zeros(0)
@@ -62,12 +66,13 @@ class SpringData:
     def compute_forces(self, X, u, slot) -> None:
         if self.n:
             _spring_forces(self.slot_offset, X, u, self.spr_a, self.spr_b, self.spr_anchor,
-                           self.spr_k, self.spr_L0, self.spr_tension_only, self.spr_force, slot)
+                           self.spr_k, self.spr_L0, self.spr_tension_only, self.spr_force, slot, self._serial)
 
 
 @ti.kernel
 def _spring_forces(off: ti.i32, X: VEC3, u: VEC3, spr_a: INT, spr_b: INT, spr_anchor: VEC3, spr_k: REAL,
-                   spr_L0: REAL, spr_tension_only: INT, spr_force: REAL, slot: VEC3):
+                   spr_L0: REAL, spr_tension_only: INT, spr_force: REAL, slot: VEC3, serial: ti.template()):
+    ti.loop_config(serialize=serial)
     for s in range(spr_a.shape[0]):
         i = spr_a[s]
         j = spr_b[s]

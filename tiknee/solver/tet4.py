@@ -14,6 +14,7 @@ import taichi as ti
 from .element_funcs import fibre_of, param_vector
 from .types import INT_2D, MAT3, REAL, VEC3
 
+NS_PER_ELEMENT = 50  # one thread's force-kernel time per element, float64 (tiknee.solver.launch)
 NODES = 4
 DEVICE_FIELDS = ("Dm_inv", "vol")
 LANES = 2  # elements per iteration of the force kernel
@@ -50,7 +51,7 @@ def kernels_for(material_cls):
 
     @ti.kernel
     def forces(conn: INT_2D, Dm_inv: MAT3, vol: REAL, params: REAL, fibre: VEC3, u: VEC3, slot: VEC3,
-               off: ti.i32):
+               off: ti.i32, serial: ti.template()):
         # LANES elements per iteration, their stress updates written one after the other: each
         # update is a long chain of dependent operations (pow in the neo-Hookean law), and two
         # independent chains side by side let the core overlap them (T4 neo-Hookean float64,
@@ -58,6 +59,7 @@ def kernels_for(material_cls):
         # against 61.9 with one lane; four lanes were no faster). Each element's arithmetic is
         # unchanged, so results stay identical from run to run.
         n = conn.shape[0]
+        ti.loop_config(serialize=serial)  # small groups on one thread (tiknee.solver.launch)
         for eb in range((n + LANES - 1) // LANES):
             p = param_vector(params, n_par)
             es = [ti.min(eb * LANES + k, n - 1) for k in ti.static(range(LANES))]

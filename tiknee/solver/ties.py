@@ -12,8 +12,11 @@ from scipy.spatial import cKDTree
 
 from .contact_geometry import closest_on_triangle_np, triangles_of
 from .csr import group_by_key
+from .launch import serial_loop
 from .mortar import mortar_weights
 from .types import INT, REAL, VEC3, int_array, real_array
+
+NS_PER_TIE_NODE = 20  # one thread's _transfer / _place time per node, float64 (tiknee.solver.launch)
 
 
 def _node_to_surface_rows(spec, s_nodes, tri, nodes):
@@ -91,6 +94,7 @@ class TieData:
                                                            real_array(self.row_w))
         self.d_slave = int_array(self.slave)
         self.tm_node = int_array(self.master_nodes)
+        self._serial = (serial_loop(len(self.master_nodes), NS_PER_TIE_NODE), serial_loop(len(self.slave), NS_PER_TIE_NODE))
         self.tm_start = int_array(start)
         self.tm_entry = int_array(order)
         self.tm_entry_slave = int_array(self.slave[entry_slave[order]])  # in the sorted entry order
@@ -108,11 +112,11 @@ class TieData:
 
     def transfer(self, r) -> None:
         if self.n:
-            _transfer(self.tm_node, self.tm_start, self.tm_entry, self.tm_entry_slave, self.d_row_w, r)
+            _transfer(self.tm_node, self.tm_start, self.tm_entry, self.tm_entry_slave, self.d_row_w, r, self._serial[0])
 
     def place(self, u, v) -> None:
         if self.n:
-            _place(self.d_slave, self.d_row_start, self.d_row_node, self.d_row_w, u, v)
+            _place(self.d_slave, self.d_row_start, self.d_row_node, self.d_row_w, u, v, self._serial[1])
 
 
 def _check_gap(spec, s_nodes, tri, nodes):
@@ -121,7 +125,9 @@ def _check_gap(spec, s_nodes, tri, nodes):
 
 
 @ti.kernel
-def _transfer(tm_node: INT, tm_start: INT, tm_entry: INT, tm_entry_slave: INT, row_w: REAL, r: VEC3):
+def _transfer(tm_node: INT, tm_start: INT, tm_entry: INT, tm_entry_slave: INT, row_w: REAL, r: VEC3,
+              serial: ti.template()):
+    ti.loop_config(serialize=serial)
     for j in range(tm_node.shape[0]):
         f = ti.Vector([0.0, 0.0, 0.0])
         for e in range(tm_start[j], tm_start[j + 1]):
@@ -130,7 +136,8 @@ def _transfer(tm_node: INT, tm_start: INT, tm_entry: INT, tm_entry_slave: INT, r
 
 
 @ti.kernel
-def _place(slave: INT, row_start: INT, row_node: INT, row_w: REAL, u: VEC3, v: VEC3):
+def _place(slave: INT, row_start: INT, row_node: INT, row_w: REAL, u: VEC3, v: VEC3, serial: ti.template()):
+    ti.loop_config(serialize=serial)
     for t in range(slave.shape[0]):
         us = ti.Vector([0.0, 0.0, 0.0])
         vs = ti.Vector([0.0, 0.0, 0.0])
