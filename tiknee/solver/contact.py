@@ -133,7 +133,9 @@ def contact_step_radius(a: float, kappa: float, penalty: float, damping: float, 
     return float(np.max(np.abs(np.linalg.eigvals(A))))
 
 
-# one thread's time per loop item, float64 (tiknee.solver.launch: small loops run on one thread)
+# one thread's time per loop item, float64 (tiknee.solver.launch: small loops run on one thread):
+# estimates from the operation counts, not measured kernel by kernel; an error moves only loops near
+# the crossover, and both variants give the same results
 NS_PER_TRIANGLE = 30  # _triangle_geometry
 NS_PER_MASTER_NODE = 40  # _corner_normals, _master_reactions
 NS_PER_SLAVE = 600  # _narrow_phase
@@ -204,8 +206,7 @@ class ContactPass:
         self.u_build = vec3_array(np.zeros((len(self.contact_nodes), 3)))
         self.moved = real_array(np.zeros(1))
         self.n_builds = 0
-        # per-increment loops on one thread where small (tiknee.solver.launch); the costs per item
-        # are one thread's, float64, measured on the knee's passes (scenarios/profile_knee.py)
+        # per-increment loops on one thread where small (tiknee.solver.launch)
         self._serial = {"tri": serial_loop(self.n_tri, NS_PER_TRIANGLE),
                         "master": serial_loop(self.n_master, NS_PER_MASTER_NODE),
                         "slave": serial_loop(self.n_slave, NS_PER_SLAVE),

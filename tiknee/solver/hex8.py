@@ -22,7 +22,9 @@ import taichi as ti
 from .element_funcs import fibre_of, param_vector
 from .types import INT_2D, MAT3_2D, REAL, REAL_2D, VEC3
 
-NS_PER_ELEMENT = 2000  # one thread's force-kernel time per element, float64 (tiknee.solver.launch)
+# one thread's force-kernel time per element, float64 (tiknee.solver.launch): twice the two-thread
+# time of scenarios/bench_elements.py at 1e4 elements (1.0 us, neo-Hookean)
+NS_PER_ELEMENT = 2000
 NODES = 8
 DEVICE_FIELDS = ("Jinv", "wdet", "dn")
 CORNERS = np.array([[-1, -1, -1], [1, -1, -1], [1, 1, -1], [-1, 1, -1],

@@ -37,7 +37,9 @@ from .element_funcs import fibre_of, param_vector
 from .hex8 import CORNERS, DN_GAUSS, GAUSS, shape
 from .types import INT_2D, REAL, REAL_2D, VEC3
 
-NS_PER_ELEMENT = 250  # one thread's force-kernel time per element, float64 (tiknee.solver.launch)
+# one thread's force-kernel time per element, float64 (tiknee.solver.launch): twice the two-thread
+# time of scenarios/bench_elements.py at 1e4 elements (100 ns, neo-Hookean)
+NS_PER_ELEMENT = 200
 NODES = 8
 DEVICE_FIELDS = ("B", "hx", "vol", "hg")
 HOURGLASS_KAPPA = 0.05

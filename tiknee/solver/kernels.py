@@ -15,7 +15,7 @@ import taichi as ti
 from .types import INT, REAL, VEC3
 
 G_MV2, G_VDF, G_R2, G_KE, G_C, G_RESET, G_KE_PREV = range(7)
-# one thread's time per node, float64 (tiknee.solver.launch: small models run these on one thread)
+# one thread's time per node, float64, estimated (tiknee.solver.launch: small models run these on one thread)
 NS_PER_NODE_GATHER = 40  # gather_residual (about 20 slots per node)
 NS_PER_NODE_UPDATE = 8  # update_nodes
 N_GLOB = 8

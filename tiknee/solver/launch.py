@@ -10,7 +10,8 @@ Each per-increment kernel therefore takes a ``serial: ti.template()`` argument (
 variants) and its launcher passes :func:`serial_loop`: true where one thread finishes the loop
 before the parallel start plus the parallel work would, ``W (1 - 1/T) < PARALLEL_START_NS`` for a
 single-thread work W = ``n_items * ns_per_item`` and T threads, each kernel's cost per item
-stated where it launches. A loop's iterations are independent and its sums run in a fixed order,
+stated where it launches (the element costs come from ``scenarios/bench_elements.py``, the
+others are estimates: an error only moves loops near the crossover). A loop's iterations are independent and its sums run in a fixed order,
 so both variants give bitwise the same results. On CUDA every loop stays parallel.
 
 ``LOOPS`` ("auto", "parallel" or "serial"; environment variable ``TIKNEE_LOOPS``) overrides the

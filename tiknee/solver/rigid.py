@@ -17,7 +17,7 @@ from .kernels import G_C, G_RESET
 from .launch import serial_loop
 from .types import INT, MAT3, REAL, VEC3, VEC6, int_array, mat3_array, real_array, vec3_array
 
-NS_PER_SLAVE_NODE = 10  # one thread's _place_slaves time per slaved node, float64 (tiknee.solver.launch)
+NS_PER_SLAVE_NODE = 10  # one thread's _place_slaves time per slaved node, float64, estimated (tiknee.solver.launch)
 
 
 @ti.func

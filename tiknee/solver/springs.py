@@ -6,7 +6,7 @@ import taichi as ti
 from .launch import serial_loop
 from .types import INT, REAL, VEC3, int_array, real_array, vec3_array
 
-NS_PER_SPRING = 20  # one thread's _spring_forces time per spring, float64 (tiknee.solver.launch)
+NS_PER_SPRING = 20  # one thread's _spring_forces time per spring, float64, estimated (tiknee.solver.launch)
 
 
 class SpringData:

@@ -14,7 +14,9 @@ import taichi as ti
 from .element_funcs import fibre_of, param_vector
 from .types import INT_2D, MAT3, REAL, VEC3
 
-NS_PER_ELEMENT = 50  # one thread's force-kernel time per element, float64 (tiknee.solver.launch)
+# one thread's force-kernel time per element, float64 (tiknee.solver.launch): neo-Hookean, measured
+# 47 ns at 1e5 elements (scenarios/bench_elements.py's box, one thread)
+NS_PER_ELEMENT = 50
 NODES = 4
 DEVICE_FIELDS = ("Dm_inv", "vol")
 LANES = 2  # elements per iteration of the force kernel

@@ -16,7 +16,7 @@ from .launch import serial_loop
 from .mortar import mortar_weights
 from .types import INT, REAL, VEC3, int_array, real_array
 
-NS_PER_TIE_NODE = 20  # one thread's _transfer / _place time per node, float64 (tiknee.solver.launch)
+NS_PER_TIE_NODE = 20  # one thread's _transfer / _place time per node, float64, estimated (tiknee.solver.launch)
 
 
 def _node_to_surface_rows(spec, s_nodes, tri, nodes):

@@ -1,0 +1,55 @@
+"""Small loops on one thread (tiknee.solver.launch): the rule, and bitwise the same results."""
+
+import numpy as np
+import pytest
+
+from helpers import combine
+from tiknee.materials import NeoHookean, StVenantKirchhoff
+from tiknee.mesh import box_hex, box_tet
+from tiknee.solver import ContactPair, FixedDofs, LoadStep, Model, RigidBody, Solver, Springs, Tie
+from tiknee.solver import launch
+
+
+def test_serial_loop_rule(monkeypatch):
+    monkeypatch.setattr(launch, "LOOPS", "auto")
+    # two threads here: one thread wins while half the work is below the parallel start (100 us)
+    assert launch.serial_loop(168, 200.0)  # a ligament: 34 us of work
+    assert not launch.serial_loop(9266, 200.0)  # the femoral cartilage: 1.9 ms
+    monkeypatch.setattr(launch, "LOOPS", "parallel")
+    assert not launch.serial_loop(1, 1.0)
+    monkeypatch.setattr(launch, "LOOPS", "serial")
+    assert launch.serial_loop(10**9, 1e3)
+    monkeypatch.setattr(launch, "LOOPS", "sometimes")
+    with pytest.raises(ValueError, match="TIKNEE_LOOPS"):
+        launch.serial_loop(1, 1.0)
+
+
+def _model():
+    """Every per-increment kernel with a serial variant: T4 and H8 groups, a mortar tie, a rigid
+    plate in two-pass contact, springs to ground."""
+    mesh = combine(bottom=(box_hex((4, 4, 2), (3.0, 3.0, 2.0)), (0, 0, 0)),
+                   top=(box_tet((3, 3, 2), (3.0, 3.0, 1.5)), (0, 0, 2.0)),
+                   plate=(box_hex((2, 2, 1), (4.0, 4.0, 1.0)), (-0.5, -0.5, 3.55)))
+    mat = NeoHookean(10.0, 0.45, 1e-9)
+    return Model.from_mesh(
+        mesh, {"bottom": StVenantKirchhoff(20.0, 0.3, 1e-9), "top": mat, "plate": mat},
+        fixed=[FixedDofs("bottom_zmin")], ties=[Tie("glue", slave="top_zmin", master="bottom_zmax")],
+        bodies=[RigidBody("plate", part="plate", fixed_dofs=(0, 1, 2, 3, 4, 5))],
+        contacts=[ContactPair("press", slave="top_zmax", master="plate_zmin", two_pass=True)],
+        springs=[Springs("side", nodes_a=mesh.node_sets["bottom_xmax"], stiffness=2.0, rest_length=0.0)])
+
+
+def test_serial_and_parallel_loops_give_bitwise_the_same_solve(monkeypatch):
+    results = {}
+    for mode in ("serial", "parallel"):
+        monkeypatch.setattr(launch, "LOOPS", mode)
+        model = _model()
+        res = Solver(model).solve_step(LoadStep("press", model.control().prescribe_body("plate", 2, -0.1),
+                                                ramp_steps=100, tol_force=1e-4, tol_disp=1e-4, max_steps=3000))
+        results[mode] = res
+    s, p = results["serial"], results["parallel"]
+    assert s.n_steps == p.n_steps
+    assert np.abs(s.u).max() > 0.01  # the plate pressed the block
+    assert np.array_equal(s.u, p.u)
+    assert np.array_equal(s.contact["press"]["pressure"], p.contact["press"]["pressure"])
+    assert np.array_equal(s.spring_force, p.spring_force)
