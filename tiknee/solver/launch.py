@@ -12,7 +12,12 @@ before the parallel start plus the parallel work would, ``W (1 - 1/T) < PARALLEL
 single-thread work W = ``n_items * ns_per_item`` and T threads, each kernel's cost per item
 stated where it launches (the element costs come from ``scenarios/bench_elements.py``, the
 others are estimates: an error only moves loops near the crossover). A loop's iterations are independent and its sums run in a fixed order,
-so both variants give bitwise the same results. On CUDA every loop stays parallel.
+so each variant repeats bitwise run to run and the two agree to rounding: not always bitwise, since
+Taichi compiles with fast math and LLVM may order a variant's operations differently (the H8R
+transversely isotropic kernel: 4e-16 of its forces; the 1 mm knee's 31 states moved by at most
+2e-13 mm when its menisci changed variant). The choice depends on the loop sizes and the thread
+count, so a machine with another core count may pick other variants. On CUDA every loop stays
+parallel.
 
 ``LOOPS`` ("auto", "parallel" or "serial"; environment variable ``TIKNEE_LOOPS``) overrides the
 choice for benchmarks (``scenarios/profile_knee.py --loops``); it is read when a model is built.
