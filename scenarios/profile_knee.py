@@ -84,7 +84,7 @@ def markdown(res: dict) -> str:
     lines = [f"# Where the time goes: {res['scenario']['name']}, {res['scenario']['element_size']} mm, "
              f"{len(res['scenario']['moments_nm'])} states", "",
              f"Wall time {res['wall_s']:.1f} s, {res['increments']} increments, "
-             f"{res['us_per_increment']:.0f} us per increment in its kernels (first calls excluded); "
+             f"{res['us_per_increment']:.0f} us per increment in its phases, kernels and launches (first calls excluded); "
              f"first calls (compilation included) {res['compile_and_first_calls_s']:.1f} s."]
     if "baseline_wall_s" in res:
         lines.append(f"The same sweep without the timer: {res['baseline_wall_s']:.1f} s.")
