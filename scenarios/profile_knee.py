@@ -11,11 +11,15 @@ call is reported apart (it includes Taichi's compilation). What no phase covers 
 ``--baseline`` first runs the same sweep without the timer, for the profiling overhead (the two
 wall times, in one process: compare them, not with other runs on a shared machine).
 
+``--loops parallel`` runs every loop parallel (the choice of ``tiknee.solver.launch`` off), for
+its gain; ``--kernel-profiler`` adds Taichi's own device time per kernel (OUT/kernels.txt; it
+excludes the Python side of each launch, which the phases include).
+
 Output: OUT/profile.json (rows, wall times, code version, other processes' CPU load) and
 OUT/profile.md (the table); the run files OUT/run.h5 (and OUT/baseline.h5).
 
 Run: python scenarios/profile_knee.py [--element-size 1] [--moments 0,1,...] [--baseline]
-[--backend cpu|cuda] [--out output/profile_knee]
+[--loops auto|parallel|serial] [--kernel-profiler] [--backend cpu|cuda] [--out output/profile_knee]
 """
 
 from __future__ import annotations
@@ -86,6 +90,10 @@ def markdown(res: dict) -> str:
              f"Wall time {res['wall_s']:.1f} s, {res['increments']} increments, "
              f"{res['us_per_increment']:.0f} us per increment in its phases, kernels and launches (first calls excluded); "
              f"first calls (compilation included) {res['compile_and_first_calls_s']:.1f} s."]
+    lines.append(f"Loops: {res.get('loops', 'auto')} (tiknee.solver.launch).")
+    if "kernel_profiler_total_s" in res:
+        lines.append(f"Taichi's kernel profiler: {res['kernel_profiler_total_s']:.2f} s of device time in kernels "
+                     "(OUT/kernels.txt).")
     if "baseline_wall_s" in res:
         lines.append(f"The same sweep without the timer: {res['baseline_wall_s']:.1f} s.")
     lines += ["", "| group | s | share |", "|---|---|---|"]
@@ -102,16 +110,35 @@ def main(argv=None) -> dict:
     p.add_argument("--moments", default=None, help="comma-separated N m (default: the main job's 31 states)")
     p.add_argument("--baseline", action="store_true", help="run the sweep untimed first (profiling overhead)")
     p.add_argument("--backend", choices=("cpu", "cuda"), default="cpu")
+    p.add_argument("--loops", choices=("auto", "parallel", "serial"), default="auto",
+                   help="small loops on one thread (auto, tiknee.solver.launch) or all parallel / all serial")
+    p.add_argument("--kernel-profiler", action="store_true",
+                   help="also Taichi's kernel profiler (device time per kernel) into OUT/kernels.txt")
     p.add_argument("--no-init", action="store_true", help=argparse.SUPPRESS)  # tests: Taichi already initialised
     args = p.parse_args(argv)
     kw = {"element_size": args.element_size}
     if args.moments:
         kw["moments_nm"] = tuple(float(m) for m in args.moments.split(","))
     scenario = SweepScenario(**kw)
+    from tiknee.solver import launch
+
+    launch.LOOPS = args.loops
     if not args.no_init:
-        init_taichi(args.backend)
+        init_taichi(args.backend, kernel_profiler=args.kernel_profiler)
     res = profile(scenario, args.out, args.baseline)
-    res["backend"] = args.backend
+    res.update(backend=args.backend, loops=args.loops)
+    if args.kernel_profiler:
+        import contextlib
+        import io
+
+        import taichi as ti
+
+        buf = io.StringIO()
+        with contextlib.redirect_stdout(buf):
+            ti.profiler.print_kernel_profiler_info()
+        args.out.mkdir(parents=True, exist_ok=True)
+        (args.out / "kernels.txt").write_text(buf.getvalue())
+        res["kernel_profiler_total_s"] = float(ti.profiler.get_kernel_profiler_total_time())
     (args.out / "profile.json").write_text(json.dumps(res, indent=1))
     (args.out / "profile.md").write_text(markdown(res))
     print(markdown(res))

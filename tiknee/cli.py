@@ -14,12 +14,13 @@ from pathlib import Path
 SCENARIOS = ("mootanah2014",)
 
 
-def init_taichi(backend: str, precision: str = "f64") -> None:
-    """Initialise Taichi once, at the application entry point (never at import time)."""
+def init_taichi(backend: str, precision: str = "f64", **options) -> None:
+    """Initialise Taichi once, at the application entry point (never at import time); ``options``
+    go to ``ti.init`` (e.g. ``kernel_profiler=True``)."""
     import taichi as ti
 
     arch = {"cpu": ti.cpu, "cuda": ti.cuda}[backend]
-    ti.init(arch=arch, default_fp=ti.f64 if precision == "f64" else ti.f32, log_level=ti.WARN)
+    ti.init(arch=arch, default_fp=ti.f64 if precision == "f64" else ti.f32, log_level=ti.WARN, **options)
 
 
 def scenario_from_args(args: argparse.Namespace):

@@ -19,6 +19,10 @@ transversely isotropic kernel: 4e-16 of its forces; the 1 mm knee's 31 states mo
 count, so a machine with another core count may pick other variants. On CUDA every loop stays
 parallel.
 
+Measured on the 1 mm knee (``scenarios/profile_knee.py --loops auto|parallel``, alternating runs
+on this noisy shared machine): 6-12 % less time per increment in three pairs of runs, -1 % in a
+fourth; Taichi's kernel profiler counted 6-9 % less device time in kernels.
+
 ``LOOPS`` ("auto", "parallel" or "serial"; environment variable ``TIKNEE_LOOPS``) overrides the
 choice for benchmarks (``scenarios/profile_knee.py --loops``); it is read when a model is built.
 """
