@@ -87,6 +87,7 @@ from bench_env import OtherLoad, code_version
 from tiknee.materials import (NeoHookean, StVenantKirchhoff, TransverselyIsotropic, circumferential_fibres,
                               element_centroids)
 from tiknee.mesh import box_hex, box_tet, locality_order
+from tiknee.solver.csr import group_by_key
 from tiknee.solver.element_funcs import param_vector
 from tiknee.solver.element_group import ElementGroup
 from tiknee.solver.kernels import nodal_sum
@@ -185,7 +186,6 @@ class Case:
     adj_start: object
     adj: object
     dtype: type  # NumPy twin of the run's default_fp
-    order: str = "locality"  # node and element numbering: "generator" or "locality" (see make_mesh)
     node_order: np.ndarray | None = None  # new node id -> generator node id (None: generator order)
 
     @property
@@ -227,12 +227,9 @@ def build(cell: str = "T4", material: str = "neo_hookean", n_target: int = 1000,
     dtype = u.to_numpy().dtype.type
     u_gen = rng.uniform(-0.5, 0.5, (n, 3)) * STRAIN * CELL_MM
     u.from_numpy((u_gen if node_order is None else u_gen[node_order]).astype(dtype))
-    # node -> slot CSR, as in Model._build_slots (stable argsort of the slots' node ids)
-    slot_node = conn.ravel()
-    adj = np.argsort(slot_node, kind="stable")
-    start = np.searchsorted(slot_node[adj], np.arange(n + 1))
+    adj, start = group_by_key(conn.ravel(), n)  # node -> slot CSR, as in Model._build_slots
     return Case(cell, material, shape, n, group, u, ti.Vector.ndarray(3, float, group.n_slots),
-                ti.Vector.ndarray(3, float, n), int_array(start), int_array(adj), dtype, order, node_order)
+                ti.Vector.ndarray(3, float, n), int_array(start), int_array(adj), dtype, node_order)
 
 
 def update(case: Case) -> None:

@@ -77,11 +77,11 @@ def locality_order(mesh: Mesh) -> Renumbering:
     blocks, element_order = {}, {}
     for part, block in mesh.blocks.items():
         conn = new_id[block.conn]
-        order = np.lexsort((conn.max(axis=1), conn.min(axis=1))) if conn.size else np.zeros(0, np.int64)
+        order = np.lexsort((conn.max(axis=1), conn.min(axis=1)))
         blocks[part] = ElementBlock(part, block.cell_type, conn[order])
         element_order[part] = order
     surfaces = {name: Surface(name, s.part, s.cell_type, new_id[s.facets]) for name, s in mesh.surfaces.items()}
-    node_sets = {name: np.sort(new_id[ids]) for name, ids in mesh.node_sets.items()}
+    node_sets = {name: new_id[ids] for name, ids in mesh.node_sets.items()}  # Mesh sorts them
     return Renumbering(Mesh(mesh.nodes[node_order], blocks, node_sets, surfaces), node_order, new_id, element_order)
 
 

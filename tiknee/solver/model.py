@@ -336,11 +336,19 @@ class Model:
                 return g
         raise KeyError(f"part '{part}' has no element group (rigid or unknown); groups: {[g.part for g in self.groups]}")
 
+    def internal_force_terms(self, u) -> list[tuple[str, object]]:
+        """The element-group and spring force launches into the slot array, in order, as
+        (name, call) pairs (the first terms of the residual; the solver times them one by one)."""
+        terms = [(f"internal forces: {g.part} ({g.formulation})", lambda g=g: g.compute_forces(u, self.slot_f))
+                 for g in self.groups]
+        if self.springs.n:
+            terms.append(("internal forces: springs", lambda: self.springs.compute_forces(self.node_X, u, self.slot_f)))
+        return terms
+
     def compute_internal_forces(self, u) -> None:
         """Element and spring forces into the slot array (the first terms of the residual)."""
-        for g in self.groups:
-            g.compute_forces(u, self.slot_f)
-        self.springs.compute_forces(self.node_X, u, self.slot_f)
+        for _, call in self.internal_force_terms(u):
+            call()
 
     @property
     def n_elements(self) -> int:

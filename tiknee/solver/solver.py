@@ -155,10 +155,7 @@ class Solver:
         m, s = self.model, self.state
         ser_gather = serial_loop(m.n_nodes, NS_PER_NODE_GATHER)
         ser_update = serial_loop(m.n_nodes, NS_PER_NODE_UPDATE)
-        phases = [(f"internal forces: {g.part} ({g.formulation})",
-                   lambda g=g: g.compute_forces(s.node_u, m.slot_f)) for g in m.groups]
-        if m.springs.n:
-            phases.append(("internal forces: springs", lambda: m.springs.compute_forces(m.node_X, s.node_u, m.slot_f)))
+        phases = m.internal_force_terms(s.node_u)
         phases += [(f"contact: {cp.name}",
                     lambda cp=cp: cp.update(m.node_X, m.nodes_np, s.node_u, s.node_v, m.node_mass, self.dt, m.slot_f,
                                             m.node_minv)) for cp in m.contacts]
