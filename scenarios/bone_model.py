@@ -4,7 +4,9 @@ Physics: the main job's knee and loads (:mod:`scenarios.mootanah2014`), solved t
 with the tibia and fibula rigid (``KneeModelSettings(rigid_bones=True)``, the default of the
 main job) and deformable (linear tetrahedra, Table 3 bone, E = 1000 MPa, nu = 0.3; the tibial
 cartilage and the fibula tied to the tibia, the load through a coupling on the distal tibia).
-The femur is rigid and fixed in both. The paper's Table 2 compares two bone element types by the
+The femur is rigid and fixed in both, and the meniscal horns fully attached to the tibia in both
+(``horns_slide=False``: deformable bones tie them fully, so the rigid run does too, and the
+comparison isolates the bones). The paper's Table 2 compares two bone element types by the
 RMSE between them over the sweep, the maximum value and the percent full-scale error; this
 script reports the same three for the medial and lateral compartment force and peak pressure,
 rigid against deformable, and the largest difference of each of the six kinematics.
@@ -35,7 +37,7 @@ def build(element_size: float = 1.0, moments=None):
     base = SweepScenario(name="bone_model", element_size=float(element_size))
     if moments is not None:
         base = dataclasses.replace(base, moments_nm=tuple(float(m) for m in moments))
-    return {name: dataclasses.replace(base, model=KneeModelSettings(rigid_bones=(name == "rigid")))
+    return {name: dataclasses.replace(base, model=KneeModelSettings(rigid_bones=(name == "rigid"), horns_slide=False))
             for name in MODELS}
 
 

@@ -135,3 +135,71 @@ def test_constraint_errors_name_the_culprit():
         Model.from_mesh(mesh, {})
     with pytest.raises(ValueError, match="give part= .* or nodes="):
         RigidBody("b")
+
+
+def _slid_bar(angle_deg: float = 0.0):
+    """A bar (8 x 2 x 2 mm, H8) along a = Q e_x, Q a rotation by 40 degrees about (1, 2, 2): its end
+    x = 0 fixed, its bottom face (z = 0 before rotation) slid on a rigid base along a, and a dead
+    traction along a on its far end. With nu = 0 the exact St Venant-Kirchhoff answer is the
+    uniform stretch F = I + (lambda - 1) a a^T, lambda from P = lambda E (lambda^2 - 1) / 2 (the
+    bottom face's constraint is then inactive across a). The base turns by ``angle_deg`` about a
+    (prescribed), which carries the whole bar round a: rotation about the traction's line leaves
+    the load unchanged, and the exact answer is that rotation times the stretch."""
+    from scipy.spatial.transform import Rotation
+
+    Q = Rotation.from_rotvec(np.radians(40.0) * np.array([1.0, 2.0, 2.0]) / 3.0).as_matrix()
+    base = box("hexahedron", (4, 2, 2), (8.0, 2.0, 2.0))
+    mesh = base.copy(nodes=base.nodes @ Q.T)
+    a = Q[:, 0]
+    xmin = mesh.node_sets["xmin"]
+    bottom = np.setdiff1d(mesh.node_sets["zmin"], xmin)
+    mat = StVenantKirchhoff(100.0, 0.0, 1e-9)
+    ref = tuple(mesh.nodes[xmin].mean(axis=0))
+    body = RigidBody("base", nodes=xmin, slide_nodes=bottom, slide_axis=tuple(a), ref_point=ref,
+                     fixed_dofs=(0, 1, 2, 3, 4, 5), ref_mass=1e-9, ref_inertia=1e-9)
+    model = Model.from_mesh(mesh, {"block": mat}, bodies=[body])
+    t = 2.0  # MPa, nominal: lambda about 1.02
+    ctrl = model.control().add_traction(mesh.surfaces["xmax"], mesh.nodes, t * a)
+    turn = np.radians(angle_deg) * a
+    for k in range(3):
+        ctrl.prescribe_body("base", 3 + k, turn[k])
+    step = LoadStep("pull", ctrl, ramp_steps=400, tol_force=1e-9, tol_disp=1e-9, max_steps=60_000)
+    res = Solver(model).solve_step(step)
+    lam = np.roots([mat.E / 2.0, 0.0, -mat.E / 2.0, -t]).real.max()
+    R = Rotation.from_rotvec(turn).as_matrix()
+    X = mesh.nodes - np.asarray(ref)
+    exact = (X + (lam - 1.0) * np.outer(X @ a, a)) @ R.T - X
+    return mesh, model, res, a, bottom, lam, exact, t
+
+
+@pytest.mark.parametrize("angle_deg", [0.0, 25.0])
+def test_slid_nodes_move_along_their_axis_only(angle_deg):
+    """Nodes slid on a rigid body (RigidBody.slide_nodes) against the closed form: the bar
+    stretches along the oblique slide axis with its bottom nodes moving along it (1e-6 relative:
+    the tolerance 1e-9 of the relaxation leaves far less); the base, which holds them across the
+    axis, takes no force along it; and on a base turned 25 degrees the axis turns with it."""
+    mesh, model, res, a, bottom, lam, exact, t = _slid_bar(angle_deg)
+    assert lam - 1.0 > 0.01
+    scale = np.abs(exact).max()
+    assert np.abs(res.u - exact).max() <= 1e-6 * scale
+    along = (res.u[bottom] @ a)
+    assert along.max() > 0.5 * (lam - 1.0) * 8.0  # the slid nodes did move along the axis
+    # nothing along the axis reaches the base: its reaction there is only what the fixed end takes
+    fixed_end = mesh.node_sets["xmin"]
+    area = 4.0
+    reaction = -res.body["residual"][0, :3]
+    assert abs(reaction @ a + t * area) <= 1e-6 * t * area
+    # with the slid nodes pushed off the axis the in-plane force would reach the base: the
+    # base's reaction across the axis is zero here, as the exact field has no stress there
+    across = reaction - (reaction @ a) * a
+    assert np.linalg.norm(across) <= 1e-6 * t * area
+    assert fixed_end.size and bottom.size
+
+
+def test_slide_nodes_errors_name_the_nodes():
+    mesh = box("hexahedron", (1, 1, 1), (1.0, 1.0, 1.0))
+    with pytest.raises(ValueError, match="slide_axis"):
+        RigidBody("b", nodes="zmin", slide_axis=(0.0, 0.0, 0.0))
+    with pytest.raises(ValueError, match="slide_nodes .* also fully"):
+        Model.from_mesh(mesh, {"block": MAT},
+                        bodies=[RigidBody("b", nodes="zmin", slide_nodes=mesh.node_sets["zmin"][:1])])

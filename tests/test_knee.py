@@ -75,11 +75,17 @@ def test_table4_moduli_are_linear_in_the_moment():
         ligament_modulus("patellar", 0.0)
 
 
-def assert_tibia_balances(s):
-    """Along the tibial axis: applied load + cartilage contact + ligaments + meniscal attachments = 0, within 1 %."""
+def assert_tibia_balances(s, horns_carry=False):
+    """Along the tibial axis, within 1 % of the axial load: the tibial contact forces balance the
+    applied load plus the ligaments' axial components (the issue's test; with the horns sliding
+    along the tibial axis nothing else reaches the tibia along it), and with the meniscal
+    attachments added the whole balance closes. ``horns_carry``: fully tied horns (deformable
+    bones) pass load straight to the bone, so only the whole balance is asserted."""
     axial = s["axial_N"]
-    total = axial + s["tibial_contact_force"][2] + s["ligament_force"][:, 2].sum() + s["attachment_force"][2]
-    assert abs(total) < 0.01 * axial, (s["moment_Nm"], total)
+    contact, lig, attach = s["tibial_contact_force"][2], s["ligament_force"][:, 2].sum(), s["attachment_force"][2]
+    assert abs(axial + contact + lig + attach) < 0.01 * axial, (s["moment_Nm"], axial + contact + lig + attach)
+    if not horns_carry:
+        assert abs(axial + contact + lig) < 0.01 * axial, (s["moment_Nm"], -contact, axial + lig)
 
 
 def assert_femur_takes_the_load(s):
@@ -196,7 +202,7 @@ def test_deformable_bones_converge_and_balance(tmp_path):
         for i in range(r.n_states):
             a, s = r.state_attrs(i), r.state(i)
             assert a["converged"] and a["residual"] <= scenario.tol_force, (i, a["residual"])
-            assert_tibia_balances(s)
+            assert_tibia_balances(s, horns_carry=True)
             assert_femur_takes_the_load(s)
         c = compartment_curves(r)
     assert c.medial_force[1] > c.medial_force[0] and c.lateral_force[1] < c.lateral_force[0]

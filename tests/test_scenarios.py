@@ -94,6 +94,8 @@ def test_bone_model_builds_both_scenarios_and_compares_like_table2():
 
     scs = bone_model.build(element_size=2.0, moments=(0, 5, -5))
     assert scs["rigid"].model.rigid_bones and not scs["deformable"].model.rigid_bones
+    # deformable bones tie the horns fully: the rigid run too, so that only the bones differ
+    assert not scs["rigid"].model.horns_slide and not scs["deformable"].model.horns_slide
     assert scs["rigid"].moments_nm == scs["deformable"].moments_nm == (0.0, 5.0, -5.0)
     m = np.array([0.0, 5.0, -5.0])
 
@@ -128,6 +130,8 @@ def test_tiknee_run_options_reach_the_scenario():
     assert default.model.tuned_ligaments
     sc = scenario_from_args(parse(["run", "mootanah2014", "--untuned-ligaments", "--bones", "deformable"]))
     assert not sc.model.tuned_ligaments and not sc.model.rigid_bones
+    assert default.model.horns_slide
+    assert not scenario_from_args(parse(["run", "mootanah2014", "--horns", "fixed"])).model.horns_slide
 
 
 def test_cuda_backend_runs_on_cuda_or_refuses_to_start():

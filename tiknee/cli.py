@@ -61,6 +61,8 @@ def scenario_from_args(args: argparse.Namespace):
         model["rigid_bones"] = args.bones == "rigid"
     if getattr(args, "untuned_ligaments", False):
         model["tuned_ligaments"] = False
+    if getattr(args, "horns", None) is not None:
+        model["horns_slide"] = args.horns == "slide"
     if model:
         from .knee.model import KneeModelSettings
 
@@ -100,6 +102,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="tibia and fibula rigid bodies or deformable T4 bone (default: the scenario's, rigid)")
     r.add_argument("--untuned-ligaments", action="store_true",
                    help="keep Table 4's 0 N m ligament moduli at every moment (the effect of the paper's tuning)")
+    r.add_argument("--horns", choices=("slide", "fixed"), default=None,
+                   help="meniscal horns slide along the tibial axis (the default, rigid bones) or are fully fixed "
+                        "to the tibia")
     r.add_argument("--backend", choices=("cpu", "cuda"), default="cpu")
     r.add_argument("--precision", choices=("f64", "f32"), default="f64")
     r.add_argument("--quiet", action="store_true", help="no progress bar")

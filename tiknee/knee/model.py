@@ -11,7 +11,12 @@ Interactions (the paper's Figure 6 and "Boundary conditions"):
   femoral cartilage and against the underside of the meniscus, and the top of each meniscus
   (slave) against the femoral cartilage; the edges of each meniscus' underside are also slaves
   against the tibial cartilage (``KneeModelSettings.meniscus_two_pass``);
-* meniscal horns fixed to the tibial plateau (their end-face nodes slaved to the tibia);
+* meniscal horns fixed to the tibial plateau: with rigid bones their end-face nodes follow the
+  tibia across the tibial axis and slide freely along it (``KneeModelSettings.horns_slide``), so
+  that the horns anchor the menisci's hoop tension and the femur's push on them reaches the tibia
+  through the tibial cartilage, as the menisci's does; fully slaved, the end faces (which span
+  the meniscus' height, up to the femoral cartilage) took 110 of the 374 N at 0 N m straight
+  into the bone;
 * the peripheral rim of each meniscus on tension-only springs to an anchor ring on the tibia
   (:attr:`tiknee.geometry.knee.KneeGeometry.meniscus_rim_spring`).
 
@@ -76,6 +81,9 @@ class KneeModelSettings:
         as a fraction of the mean master edge (``ContactPair.extension``; None: no limit, the
         slave pushed by the boundary's nodal normal however far beyond it lies)
     dt_target_factor : mass scaling target as a multiple of the unscaled stable step (None: none)
+    horns_slide : with rigid bones, the meniscal horns' end-face nodes follow the tibia in the plane
+        normal to the tibial axis and slide freely along it (``RigidBody.slide_nodes``); False
+        slaves them fully. Deformable bones always tie them fully (a node tie has no sliding form).
     soft_formulation : element formulation of the soft-tissue hexahedra ("h8": F-bar)
     """
 
@@ -89,6 +97,7 @@ class KneeModelSettings:
     meniscus_two_pass: bool = True
     contact_extension: float | None = 0.1
     dt_target_factor: float | None = 1.5
+    horns_slide: bool = True
     soft_formulation: str = "h8r"
 
     def __post_init__(self) -> None:
@@ -147,10 +156,16 @@ class KneeModel:
                             density=tissue.bone_density)]
         ties = []
         if st.rigid_bones:
-            tib_nodes = np.concatenate([sets["tibial_cartilage_bone"], sets["ligament_tibial_insertions"],
-                                        sets["ligament_fibular_insertions"], sets["meniscal_horns"]])
-            bodies.append(RigidBody("tibia", part=TIBIA_PARTS, nodes=tib_nodes, ref_point=tuple(self.knee_centre),
-                                    fixed_dofs=(3,), density=st.tibia_density))
+            tib_nodes = [sets["tibial_cartilage_bone"], sets["ligament_tibial_insertions"],
+                         sets["ligament_fibular_insertions"]]
+            slid = None
+            if st.horns_slide:
+                slid = sets["meniscal_horns"]
+            else:
+                tib_nodes.append(sets["meniscal_horns"])
+            bodies.append(RigidBody("tibia", part=TIBIA_PARTS, nodes=np.concatenate(tib_nodes),
+                                    ref_point=tuple(self.knee_centre), fixed_dofs=(3,), density=st.tibia_density,
+                                    slide_nodes=slid, slide_axis=tuple(PROXIMAL_AXIS)))
         else:
             materials.update({p: tissue.bone() for p in TIBIA_PARTS})
             # The anchor rings stand for the rim springs' far ends only. Their nodes follow the tibial

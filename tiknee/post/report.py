@@ -83,6 +83,7 @@ def _run_section(run: RunFile, path: Path, states: list[dict]) -> list[str]:
     if rigid is not None:
         lines.append("- bones: " + ("tibia and fibula rigid" if rigid else "tibia and fibula deformable (T4, Table 3 bone)")
                      + "; femur rigid and fixed")
+        lines.append("- meniscal horns: " + _horns(meta))
     lines.append(f"- states: {run.n_states}; total wall time {wall:.1f} s")
     if attrs:
         last = attrs[-1]
@@ -178,10 +179,20 @@ def _hypothesis_sentence(rows: list[ComparisonRow]) -> str:
             f"measurement) does not hold for tiknee over the {n} compared moments: {', '.join(over)} exceed it.")
 
 
+def _horns(meta: dict) -> str:
+    """How the run's meniscal horns were attached, from its stored scenario."""
+    model = meta.get("scenario", {}).get("model", {})
+    if model.get("rigid_bones") and model.get("horns_slide", False):
+        return ("end faces follow the tibia across its axis and slide freely along it (they anchor the hoop "
+                "tension; their axial load reaches the tibia through the tibial cartilage)")
+    return "end faces fully attached to the tibia (they pass axial load straight to the bone)"
+
+
 def _load_path_section(run: RunFile, curves: CompartmentCurves, states: list[dict]) -> list[str]:
     """Where the axial load goes, per state: into the tibial cartilage (the compartment forces),
     the meniscal attachments (horns and rim springs) or the ligaments; forces on the tibia along
-    its axis, N (compressive > 0 for contact and attachments, ligament tension > 0)."""
+    its axis, N (compressive > 0 for contact and attachments, ligament tension > 0). "balance" is
+    the issue's check: contact minus (axial load + the ligaments' axial components), % of axial."""
     body = []
     for pos in range(len(curves)):
         s = states[int(curves.state_index[pos])]
@@ -189,17 +200,20 @@ def _load_path_section(run: RunFile, curves: CompartmentCurves, states: list[dic
             return []
         contact, attach = -float(s["tibial_contact_force"][2]), -float(s["attachment_force"][2])
         lig = s["ligament_force"][:, 2]
-        body.append([_f(curves.moment_Nm[pos], 1), _f(s["axial_N"], 1), _f(contact, 1), _f(attach, 1),
-                     _f(100.0 * attach / float(s["axial_N"]), 1)] + [_f(v, 1) for v in lig])
+        axial = float(s["axial_N"])
+        body.append([_f(curves.moment_Nm[pos], 1), _f(axial, 1), _f(contact, 1), _f(attach, 1),
+                     _f(100.0 * attach / axial, 1)] + [_f(v, 1) for v in lig]
+                    + [_f(100.0 * (contact - axial - float(lig.sum())) / axial, 2)])
     names = [str(n).upper() for n in run.ligament_names]
     return (["Along the tibial axis the applied load, pressing the tibia onto the femur, is carried by the "
-             "tibial cartilage (the compartment forces), by the meniscal horns and rim springs, which pass "
+             "tibial cartilage (the compartment forces), by the meniscal horns and rim springs where they pass "
              "load from the menisci straight to the tibia without crossing the tibial cartilage, and by the "
              "ligaments (positive: tension, pulling the tibia toward the femur; negative: the solid bundle "
-             "compressed). The cadaver's sensor lay on the plateau under the menisci, and the paper's FE "
-             "compartments carried 392 N at 0 N m.", ""]
+             "compressed). Meniscal horns: " + _horns(run.meta) + ". Balance: tibial cartilage minus (axial + "
+             "ligaments), % of axial. The cadaver's sensor lay on the plateau under the menisci, and the "
+             "paper's FE compartments carried 392 N at 0 N m.", ""]
             + _table(["moment N m", "axial N", "tibial cartilage N", "horns + rim springs N", "% of axial"]
-                     + [f"{n} N" for n in names], body))
+                     + [f"{n} N" for n in names] + ["balance %"], body))
 
 
 def _state_section(curves: CompartmentCurves, states: list[dict]) -> list[str]:

@@ -52,6 +52,12 @@ class RigidBody:
     ref_mass : tonne, ref_inertia : tonne mm^2 (isotropic), added at the reference node; they
         make a coupling to few or collinear nodes well posed.
     density : tonne/mm^3 for a rigid part without a material.
+    slide_nodes : a node-set name or node ids coupled to the body in part only, as Abaqus
+        ``*COUPLING, *KINEMATIC`` with DOFs 1-2 in a local system: each follows the body in the
+        plane normal to ``slide_axis`` and moves freely, with its own mass, along the axis, which
+        turns with the body (a roller support on the body). The body receives only the in-plane
+        part of their forces. Slid nodes may carry contact. Not with ``nodes`` of the same ids.
+    slide_axis : (3,) the free direction of ``slide_nodes`` in the reference configuration.
     """
 
     name: str
@@ -62,6 +68,8 @@ class RigidBody:
     ref_mass: float = 0.0
     ref_inertia: float = 0.0
     density: float | None = None
+    slide_nodes: str | np.ndarray | None = None
+    slide_axis: tuple[float, float, float] = (0.0, 0.0, 1.0)
 
     @property
     def parts(self) -> tuple[str, ...]:
@@ -76,6 +84,9 @@ class RigidBody:
         _check_dofs(f"RigidBody '{self.name}'", tuple(self.fixed_dofs), 6)
         if self.ref_mass < 0 or self.ref_inertia < 0:
             raise ValueError(f"RigidBody '{self.name}': ref_mass and ref_inertia must be >= 0")
+        axis = np.asarray(self.slide_axis, float)
+        if axis.shape != (3,) or not np.all(np.isfinite(axis)) or not np.linalg.norm(axis) > 0:
+            raise ValueError(f"RigidBody '{self.name}'.slide_axis = {self.slide_axis!r}: expected a non-zero 3-vector")
 
 
 @dataclass(frozen=True)

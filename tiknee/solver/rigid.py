@@ -8,6 +8,14 @@ central difference as the nodes, with the spatial inertia R I0 R^T. The gyroscop
 is left out: the solver seeks quasi-static equilibrium, where w -> 0. Fixed DOFs of the
 reference node follow their prescribed values: translations exactly, rotations through the
 rotation vector of R (exact for rotation about one axis, as in a held flexion angle).
+
+Slid nodes (``RigidBody.slide_nodes``) are slaves with an axis a0: they sit at
+X_ref + u_b + R_b r0 + s R_b a0, following the body in the plane normal to R_b a0, and their
+offset s along it is a DOF of their own, integrated here with the node's own mass and the same
+damping from the residual's component along the axis; the body receives the in-plane part of
+the residual, its moment taken about the node's actual position. s and its rate are recovered
+from the nodal displacement and velocity at each step, so they need no state of their own (a
+resumed run restores them with the nodes).
 """
 
 import numpy as np
@@ -75,7 +83,9 @@ class BodyData:
     prescribed DOF values; sl_node, sl_body, sl_r0 per slaved node.
     """
 
-    def __init__(self, names, slaves, ref_points, masses, inertias, free):
+    def __init__(self, names, slaves, ref_points, masses, inertias, free, axes=None, slave_minv=None):
+        # axes: per body (n_slaves, 3) unit slide axes, zero rows for fully slaved nodes (None: all
+        # fully slaved); slave_minv: the same shape (n_slaves,), 1 / node mass of slid nodes
         self.names = list(names)
         self.n = len(self.names)
         sl = np.concatenate(slaves) if slaves else np.zeros(0, np.int64)
@@ -100,6 +110,13 @@ class BodyData:
         body = np.repeat(np.arange(self.n), counts)
         self.sl_body = int_array(body)
         self.sl_r0 = vec3_array(np.zeros((self.n_slaves, 3)))
+        ax = np.concatenate(axes) if axes is not None else np.zeros((self.n_slaves, 3))
+        self.slide_axis0 = ax  # (n_slaves, 3), reference frame
+        self.slid_slaves = np.flatnonzero(np.any(ax != 0.0, axis=1))  # slave indices of the slid nodes
+        self.sl_axis = vec3_array(ax)
+        self.sl_minv = real_array(np.concatenate(slave_minv) if slave_minv is not None else np.zeros(self.n_slaves))
+        self.sl_s = real_array(np.zeros(self.n_slaves))  # slid nodes' offset (mm) and its rate (mm/s),
+        self.sl_sv = real_array(np.zeros(self.n_slaves))  # scratch between _bodies_step and _place_slaves
         self._serial = serial_loop(self.n_slaves, NS_PER_SLAVE_NODE)  # _place_slaves on one thread
         self._ref_points = np.asarray(ref_points, float)
         self._body_of_slave = body
@@ -120,15 +137,21 @@ class BodyData:
     def step(self, node_X, node_u, node_v, node_r, dt: float, lam_now: float, lam_next: float, glob) -> None:
         """Integrate every body one step from the nodal residuals, then move the slaved nodes."""
         if self.n:
-            _bodies_step(dt, lam_now, lam_next, glob, node_r, self.rb_u, self.rb_R, self.rb_v,
-                         self.rb_w, self.rb_m, self.rb_I0, self.rb_free, self.rb_start, self.rb_end, self.rb_res,
-                         self.load_a, self.load_b, self.up_a, self.up_b, self.sl_node, self.sl_r0)
-            self.place_slaves(node_X, node_u, node_v)
+            _bodies_step(dt, lam_now, lam_next, glob, node_X, node_u, node_v, node_r, self.rb_X, self.rb_u,
+                         self.rb_R, self.rb_v, self.rb_w, self.rb_m, self.rb_I0, self.rb_free, self.rb_start,
+                         self.rb_end, self.rb_res, self.load_a, self.load_b, self.up_a, self.up_b, self.sl_node,
+                         self.sl_r0, self.sl_axis, self.sl_minv, self.sl_s, self.sl_sv)
+            _place_slaves(node_X, node_u, node_v, self.rb_X, self.rb_u, self.rb_R, self.rb_v,
+                          self.rb_w, self.sl_node, self.sl_body, self.sl_r0, self.sl_axis, self.sl_s, self.sl_sv,
+                          0, self._serial)
 
     def place_slaves(self, node_X, node_u, node_v) -> None:
+        """Put the slaved nodes where the bodies are (after the state was set from outside: slid
+        nodes keep their offset and rate along the axis, read from their displacement and velocity)."""
         if self.n:
             _place_slaves(node_X, node_u, node_v, self.rb_X, self.rb_u, self.rb_R, self.rb_v,
-                          self.rb_w, self.sl_node, self.sl_body, self.sl_r0, self._serial)
+                          self.rb_w, self.sl_node, self.sl_body, self.sl_r0, self.sl_axis, self.sl_s, self.sl_sv,
+                          1, self._serial)
 
     def to_numpy(self) -> dict[str, np.ndarray]:
         """Reference-node motion and load balance: u (B,3) mm, rotation (B,3) rad, R, residual (B,6)."""
@@ -141,11 +164,14 @@ class BodyData:
 
 
 @ti.kernel
-def _bodies_step(dt: float, lam_now: float, lam_next: float, glob: REAL, node_r: VEC3, rb_u: VEC3, rb_R: MAT3,
-                 rb_v: VEC3, rb_w: VEC3, rb_m: REAL, rb_I0: MAT3, rb_free: VEC6, rb_start: INT, rb_end: INT,
-                 rb_res: VEC6, load_a: VEC6, load_b: VEC6, up_a: VEC6, up_b: VEC6, sl_node: INT, sl_r0: VEC3):
+def _bodies_step(dt: float, lam_now: float, lam_next: float, glob: REAL, node_X: VEC3, node_u: VEC3, node_v: VEC3,
+                 node_r: VEC3, rb_X: VEC3, rb_u: VEC3, rb_R: MAT3, rb_v: VEC3, rb_w: VEC3, rb_m: REAL, rb_I0: MAT3,
+                 rb_free: VEC6, rb_start: INT, rb_end: INT, rb_res: VEC6, load_a: VEC6, load_b: VEC6, up_a: VEC6,
+                 up_b: VEC6, sl_node: INT, sl_r0: VEC3, sl_axis: VEC3, sl_minv: REAL, sl_s: REAL, sl_sv: REAL):
     c = glob[G_C]
     reset = glob[G_RESET]
+    h = 0.5 * c * dt
+    kick = (1.0 - 0.5 * reset) * dt  # a half step from rest after a kinetic-damping reset
     ti.loop_config(serialize=True)  # a fixed summation order: results identical run to run
     for b in range(rb_m.shape[0]):
         load = load_a[b] + lam_now * (load_b[b] - load_a[b])
@@ -154,7 +180,18 @@ def _bodies_step(dt: float, lam_now: float, lam_next: float, glob: REAL, node_r:
         M = ti.Vector([load[3], load[4], load[5]])
         for j in range(rb_start[b], rb_end[b]):
             r = R @ sl_r0[j]
-            f = node_r[sl_node[j]]
+            i = sl_node[j]
+            f = node_r[i]
+            if sl_minv[j] > 0.0:  # a slid node: its own DOF along n, the body takes the rest
+                n = R @ sl_axis[j]
+                s = (node_X[i] + node_u[i] - rb_X[b] - rb_u[b] - r).dot(n)
+                r += s * n
+                fn = f.dot(n)
+                f -= fn * n
+                sv = (node_v[i] - rb_v[b] - rb_w[b].cross(r)).dot(n) * (1.0 - reset)
+                sv = ((1.0 - h) * sv + kick * sl_minv[j] * fn) / (1.0 + h)
+                sl_sv[j] = sv
+                sl_s[j] = s + dt * sv
             F += f
             M += r.cross(f)
         rb_res[b] = ti.Vector([F[0], F[1], F[2], M[0], M[1], M[2]])
@@ -164,8 +201,6 @@ def _bodies_step(dt: float, lam_now: float, lam_next: float, glob: REAL, node_r:
             v = ti.Vector([0.0, 0.0, 0.0])
             w = ti.Vector([0.0, 0.0, 0.0])
         Is = R @ rb_I0[b] @ R.transpose()
-        h = 0.5 * c * dt
-        kick = (1.0 - 0.5 * reset) * dt  # a half step from rest after a kinetic-damping reset
         v = ((1.0 - h) * v + kick * F / rb_m[b]) / (1.0 + h)
         # angular acceleration from the free rows of Is alpha = M, with alpha = 0 on the held
         # rotations: Is^-1 M would let the reaction moment of a held rotation drive the free ones
@@ -195,14 +230,28 @@ def _bodies_step(dt: float, lam_now: float, lam_next: float, glob: REAL, node_r:
 
 @ti.kernel
 def _place_slaves(node_X: VEC3, node_u: VEC3, node_v: VEC3, rb_X: VEC3, rb_u: VEC3, rb_R: MAT3, rb_v: VEC3,
-                  rb_w: VEC3, sl_node: INT, sl_body: INT, sl_r0: VEC3, serial: ti.template()):
+                  rb_w: VEC3, sl_node: INT, sl_body: INT, sl_r0: VEC3, sl_axis: VEC3, sl_s: REAL, sl_sv: REAL,
+                  recover: ti.i32, serial: ti.template()):
+    # recover = 1 (a state set from outside): the slid nodes keep their displacement and velocity,
+    # their offsets and rates are read from them (placing them again would round them anew, and a
+    # resumed run would then differ from the uninterrupted one in the last bits)
     ti.loop_config(serialize=serial)
     for j in range(sl_node.shape[0]):
         b = sl_body[j]
         i = sl_node[j]
         r = rb_R[b] @ sl_r0[j]
-        node_u[i] = rb_X[b] + rb_u[b] + r - node_X[i]
-        node_v[i] = rb_v[b] + rb_w[b].cross(r)
+        if sl_axis[j].dot(sl_axis[j]) > 0.0:  # a slid node: its offset along the turned axis
+            n = rb_R[b] @ sl_axis[j]
+            if recover == 1:
+                sl_s[j] = (node_X[i] + node_u[i] - rb_X[b] - rb_u[b] - r).dot(n)
+                sl_sv[j] = (node_v[i] - rb_v[b] - rb_w[b].cross(r + sl_s[j] * n)).dot(n)
+            else:
+                r += sl_s[j] * n
+                node_v[i] = rb_v[b] + rb_w[b].cross(r) + sl_sv[j] * n
+                node_u[i] = rb_X[b] + rb_u[b] + r - node_X[i]
+        else:
+            node_v[i] = rb_v[b] + rb_w[b].cross(r)
+            node_u[i] = rb_X[b] + rb_u[b] + r - node_X[i]
 
 
 def _vec6_array(values: np.ndarray):

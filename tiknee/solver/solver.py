@@ -292,6 +292,14 @@ class Solver:
         size = lambda a: float(np.sum(np.sqrt(np.sum(a * a, axis=1))))  # noqa: E731  sum of the vectors' lengths
         return (size(c.node_force) + size(c.body_load[:, :3])) * self._diag + np.pi * size(c.body_load[:, 3:])
 
+    def _slid_residual(self, r: np.ndarray, body: dict) -> np.ndarray:
+        """The residual (N) of each slid node along its turned axis (its own DOF), from host copies."""
+        m = self.model
+        if not m.slid_nodes.size:
+            return np.zeros(0)
+        n = np.einsum("nij,nj->ni", body["R"][m.slid_body], m.slid_axis)
+        return np.sum(r[m.slid_nodes] * n, axis=1)
+
     def _kinetic_free(self, v: np.ndarray) -> float:
         """Kinetic energy (mJ) of the free DOFs at nodal velocities v (host): own nodes' free DOFs
         and the bodies' free DOFs. Prescribed motion carries kinetic energy that no force in the
@@ -306,6 +314,8 @@ class Solver:
             R, I0 = b.rb_R.to_numpy()[: b.n], b.rb_I0.to_numpy()[: b.n]
             Iw = np.einsum("bij,bjk,blk,bl->bi", R, I0, R, wb)  # (R I0 R^T) w
             ke += 0.5 * float(np.sum(b.rb_m.to_numpy()[: b.n, None] * vb * vb) + np.sum(wb * Iw))
+            if m.slid_nodes.size:  # the slid nodes' own motion along their axes
+                ke += 0.5 * float(np.sum(m.node_mass_np[m.slid_nodes] * b.sl_sv.to_numpy()[b.slid_slaves] ** 2))
         return ke
 
     @staticmethod
@@ -320,7 +330,8 @@ class Solver:
         what = [f"part '{p}'" for p in m.mesh.blocks if np.any(m.mesh.blocks[p].conn == n)]
         b = int(m.node_body_np[n])
         if b >= 0:
-            what.append(f"slaved to body '{m.body_names[b]}'")
+            how = "slid on" if np.isin(n, m.slid_nodes) else "slaved to"
+            what.append(f"{how} body '{m.body_names[b]}'")
         sp = m.springs
         if sp.n:
             hit = np.flatnonzero((sp.node_a == n) | (sp.node_b == n))
@@ -367,7 +378,8 @@ class Solver:
                       f_scale * self._diag)
         r_free = r * m.node_free_np  # after the tie transfer, unlike the device sum
         r_own = r_free[own]
-        r_abs = np.sqrt(float(np.sum(r_own * r_own)) + bf_free ** 2)
+        r_slid = self._slid_residual(r, body)
+        r_abs = np.sqrt(float(np.sum(r_own * r_own)) + float(np.sum(r_slid * r_slid)) + bf_free ** 2)
         net = max((self._norm(r_free[ids].sum(axis=0)) for ids in self._part_own.values()), default=0.0)
         r_abs = max(r_abs, net)
         residual = r_abs / f_scale if f_scale > 0 else (0.0 if r_abs == 0 else np.inf)
@@ -460,6 +472,7 @@ class Solver:
         host = self.state.to_numpy()
         r = host["residual"] * self.model.node_free_np * (self.model.node_body_np == -1)[:, None]  # own free DOFs
         r2 = np.sum(r * r, axis=1)
+        r2[self.model.slid_nodes] = self._slid_residual(host["residual"], self.model.bodies.to_numpy()) ** 2
         u2 = np.sum(host["u"] * host["u"], axis=1)
         raise NotConvergedError(
             f"step '{step.name}' did not converge in {step.max_steps} increments: residual {residual:.3g} "
