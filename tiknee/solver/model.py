@@ -25,7 +25,7 @@ class Model:
     Node fields (n_nodes): node_X (vec3, mm) reference positions; node_mass (tonne) lumped,
     mass-scaled; node_minv (1/tonne, 0 on slaved nodes except slid ones); node_free (vec3, 1 free /
     0 fixed); node_body (i32, the rigid body a node is slaved or slid to; -1 if none, -2 if tied to a
-    master surface). Slid nodes (``RigidBody.slide_nodes``): slid_nodes, slid_body, slid_axis.
+    master surface); the slid nodes (``RigidBody.slide_nodes``) are listed in ``bodies`` (BodyData).
     Force slots: slot_node (NumPy, node of each slot), adj_start / adj (CSR node -> slots).
     """
 
@@ -185,8 +185,7 @@ class Model:
         # Rigid bodies.
         free = free_all
         node_body = -np.ones(n, dtype=np.int64)
-        names, slaves, refs, masses, inertias, rb_free, axes, sl_minv = [], [], [], [], [], [], [], []
-        slid_nodes, slid_body, slid_axis = [], [], []
+        names, slaves, refs, masses, inertias, rb_free, axes = [], [], [], [], [], [], []
         for b_idx, spec in enumerate(bodies):
             ids = [mesh.part_nodes(part) for part in spec.parts]
             if spec.nodes is not None:
@@ -231,10 +230,6 @@ class Model:
             a0 = np.asarray(spec.slide_axis, float)
             a0 = a0 / np.linalg.norm(a0)
             axes.append(np.vstack([np.zeros((n_full, 3)), np.tile(a0, (slid.size, 1))]))
-            sl_minv.append(np.concatenate([np.zeros(n_full), 1.0 / node_mass[slid]]))
-            slid_nodes.append(slid)
-            slid_body.append(np.full(slid.size, b_idx))
-            slid_axis.append(np.tile(a0, (slid.size, 1)))
             refs.append(ref)
             masses.append(total)
             inertias.append(I0)
@@ -242,11 +237,7 @@ class Model:
             f6[list(spec.fixed_dofs)] = 0.0
             rb_free.append(f6)
         self._contact_body_mass(node_mass, names, node_body, masses, inertias, added)
-        self.bodies = BodyData(names, slaves, refs, masses, inertias, rb_free, axes, sl_minv)
-        # slid nodes (RigidBody.slide_nodes): node ids, their body, their unit axis (reference frame)
-        self.slid_nodes = np.concatenate(slid_nodes) if slid_nodes else np.zeros(0, np.int64)
-        self.slid_body = np.concatenate(slid_body) if slid_body else np.zeros(0, np.int64)
-        self.slid_axis = np.vstack(slid_axis) if slid_axis else np.zeros((0, 3))
+        self.bodies = BodyData(names, slaves, refs, masses, inertias, rb_free, axes)
         self.body_names = names
         if self.ties.n:
             bad = self.ties.slave[(node_body[self.ties.slave] >= 0) | (free[self.ties.slave] == 0.0).any(axis=1)]
@@ -262,7 +253,8 @@ class Model:
         self.node_mass_np, self.node_free_np, self.node_body_np = node_mass, free, node_body
         self.node_mass = real_array(node_mass)
         own_mass = (node_body == -1) & (node_mass > 0)
-        own_mass[self.slid_nodes] = True  # a slid node moves with its own mass along its axis (contact reads it)
+        own_mass[self.bodies.slid_nodes] = True  # a slid node moves with its own mass along its axis (contact
+        # and the bodies' step read it)
         self.node_minv = real_array(np.where(own_mass, 1.0 / np.maximum(node_mass, 1e-300), 0.0))
         self.node_free = vec3_array(free)
         self.node_body = int_array(node_body)

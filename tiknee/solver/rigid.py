@@ -83,17 +83,22 @@ class BodyData:
     prescribed DOF values; sl_node, sl_body, sl_r0 per slaved node.
     """
 
-    def __init__(self, names, slaves, ref_points, masses, inertias, free, axes=None, slave_minv=None):
+    def __init__(self, names, slaves, ref_points, masses, inertias, free, axes=None):
         # axes: per body (n_slaves, 3) unit slide axes, zero rows for fully slaved nodes (None: all
-        # fully slaved); slave_minv: the same shape (n_slaves,), 1 / node mass of slid nodes
+        # fully slaved)
         self.names = list(names)
         self.n = len(self.names)
         sl = np.concatenate(slaves) if slaves else np.zeros(0, np.int64)
         self.n_slaves = len(sl)
         self.slave_nodes = sl
+        counts = np.array([len(s) for s in slaves], dtype=np.int64)
+        body = np.repeat(np.arange(self.n), counts)
+        ax = np.concatenate(axes) if axes else np.zeros((self.n_slaves, 3))
+        slid = np.flatnonzero(np.any(ax != 0.0, axis=1))  # slave indices of the slid nodes
+        # the slid nodes (host): node ids, their body, their unit axis (reference frame)
+        self.slid_slaves, self.slid_nodes, self.slid_body, self.slid_axis = slid, sl[slid], body[slid], ax[slid]
         if not self.n:
             return
-        counts = np.array([len(s) for s in slaves])
         ends = np.cumsum(counts)
         zeros3 = np.zeros((self.n, 3))
         self.rb_X = vec3_array(np.asarray(ref_points, float))
@@ -107,14 +112,9 @@ class BodyData:
         self.rb_res, self.load_a, self.load_b, self.up_a, self.up_b = (
             _vec6_array(np.zeros((self.n, 6))) for _ in range(5))
         self.sl_node = int_array(sl)
-        body = np.repeat(np.arange(self.n), counts)
         self.sl_body = int_array(body)
         self.sl_r0 = vec3_array(np.zeros((self.n_slaves, 3)))
-        ax = np.concatenate(axes) if axes is not None else np.zeros((self.n_slaves, 3))
-        self.slide_axis0 = ax  # (n_slaves, 3), reference frame
-        self.slid_slaves = np.flatnonzero(np.any(ax != 0.0, axis=1))  # slave indices of the slid nodes
         self.sl_axis = vec3_array(ax)
-        self.sl_minv = real_array(np.concatenate(slave_minv) if slave_minv is not None else np.zeros(self.n_slaves))
         self.sl_s = real_array(np.zeros(self.n_slaves))  # slid nodes' offset (mm) and its rate (mm/s),
         self.sl_sv = real_array(np.zeros(self.n_slaves))  # scratch between _bodies_step and _place_slaves
         self._serial = serial_loop(self.n_slaves, NS_PER_SLAVE_NODE)  # _place_slaves on one thread
@@ -134,13 +134,15 @@ class BodyData:
         if self.n:
             self.sl_r0.from_numpy(node_X[self.slave_nodes] - self._ref_points[self._body_of_slave])
 
-    def step(self, node_X, node_u, node_v, node_r, dt: float, lam_now: float, lam_next: float, glob) -> None:
-        """Integrate every body one step from the nodal residuals, then move the slaved nodes."""
+    def step(self, node_X, node_u, node_v, node_r, node_minv, dt: float, lam_now: float, lam_next: float,
+             glob) -> None:
+        """Integrate every body one step from the nodal residuals, then move the slaved nodes (slid
+        nodes along their axes with node_minv, which holds their own inverse mass)."""
         if self.n:
-            _bodies_step(dt, lam_now, lam_next, glob, node_X, node_u, node_v, node_r, self.rb_X, self.rb_u,
+            _bodies_step(dt, lam_now, lam_next, glob, node_X, node_u, node_v, node_r, node_minv, self.rb_X, self.rb_u,
                          self.rb_R, self.rb_v, self.rb_w, self.rb_m, self.rb_I0, self.rb_free, self.rb_start,
                          self.rb_end, self.rb_res, self.load_a, self.load_b, self.up_a, self.up_b, self.sl_node,
-                         self.sl_r0, self.sl_axis, self.sl_minv, self.sl_s, self.sl_sv)
+                         self.sl_r0, self.sl_axis, self.sl_s, self.sl_sv)
             _place_slaves(node_X, node_u, node_v, self.rb_X, self.rb_u, self.rb_R, self.rb_v,
                           self.rb_w, self.sl_node, self.sl_body, self.sl_r0, self.sl_axis, self.sl_s, self.sl_sv,
                           0, self._serial)
@@ -165,9 +167,9 @@ class BodyData:
 
 @ti.kernel
 def _bodies_step(dt: float, lam_now: float, lam_next: float, glob: REAL, node_X: VEC3, node_u: VEC3, node_v: VEC3,
-                 node_r: VEC3, rb_X: VEC3, rb_u: VEC3, rb_R: MAT3, rb_v: VEC3, rb_w: VEC3, rb_m: REAL, rb_I0: MAT3,
-                 rb_free: VEC6, rb_start: INT, rb_end: INT, rb_res: VEC6, load_a: VEC6, load_b: VEC6, up_a: VEC6,
-                 up_b: VEC6, sl_node: INT, sl_r0: VEC3, sl_axis: VEC3, sl_minv: REAL, sl_s: REAL, sl_sv: REAL):
+                 node_r: VEC3, node_minv: REAL, rb_X: VEC3, rb_u: VEC3, rb_R: MAT3, rb_v: VEC3, rb_w: VEC3,
+                 rb_m: REAL, rb_I0: MAT3, rb_free: VEC6, rb_start: INT, rb_end: INT, rb_res: VEC6, load_a: VEC6, load_b: VEC6, up_a: VEC6,
+                 up_b: VEC6, sl_node: INT, sl_r0: VEC3, sl_axis: VEC3, sl_s: REAL, sl_sv: REAL):
     c = glob[G_C]
     reset = glob[G_RESET]
     h = 0.5 * c * dt
@@ -182,14 +184,14 @@ def _bodies_step(dt: float, lam_now: float, lam_next: float, glob: REAL, node_X:
             r = R @ sl_r0[j]
             i = sl_node[j]
             f = node_r[i]
-            if sl_minv[j] > 0.0:  # a slid node: its own DOF along n, the body takes the rest
+            if sl_axis[j].dot(sl_axis[j]) > 0.0:  # a slid node: its own DOF along n, the body takes the rest
                 n = R @ sl_axis[j]
                 s = (node_X[i] + node_u[i] - rb_X[b] - rb_u[b] - r).dot(n)
                 r += s * n
                 fn = f.dot(n)
                 f -= fn * n
                 sv = (node_v[i] - rb_v[b] - rb_w[b].cross(r)).dot(n) * (1.0 - reset)
-                sv = ((1.0 - h) * sv + kick * sl_minv[j] * fn) / (1.0 + h)
+                sv = ((1.0 - h) * sv + kick * node_minv[i] * fn) / (1.0 + h)
                 sl_sv[j] = sv
                 sl_s[j] = s + dt * sv
             F += f

@@ -211,8 +211,8 @@ class Solver:
                                      self.block_sums, self.glob, ser_gather)),
             ("ties: residual transfer", lambda: m.ties.transfer(s.node_r)),
             ("damping", lambda: self.damping.update(self.glob, self.dt)),
-            ("rigid bodies", lambda: m.bodies.step(m.node_X, s.node_u, s.node_v, s.node_r, self.dt, self._lam,
-                                                   self._lam_next, self.glob)),
+            ("rigid bodies", lambda: m.bodies.step(m.node_X, s.node_u, s.node_v, s.node_r, m.node_minv, self.dt,
+                                                   self._lam, self._lam_next, self.glob)),
             ("node update (central difference)",
              lambda: update_nodes(m.n_nodes, self.dt, self._lam_next, s.node_u, s.node_v, s.node_r, m.node_minv,
                                   m.node_free, m.node_body, s.up_a, s.up_b, self.glob, ser_update)),
@@ -294,11 +294,11 @@ class Solver:
 
     def _slid_residual(self, r: np.ndarray, body: dict) -> np.ndarray:
         """The residual (N) of each slid node along its turned axis (its own DOF), from host copies."""
-        m = self.model
-        if not m.slid_nodes.size:
+        b = self.model.bodies
+        if not b.slid_nodes.size:
             return np.zeros(0)
-        n = np.einsum("nij,nj->ni", body["R"][m.slid_body], m.slid_axis)
-        return np.sum(r[m.slid_nodes] * n, axis=1)
+        n = np.einsum("nij,nj->ni", body["R"][b.slid_body], b.slid_axis)
+        return np.sum(r[b.slid_nodes] * n, axis=1)
 
     def _kinetic_free(self, v: np.ndarray) -> float:
         """Kinetic energy (mJ) of the free DOFs at nodal velocities v (host): own nodes' free DOFs
@@ -314,8 +314,8 @@ class Solver:
             R, I0 = b.rb_R.to_numpy()[: b.n], b.rb_I0.to_numpy()[: b.n]
             Iw = np.einsum("bij,bjk,blk,bl->bi", R, I0, R, wb)  # (R I0 R^T) w
             ke += 0.5 * float(np.sum(b.rb_m.to_numpy()[: b.n, None] * vb * vb) + np.sum(wb * Iw))
-            if m.slid_nodes.size:  # the slid nodes' own motion along their axes
-                ke += 0.5 * float(np.sum(m.node_mass_np[m.slid_nodes] * b.sl_sv.to_numpy()[b.slid_slaves] ** 2))
+            if b.slid_nodes.size:  # the slid nodes' own motion along their axes
+                ke += 0.5 * float(np.sum(m.node_mass_np[b.slid_nodes] * b.sl_sv.to_numpy()[b.slid_slaves] ** 2))
         return ke
 
     @staticmethod
@@ -330,7 +330,7 @@ class Solver:
         what = [f"part '{p}'" for p in m.mesh.blocks if np.any(m.mesh.blocks[p].conn == n)]
         b = int(m.node_body_np[n])
         if b >= 0:
-            how = "slid on" if np.isin(n, m.slid_nodes) else "slaved to"
+            how = "slid on" if np.isin(n, m.bodies.slid_nodes) else "slaved to"
             what.append(f"{how} body '{m.body_names[b]}'")
         sp = m.springs
         if sp.n:
@@ -472,7 +472,7 @@ class Solver:
         host = self.state.to_numpy()
         r = host["residual"] * self.model.node_free_np * (self.model.node_body_np == -1)[:, None]  # own free DOFs
         r2 = np.sum(r * r, axis=1)
-        r2[self.model.slid_nodes] = self._slid_residual(host["residual"], self.model.bodies.to_numpy()) ** 2
+        r2[self.model.bodies.slid_nodes] = self._slid_residual(host["residual"], self.model.bodies.to_numpy()) ** 2
         u2 = np.sum(host["u"] * host["u"], axis=1)
         raise NotConvergedError(
             f"step '{step.name}' did not converge in {step.max_steps} increments: residual {residual:.3g} "
