@@ -7,6 +7,7 @@ import taichi as ti
 
 from tiknee.materials import (LinearElastic, NeoHookean, StVenantKirchhoff, TransverselyIsotropic, c10_d1_from_e_nu,
                               circumferential_fibres)
+from tiknee.materials import ti_math
 from tiknee.verify.linear_reference import isotropic_voigt, transversely_isotropic_voigt
 
 MATERIALS = [LinearElastic(25.0, 0.3, 1e-9), NeoHookean(25.0, 0.45, 1e-9), StVenantKirchhoff(1000.0, 0.3, 2e-9), TransverselyIsotropic(1e-9)]
@@ -109,6 +110,35 @@ def test_small_strain_limit_is_hooke():
             mat = TransverselyIsotropic(1e-9, G23=20.0 / 2.4)
         C = _tangent_voigt(mat, a)
         assert np.allclose(C, C_ref, rtol=1e-6, atol=1e-6 * np.abs(C_ref).max())
+
+
+def test_inv_cbrt_matches_pow_to_rounding():
+    """J^(-1/3) without pow (tiknee.materials.ti_math.inv_cbrt) against 80-bit arithmetic, on both
+    sides of its polynomial branch and far from J = 1. The bound, 2 units in the last place of
+    float64, is what two Newton steps from the degree-4 polynomial leave after their own rounding
+    (measured: under 1 unit); pow itself is within half a unit. J <= 0 gives what pow gives:
+    inf at 0, NaN below."""
+    if ti.lang.impl.current_cfg().default_fp != ti.f64:
+        pytest.skip("float64 rounding bound")
+    edge = ti_math.INV_CBRT_POLY
+    near_edge = edge * np.outer([-1.0, 1.0], 1.0 + np.linspace(-1e-3, 1e-3, 41)).ravel()
+    J = np.concatenate([1.0 + np.random.default_rng(3).uniform(-edge, edge, 200_000), 1.0 + near_edge,
+                        np.geomspace(1e-6, 1e6, 1001), [1.0, 0.0, -0.5]])
+    Jin, out = ti.ndarray(float, len(J)), ti.ndarray(float, len(J))
+    Jin.from_numpy(J)
+
+    @ti.kernel
+    def run(Jin: ti.types.ndarray(dtype=float, ndim=1), out: ti.types.ndarray(dtype=float, ndim=1)):
+        for i in range(Jin.shape[0]):
+            out[i] = ti_math.inv_cbrt(Jin[i])
+
+    run(Jin, out)
+    y = out.to_numpy()
+    pos = J > 0
+    assert np.isinf(y[J == 0]).all() and np.isnan(y[J < 0]).all()
+    exact = np.longdouble(J[pos]) ** (np.longdouble(-1) / 3)
+    rel = np.abs((np.longdouble(y[pos]) - exact) / exact)
+    assert float(rel.max()) <= 2 * np.finfo(np.float64).eps
 
 
 def test_bad_parameters_name_the_field():

@@ -15,32 +15,25 @@ import taichi as ti
 
 from .checks import require_poisson, require_positive
 from .conversions import bulk_shear_from_e_nu, c10_d1_from_e_nu
-
-
-@ti.func
-def cofactor(F):
-    """cof(F) = J F^-T (3x3), without a division: the hot path of the stress update."""
-    return ti.Matrix([[F[1, 1] * F[2, 2] - F[1, 2] * F[2, 1], F[1, 2] * F[2, 0] - F[1, 0] * F[2, 2],
-                       F[1, 0] * F[2, 1] - F[1, 1] * F[2, 0]],
-                      [F[0, 2] * F[2, 1] - F[0, 1] * F[2, 2], F[0, 0] * F[2, 2] - F[0, 2] * F[2, 0],
-                       F[0, 1] * F[2, 0] - F[0, 0] * F[2, 1]],
-                      [F[0, 1] * F[1, 2] - F[0, 2] * F[1, 1], F[0, 2] * F[1, 0] - F[0, 0] * F[1, 2],
-                       F[0, 0] * F[1, 1] - F[0, 1] * F[1, 0]]])
+from .ti_math import cofactor, inv_cbrt
 
 
 @ti.func
 def neo_hooke_pk1(F, a, p):
     """PK1 stress (3x3, MPa) for params p = (C10, D1); a (fibre) is unused.
 
-    With cof(F) = J F^-T: P = 2 C10 J^(-2/3) (F - I1/(3J) cof) + (2/D1)(J - 1) cof.
+    With cof(F) = J F^-T and y = J^(-1/3) (so 1/J = y^3, no division):
+    P = A F + B cof, A = 2 C10 y^2, B = (2/D1)(J - 1) - A I1 y^3 / 3.
     """
     c10 = p[0]
     d1 = p[1]
     C = cofactor(F)
     J = (F[0, 0] * C[0, 0] + F[0, 1] * C[0, 1] + F[0, 2] * C[0, 2])
     I1 = (F * F).sum()
-    Jm23 = ti.pow(J, -2.0 / 3.0)
-    return 2.0 * c10 * Jm23 * (F - I1 / (3.0 * J) * C) + (2.0 / d1) * (J - 1.0) * C
+    y = inv_cbrt(J)
+    A = 2.0 * c10 * (y * y)
+    B = (2.0 / d1) * (J - 1.0) - (A * I1 * (1.0 / 3.0)) * (y * y * y)
+    return A * F + B * C
 
 
 @ti.func
@@ -48,7 +41,8 @@ def neo_hooke_energy(F, a, p):
     """Strain energy density (MPa = mJ/mm^3) for params p = (C10, D1)."""
     J = F.determinant()
     I1 = (F * F).sum()
-    return p[0] * (ti.pow(J, -2.0 / 3.0) * I1 - 3.0) + (J - 1.0) ** 2 / p[1]
+    y = inv_cbrt(J)
+    return p[0] * ((y * y) * I1 - 3.0) + (J - 1.0) ** 2 / p[1]
 
 
 @dataclass(frozen=True)

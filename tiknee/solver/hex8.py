@@ -19,6 +19,7 @@ import functools
 import numpy as np
 import taichi as ti
 
+from ..materials.ti_math import inv_cbrt
 from .element_funcs import fibre_of, param_vector
 from .types import INT_2D, MAT3_2D, REAL, REAL_2D, VEC3
 
@@ -120,7 +121,7 @@ def kernels_for(material_cls):
                 Ji = Jinv[e, gp]
                 F = ti.Matrix.identity(float, 3) + (Ut @ D) @ Ji
                 J = F.determinant()
-                alpha = ti.pow(Jbar / J, 1.0 / 3.0)
+                alpha = inv_cbrt(J / Jbar)  # (Jbar / J)^(1/3)
                 P = pk1(alpha * F, a_fib, p)
                 PF = (P * F).sum()
                 FinvT = F.inverse().transpose()
@@ -144,7 +145,7 @@ def kernels_for(material_cls):
             w = 0.0
             for gp in range(8):
                 F = ti.Matrix.identity(float, 3) + (Ut @ gauss_gradients(dn, gp)) @ Jinv[e, gp]
-                w += wdet[e, gp] * energy(ti.pow(Jbar / F.determinant(), 1.0 / 3.0) * F, a_fib, p)
+                w += wdet[e, gp] * energy(inv_cbrt(F.determinant() / Jbar) * F, a_fib, p)
             out[e] = w
             out_J[e] = Jbar
 
