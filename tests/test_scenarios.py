@@ -182,6 +182,29 @@ def test_bench_elements_orders_load_the_same_field():
     assert spans["locality"] < 0.5 * spans["generator"]
 
 
+def test_bench_kernel_ab_times_each_checkout_in_turn(tmp_path):
+    """The A/B kernel timer on this checkout against itself (two roots, one round, a 1000-element
+    box): one finite positive time per case and root, ratio 1 for the first root, the JSON written;
+    a folder that is not a checkout is refused by name before anything runs."""
+    import math
+    from pathlib import Path
+
+    import pytest
+
+    import bench_kernel_ab
+
+    root = Path(bench_kernel_ab.__file__).resolve().parent.parent
+    bench_kernel_ab.main([str(root), str(root), "--rounds", "1", "--reps", "3",
+                          "--case", "T4:neo_hookean:1000", "--out", str(tmp_path)])
+    data = json.loads((tmp_path / "bench_kernel_ab_t1.json").read_text())
+    rows = data["summary"]["T4:neo_hookean:1000"]
+    assert len(rows) == 2 and rows[0]["ratio_to_first"] == 1.0
+    assert all(math.isfinite(r["best_ns"]) and r["best_ns"] > 0 for r in rows)
+    assert data["meta"]["checkouts"][0]["commit"] == data["meta"]["checkouts"][1]["commit"]
+    with pytest.raises(SystemExit, match="not a tiknee checkout"):
+        bench_kernel_ab.main([str(tmp_path), "--rounds", "1"])
+
+
 def test_profile_knee_times_every_phase(tmp_path):
     """One coarse state profiled: every element group, contact pass and integrator phase is timed
     once per increment, the increments match the run file's, and the phases (disjoint in time)

@@ -25,8 +25,8 @@ def inv_cbrt(J):
 
     Near J = 1, where soft tissue stays, without pow, a library call: replacing it, with the
     stress regrouped to need no division, cut the one-thread T4 neo-Hookean force kernel's time
-    by about a fifth (110 -> 86 ns per element at 1e5 elements, best of 4 runs alternating with
-    the previous code; the St Venant-Kirchhoff control stayed at 69 ns).
+    by about a fifth (109 -> 86 ns per element at 1e5 elements, scenarios/bench_kernel_ab.py;
+    the St Venant-Kirchhoff control 70 -> 71 ns).
 
     For |J - 1| < INV_CBRT_POLY: the Taylor polynomial of degree 4 about J = 1 (relative error
     below 4.5e-5 there), then two Newton steps y += y (1 - J y^3) / 3, each squaring the error;
