@@ -16,21 +16,22 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def _git(*args: str) -> str:
-    return subprocess.run(["git", *args], cwd=ROOT, capture_output=True, text=True, check=True).stdout
+def _git(root: Path, *args: str) -> str:
+    return subprocess.run(["git", *args], cwd=root, capture_output=True, text=True, check=True).stdout
 
 
-def code_version() -> dict:
-    """commit, tiknee_dirty, and tiknee_diff_sha1: SHA-1 of ``git diff HEAD -- tiknee`` and untracked tiknee files."""
+def code_version(root: Path = ROOT) -> dict:
+    """commit, tiknee_dirty, and tiknee_diff_sha1: SHA-1 of ``git diff HEAD -- tiknee`` and untracked
+    tiknee files, of the checkout at ``root`` (default: this one)."""
     try:
-        commit = _git("rev-parse", "HEAD").strip()
-        diff = _git("diff", "HEAD", "--", "tiknee")
-        untracked = _git("ls-files", "--others", "--exclude-standard", "--", "tiknee").split()
+        commit = _git(root, "rev-parse", "HEAD").strip()
+        diff = _git(root, "diff", "HEAD", "--", "tiknee")
+        untracked = _git(root, "ls-files", "--others", "--exclude-standard", "--", "tiknee").split()
     except (OSError, subprocess.CalledProcessError):
         return {"commit": None, "tiknee_dirty": None, "tiknee_diff_sha1": None}
     h = hashlib.sha1(diff.encode())
     for name in sorted(untracked):
-        h.update((ROOT / name).read_bytes())
+        h.update((root / name).read_bytes())
     dirty = bool(diff or untracked)
     return {"commit": commit, "tiknee_dirty": dirty, "tiknee_diff_sha1": h.hexdigest() if dirty else None}
 

@@ -11,7 +11,8 @@ untouched serve as the control: if their times differ between checkouts, so does
 
 Cases are built by each checkout's own ``scenarios/bench_elements.build`` (same box, same random
 displacement field, renumbered by ``locality_order``), so a checkout must have that function.
-Timing: one warm-up (compile) call, then ``--reps`` calls, ``ti.sync()`` around each.
+Timing: ``bench_elements.timed`` (one warm-up call to compile, then ``--reps`` calls, at least
+its ``MIN_REPS``, ``ti.sync()`` around each).
 
     git worktree add /tmp/base <commit>
     python scenarios/bench_kernel_ab.py /tmp/base . --rounds 4 --threads 1
@@ -32,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench_env import OtherLoad
+from bench_env import OtherLoad, code_version
 
 # cell, material, elements: the T4 neo-Hookean target case, a hexahedron, and a control
 DEFAULT_CASES = ("T4:neo_hookean:100000", "H8:neo_hookean:10000", "T4:st_venant:100000")
@@ -52,7 +53,6 @@ def child(root: Path, threads: int, cases: list[str], reps: int) -> None:
     from tiknee.cli import init_taichi
 
     init_taichi("cpu", "f64", cpu_max_num_threads=threads)
-    import taichi as ti
     import bench_elements
 
     out = {}
@@ -60,24 +60,10 @@ def child(root: Path, threads: int, cases: list[str], reps: int) -> None:
         cell, material, n = parse_case(text)
         case = bench_elements.build(cell, material, n)
         n_elem = case.group.n_elem
-        case.group.compute_forces(case.u, case.slot)
-        ti.sync()
-        ts = []
-        for _ in range(reps):
-            t0 = time.perf_counter()
-            case.group.compute_forces(case.u, case.slot)
-            ti.sync()
-            ts.append(time.perf_counter() - t0)
+        ts, _ = bench_elements.timed((lambda: case.group.compute_forces(case.u, case.slot), lambda: None),
+                                     reps, budget_s=float("inf"))
         out[text] = {"n_elem": int(n_elem), "ns_per_elem": [1e9 * t / n_elem for t in ts]}
     print(json.dumps(out))
-
-
-def checkout_version(root: Path) -> dict:
-    def git(*args):
-        return subprocess.run(["git", "-C", str(root), *args], capture_output=True, text=True).stdout.strip()
-
-    return {"root": str(root), "commit": git("rev-parse", "HEAD") or None,
-            "tiknee_dirty": bool(git("status", "--porcelain", "--", "tiknee"))}
 
 
 def main(argv=None) -> None:
@@ -139,7 +125,7 @@ def main(argv=None) -> None:
     args.out.mkdir(parents=True, exist_ok=True)
     path = args.out / f"bench_kernel_ab_t{args.threads}.json"
     meta = {"threads": args.threads, "rounds": args.rounds, "reps": args.reps, "cases": cases,
-            "checkouts": [checkout_version(r) for r in roots],
+            "checkouts": [{"root": str(r)} | code_version(r) for r in roots],
             "date": time.strftime("%Y-%m-%d %H:%M:%S %Z")}
     path.write_text(json.dumps({"meta": meta, "summary": summary, "rounds": rounds}, indent=1))
     print(f"wrote {path}")
