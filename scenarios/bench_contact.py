@@ -62,7 +62,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--reps", type=int, default=50)
     args = ap.parse_args(argv)
     import taichi as ti
-    from tiknee.cli import init_taichi
+    from tiknee.runtime import init_taichi
 
     init_taichi(args.arch)
     from tiknee.solver import Solver

@@ -511,7 +511,7 @@ def main(argv=None) -> None:
     else:
         fp = ti.f32 if args.precision == "f32" else ti.f64
         # ERROR level: in float32, from_numpy of tiknee's float64 reference data warns once per array shape
-        from tiknee.cli import init_taichi
+        from tiknee.runtime import init_taichi
 
         init_taichi(args.arch, args.precision, random_seed=0, log_level=ti.ERROR)
         results = [run_precision(args, args.precision)]

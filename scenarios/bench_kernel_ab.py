@@ -50,7 +50,7 @@ def parse_case(text: str) -> tuple[str, str, int]:
 def child(root: Path, threads: int, cases: list[str], reps: int) -> None:
     """Time the cases with ``root``'s tiknee and print one JSON line: ns per element, per repetition."""
     sys.path[:0] = [str(root), str(root / "scenarios")]
-    from tiknee.cli import init_taichi
+    from tiknee.runtime import init_taichi
 
     init_taichi("cpu", "f64", cpu_max_num_threads=threads)
     import bench_elements

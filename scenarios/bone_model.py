@@ -139,7 +139,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--resume", action="store_true", help="continue interrupted runs from their last state")
     p.add_argument("--backend", choices=("cpu", "cuda"), default="cpu")
     args = p.parse_args(argv)
-    from tiknee.cli import init_taichi
+    from tiknee.runtime import init_taichi
     from tiknee.knee.sweep import run_sweep
 
     meta = {"backend": args.backend, "arch": init_taichi(args.backend), "precision": "f64"}

@@ -17,11 +17,10 @@ figures. ``build()`` gives a small model for tests.
 
 from __future__ import annotations
 
-import argparse
 import sys
 
-from tiknee.cli import run_scenario
-from tiknee.knee.sweep import SweepScenario
+from tiknee.cli import main as tiknee_main
+from tiknee.knee.scenario import SweepScenario
 
 
 def build(element_size: float = 2.5, moments=(0.0, 6.0, -6.0)) -> SweepScenario:
@@ -30,18 +29,8 @@ def build(element_size: float = 2.5, moments=(0.0, 6.0, -6.0)) -> SweepScenario:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--out", default="output/mootanah2014")
-    p.add_argument("--element-size", type=float, default=1.0)
-    p.add_argument("--moments", default=None, help="comma-separated N m (default: 0..15 then -1..-15)")
-    p.add_argument("--resume", action="store_true")
-    p.add_argument("--tol-force", type=float, default=None)
-    p.add_argument("--backend", choices=("cpu", "cuda"), default="cpu")
-    p.add_argument("--precision", choices=("f64", "f32"), default="f64")
-    p.add_argument("--quiet", action="store_true")
-    args = p.parse_args(argv)
-    run_scenario(args)
-    return 0
+    """``tiknee run mootanah2014`` with the same options (``tiknee run --help``)."""
+    return tiknee_main(["run", "mootanah2014", *(sys.argv[1:] if argv is None else argv)])
 
 
 if __name__ == "__main__":

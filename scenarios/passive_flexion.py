@@ -68,7 +68,7 @@ class PassiveFlexionScenario:
     materials: KneeMaterials = field(default_factory=KneeMaterials)
 
     def __post_init__(self) -> None:
-        from tiknee.knee.sweep import check_damping
+        from tiknee.knee.scenario import check_damping
 
         check_damping("PassiveFlexionScenario", self.damping)
         if self.geometry is None:  # stored as built, so that the run file holds every dimension
@@ -128,7 +128,8 @@ def run(knee, states, sc: PassiveFlexionScenario, writer, solver, stop_after: in
         out = knee.outputs(solver, res)
         attrs, datasets = state_record(knee, res, out)
         attrs.update({"moment_Nm": 0.0, "axial_N": sc.axial_n, "prescribed_flexion_deg": a})
-        writer.write_state(i, attrs, datasets, restart=flatten_snapshot(solver.snapshot()))
+        writer.write_state(i, attrs, datasets, restart=flatten_snapshot(solver.snapshot()),
+                           keep_restarts=())  # each angle starts from the one before it
         kin = out["kinematics"]
         print(f"{a:5.1f} deg: flexion {kin[0]:6.2f}, varus {kin[1]:+.2f}, internal {kin[2]:+.2f} deg; "
               f"medial {kin[3]:+.2f}, anterior {kin[4]:+.2f}, distraction {kin[5]:+.2f} mm; {res.n_steps} steps", flush=True)
@@ -212,7 +213,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--resume", action="store_true", help="continue OUT/run.h5 from its last solved angle")
     p.add_argument("--backend", choices=("cpu", "cuda"), default="cpu")
     args = p.parse_args(argv)
-    from tiknee.cli import init_taichi
+    from tiknee.runtime import init_taichi
 
     arch = init_taichi(args.backend)
     out = Path(args.out)

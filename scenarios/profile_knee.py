@@ -30,7 +30,7 @@ import time
 from pathlib import Path
 
 from bench_env import OtherLoad, code_version
-from tiknee.cli import init_taichi
+from tiknee.runtime import init_taichi
 from tiknee.knee.sweep import SweepScenario, run_sweep
 
 # Phase groups for the summary: a phase belongs to the first group whose prefix it starts with.

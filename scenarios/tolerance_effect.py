@@ -31,7 +31,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--element-size", type=float, default=2.0)
     p.add_argument("--moments", default="0,6,-3")
     args = p.parse_args(argv)
-    from tiknee.cli import init_taichi
+    from tiknee.runtime import init_taichi
     from tiknee.io import RunFile
     from tiknee.knee.sweep import build as build_knee
     from tiknee.knee.sweep import run_sweep

@@ -73,7 +73,7 @@ def main(argv=None) -> dict:
     args = ap.parse_args(argv)
     import taichi as ti
     if not args.no_init:
-        from tiknee.cli import init_taichi
+        from tiknee.runtime import init_taichi
 
         init_taichi(args.arch)
     from tiknee.verify.linear_reference import timoshenko_cantilever_tip_deflection

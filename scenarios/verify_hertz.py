@@ -112,7 +112,7 @@ def main(argv=None) -> dict:
                     help="element size under the contact, mm (0.5: about 2 minutes here; 0.25: over 15)")
     ap.add_argument("--arch", default="cpu", choices=["cpu", "cuda"])
     args = ap.parse_args(argv)
-    from tiknee.cli import init_taichi
+    from tiknee.runtime import init_taichi
 
     init_taichi(args.arch)
     out = run(layer=2.0 if args.layer else None, h_min=args.h_min)

@@ -213,24 +213,98 @@ def test_reader_errors_name_file_and_group(tmp_path):
 
 
 def test_killed_process_keeps_finished_states(tmp_path):
-    """A writer process that dies without closing the file (os._exit) mid-state keeps states 0 and 1."""
+    """A writer process that dies (os._exit, no clean-up) in the middle of writing state 2 keeps
+    states 0 and 1; the half-written new file is left beside the run file and removed on resume."""
     path = tmp_path / "run.h5"
     script = f"""
-import os, sys, numpy as np
+import os, sys
 sys.path.insert(0, {str(Path(__file__).parent)!r})
 import test_runfile as t
+import tiknee.io.runfile as rf
 w = t._create({str(path)!r})
 for i in range(2):
     w.write_state(i, *t._state(i))
-g = w._f.create_group("states/0002")
-g.create_dataset("u", data=np.ones((12, 3)))
-os._exit(3)
+write_tree = rf._write_tree
+def die_in_the_middle(group, data, where, **options):
+    write_tree(group, {{k: data[k] for k in list(data)[:1]}}, where, **options)
+    group.file.flush()
+    os._exit(3)
+rf._write_tree = die_in_the_middle
+w.write_state(2, *t._state(2))
 """
     proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120,
                           cwd=Path(__file__).resolve().parents[1])
     assert proc.returncode == 3, proc.stderr
+    assert path.with_name("run.h5.part").exists()  # the interrupted write
     with RunFile(path) as run:
         assert run.n_states == 2
         np.testing.assert_array_equal(run.state(1)["u"], _state(1)[1]["u"])
     with RunWriter.resume(path, SCENARIO) as w:
         assert w.n_complete == 2
+    assert not path.with_name("run.h5.part").exists()
+
+
+def test_restart_arrays_are_compressed_and_only_those_kept_that_a_resume_needs(tmp_path):
+    path = tmp_path / "run.h5"
+    with _create(path) as w:
+        for i in range(3):
+            a, d, r = _state(i)
+            w.write_state(i, a, d, r, keep_restarts=[0])  # state 0 is a branch point; each new one kept
+    with h5py.File(path, "r") as f:
+        assert "restart" in f["states/0000"] and "restart" not in f["states/0001"] and "restart" in f["states/0002"]
+        v = f["states/0002/restart/v"]
+        assert v.compression == "gzip" and v.shuffle
+    with RunFile(path) as run:
+        np.testing.assert_array_equal(run.state(0, restart=True)["restart"]["v"], _state(0)[2]["v"])
+        np.testing.assert_array_equal(run.state(1)["u"], _state(1)[1]["u"])  # results stay
+
+
+def test_a_failed_state_is_recorded_and_a_later_state_clears_it(tmp_path):
+    path = tmp_path / "run.h5"
+    _write_two(path)
+    with RunWriter.resume(path, SCENARIO) as w:
+        w.record_failure(2, "m10", "NotConvergedError", "no convergence in 40000 increments")
+    with RunFile(path) as run:
+        assert run.n_states == 2 and run.failure == {"state": 2, "name": "m10", "error": "NotConvergedError",
+                                                     "message": "no convergence in 40000 increments"}
+    with RunWriter.resume(path, SCENARIO) as w:
+        w.write_state(2, *_state(2))
+    with RunFile(path) as run:
+        assert run.n_states == 3 and run.failure is None
+
+
+@pytest.mark.parametrize("content", [b"", b"\x89HDF\r\n\x1a\n" + bytes(100), bytes(range(256)) * 8])
+def test_unreadable_bytes_are_one_run_file_error(tmp_path, content):
+    path = tmp_path / "bad.h5"
+    path.write_bytes(content)
+    with pytest.raises(RunFileError, match=r"bad\.h5: "):
+        RunFile(path)
+
+
+def test_a_full_disk_keeps_the_states_written_before_it(tmp_path):
+    """On a 1 MiB file system (tmpfs; root only) states of 0.1 MB are written until the disk is
+    full: the write fails with RunFileWriteError saying so, the file keeps every earlier state and
+    no partial file is left."""
+    from tiknee.io import RunFileWriteError
+
+    mount = tmp_path / "small"
+    mount.mkdir()
+    if subprocess.run(["mount", "-t", "tmpfs", "-o", "size=1m", "tmpfs", str(mount)], capture_output=True).returncode:
+        pytest.skip("no small file system can be mounted here (needs root)")
+    try:
+        path = mount / "run.h5"
+        rng = np.random.default_rng(3)
+        with _create(path) as w:
+            with pytest.raises(RunFileWriteError, match="No space left on device"):
+                for i in range(100):
+                    a, d, _ = _state(i)
+                    d["extra"] = rng.normal(size=12_500)  # 0.1 MB, incompressible
+                    w.write_state(i, a, d)
+            written = w.n_complete
+        assert 1 <= written < 100
+        assert not (mount / "run.h5.part").exists()
+        with RunFile(path) as run:
+            assert run.n_states == written
+            np.testing.assert_array_equal(run.state(written - 1)["u"], _state(written - 1)[1]["u"])
+    finally:
+        subprocess.run(["umount", str(mount)], capture_output=True)

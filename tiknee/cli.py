@@ -1,54 +1,76 @@
 """Command line: ``tiknee run SCENARIO [options]`` and ``tiknee report RUN.h5 [--out DIR]``.
 
-``run`` initialises Taichi (CPU by default, ``--backend cuda`` where a GPU is present), runs the
-scenario into ``OUT/run.h5`` with a progress bar over states and the live residual, and writes
-the report next to it. ``report`` reads a run file only (no Taichi).
+``run`` checks every option and the output folder first (a mistake is refused in a fraction of
+a second, before anything is built or written), starts Taichi, runs the scenario into
+``OUT/run.h5`` state by state with a progress bar, writes the report next to it and prints a
+short summary. ``report`` reads a run file only (no Taichi).
+
+Exit status: 0 done; 1 the run failed (a state diverged or did not converge, a write failed; the
+states finished before it are kept and reported); 2 a usage error (a bad option, a run file that
+cannot be read or resumed); 130 interrupted. Errors are one line on stderr naming the culprit and
+what would be accepted; ``--debug`` shows the Python traceback instead.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import re
 import sys
+import tempfile
 from pathlib import Path
+
+from .runtime import BACKENDS, PRECISIONS, BackendError, init_taichi
 
 SCENARIOS = ("mootanah2014",)
 
+OPTION_OF_FIELD = {"element_size": "--element-size", "moments_nm": "--moments", "tol_force": "--tol-force",
+                   "damping": "--damping"}
+"""The ``tiknee run`` option that sets each scenario field it can set (errors name the option)."""
 
-class BackendError(RuntimeError):
-    """The Taichi backend asked for is not the one that started (Taichi falls back to the CPU)."""
+
+class UsageError(Exception):
+    """A mistake in the command: exit status 2, one line, nothing built or written."""
 
 
-def init_taichi(backend: str, precision: str = "f64", **options) -> str:
-    """Initialise Taichi once, at the application entry point (never at import time), and return
-    the architecture that runs (``"x64"``, ``"arm64"``, ``"cuda"``); ``options`` go to ``ti.init``
-    (e.g. ``kernel_profiler=True``, ``log_level``).
+class RunFailed(Exception):
+    """The run started but could not finish: exit status 1 (what was finished is kept)."""
 
-    Taichi starts on the CPU, with only a warning, when the arch asked for is missing; that would
-    run a ``--backend cuda`` job on the CPU and record it as CUDA, so it raises
-    :class:`BackendError` instead.
-    """
-    import taichi as ti
 
-    archs = {"cpu": ti.cpu, "cuda": ti.cuda}
-    if backend not in archs:
-        raise ValueError(f"backend {backend!r}: expected one of {sorted(archs)}")
-    if precision not in ("f64", "f32"):
-        raise ValueError(f"precision {precision!r}: expected 'f64' or 'f32'")
-    options.setdefault("log_level", ti.WARN)
-    ti.init(arch=archs[backend], default_fp=ti.f64 if precision == "f64" else ti.f32, **options)
-    running = ti.cfg.arch
-    if backend == "cuda" and running != ti.cuda:
-        raise BackendError(f"backend 'cuda' was asked for, but Taichi started on {running.name}: it found no usable "
-                           "CUDA device or driver and fell back to the CPU. Run on a machine with an NVIDIA GPU and "
-                           "its driver, or with --backend cpu.")
-    return running.name
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (argparse prints the usage too) and help that shows defaults."""
+
+    def error(self, message: str) -> None:  # noqa: D102 - argparse's hook
+        self.exit(2, f"{self.prog}: {message} (see {self.prog} --help)\n")
+
+
+def _scenario_defaults():
+    from .knee.scenario import KneeModelSettings, SweepScenario
+
+    return SweepScenario(), KneeModelSettings()
+
+
+def parse_moments(text: str) -> tuple[float, ...]:
+    """``--moments``: comma-separated numbers, N m (argparse type; each must be finite)."""
+    items = [t.strip() for t in text.split(",")]
+    if not text.strip() or any(not t for t in items):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected comma-separated moments in N m, e.g. 0,5,10,-5,-10")
+    out = []
+    for t in items:
+        try:
+            out.append(float(t))
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r}: {t!r} is not a number; expected comma-separated moments in "
+                                             "N m, e.g. 0,5,10,-5,-10") from None
+    return tuple(out)
 
 
 def scenario_from_args(args: argparse.Namespace):
-    """The :class:`~tiknee.knee.sweep.SweepScenario` of ``tiknee run``'s options (unset ones: the scenario's defaults)."""
-    from .knee.sweep import SweepScenario
+    """The :class:`~tiknee.knee.scenario.SweepScenario` of ``tiknee run``'s options (unset ones:
+    the scenario's defaults). A value the scenario refuses raises :class:`UsageError` naming the option."""
+    from .knee.scenario import KneeModelSettings, SweepScenario
 
-    moments = tuple(float(m) for m in args.moments.split(",")) if args.moments else None
+    moments = args.moments if isinstance(args.moments, tuple) or args.moments is None else parse_moments(args.moments)
     kw = {"element_size": args.element_size}
     if moments is not None:
         kw["moments_nm"] = moments
@@ -63,70 +85,236 @@ def scenario_from_args(args: argparse.Namespace):
         model["tuned_ligaments"] = False
     if getattr(args, "horns", None) is not None:
         model["horns_slide"] = args.horns == "slide"
-    if model:
-        from .knee.model import KneeModelSettings
+    try:
+        if model:
+            kw["model"] = KneeModelSettings(**model)
+        return SweepScenario(**kw)
+    except ValueError as exc:
+        message = str(exc)
+        for name, option in OPTION_OF_FIELD.items():
+            message = message.replace(f"SweepScenario.{name} = ", f"{option} ")
+        raise UsageError(message) from None
 
-        kw["model"] = KneeModelSettings(**model)
-    return SweepScenario(**kw)
+
+def _check_out(args: argparse.Namespace, scenario) -> tuple[Path, int]:
+    """Check ``--out``, ``--resume`` and ``--overwrite`` against what is on disk (nothing is
+    written); returns the run file and its number of complete states (0 for a new run)."""
+    from .io import RunFileError, check_resume
+
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out}: is a file; expected a folder (for run.h5, report.md and the figures)")
+    h5 = out / "run.h5"
+    if args.resume:
+        if not h5.exists():
+            raise UsageError(f"--resume: nothing to resume, {h5} does not exist; run without --resume to start")
+        try:
+            done = check_resume(h5, scenario.as_dict(), {"precision": args.precision, "backend": args.backend})
+        except RunFileError as exc:
+            raise UsageError(str(exc)) from None
+        return h5, done
+    if h5.exists() and not args.overwrite:
+        raise UsageError(f"{h5}: a run is already there; --resume continues it, --overwrite replaces it, "
+                         "or choose another --out")
+    if h5.is_dir():
+        raise UsageError(f"{h5}: is a folder; expected a run file or nothing there")
+    base = out
+    while not base.exists() and base != base.parent:
+        base = base.parent
+    if not base.is_dir():
+        raise UsageError(f"--out {out}: {base} is a file, so no folder can be made there")
+    if not os.access(base, os.W_OK | os.X_OK):
+        raise UsageError(f"--out {out}: cannot write in {base} (permission denied)")
+    return h5, 0
+
+
+def _prepare_out(out: Path) -> None:
+    """Create ``out`` and check that a file can be written in it."""
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=out):
+            pass
+    except OSError as exc:
+        raise UsageError(f"--out {out}: cannot write there ({exc.strerror or exc})") from None
+
+
+def _count_states(h5: Path) -> int:
+    from .io import RunFile, RunFileError
+
+    try:
+        with RunFile(h5) as run:
+            return run.n_states
+    except RunFileError:
+        return 0
 
 
 def run_scenario(args: argparse.Namespace) -> Path:
-    from .knee.sweep import run_sweep
-    from .post.report import make_report
+    """``tiknee run``: check, start Taichi, run (or resume) the sweep, report, summarise.
 
+    Raises :class:`UsageError` (before anything is built or written) or :class:`RunFailed`
+    (after the states finished before the failure are written and reported)."""
     scenario = scenario_from_args(args)
-    out = Path(args.out)
-    arch = init_taichi(args.backend, args.precision)
-    h5 = run_sweep(scenario, out / "run.h5", resume=args.resume, progress=not args.quiet,
-                   metadata={"backend": args.backend, "arch": arch, "precision": args.precision})
-    report = make_report(h5, out)
-    print(f"run file: {h5}\nreport:   {report}")
+    h5, done = _check_out(args, scenario)
+    planned = len(scenario.moments_nm)
+    try:
+        arch = init_taichi(args.backend, args.precision)
+    except BackendError as exc:
+        raise UsageError(str(exc)) from None
+    _prepare_out(h5.parent)
+    from .io import RunFileError, RunFileWriteError
+    from .knee.sweep import run_sweep
+    from .post.report import make_report, run_summary
+    from .solver import SolverError
+
+    if done >= planned:
+        print(f"{h5}: all {planned} states are already there; nothing to resume", file=sys.stderr)
+    failure = None
+    try:
+        run_sweep(scenario, h5, resume=args.resume, progress=not args.quiet,
+                  metadata={"backend": args.backend, "arch": arch, "precision": args.precision})
+    except SolverError as exc:
+        first = str(exc).strip().splitlines()[0]
+        first = re.sub(r"\s*\d+ converged steps? (are|is) kept\.?$", "", first)  # the states kept are said below
+        failure = f"{type(exc).__name__}: {first}"
+    except RunFileWriteError as exc:
+        failure = str(exc)
+    except RunFileError as exc:  # a resume refused once the model is built (e.g. another arch)
+        raise UsageError(str(exc)) from None
+    except KeyboardInterrupt:
+        n = _count_states(h5)
+        print(f"\ntiknee run: interrupted; {n} of {planned} states kept in {h5}; "
+              "the same command with --resume continues it", file=sys.stderr)
+        raise
+    n = _count_states(h5)
+    report, unreported = None, None
+    if n:
+        try:
+            report = make_report(h5, h5.parent)
+        except OSError as exc:  # e.g. the disk that stopped the run is still full
+            unreported = f"the report could not be written ({exc.strerror or exc})"
+        for line in run_summary(h5):
+            print(line)
+    print(f"run file: {h5}" + (f"\nreport:   {report}" if report else ""))
+    if failure or unreported:
+        kept = (f"{_states(n)} before it kept" + (" and reported" if report else "")) if n else \
+            "no state was finished"
+        raise RunFailed("; ".join(x for x in (failure, kept if failure else None, unreported) if x) + f" ({h5})")
     return h5
+
+
+def _states(n: int) -> str:
+    return f"{n} state" if n == 1 else f"{n} states"
+
+
+def _choices(values) -> str:
+    return ", ".join(values)
 
 
 def build_parser() -> argparse.ArgumentParser:
     """The ``tiknee`` command line: ``run SCENARIO [options]`` and ``report RUN.h5``."""
-    parser = argparse.ArgumentParser(prog="tiknee", description=__doc__.splitlines()[0])
-    sub = parser.add_subparsers(dest="command", required=True)
-    r = sub.add_parser("run", help="run a scenario")
-    r.add_argument("scenario", choices=SCENARIOS)
-    r.add_argument("--out", default="output/mootanah2014", help="output folder (run.h5, report.md, figures)")
-    r.add_argument("--element-size", type=float, default=1.0, help="cartilage and meniscus element size, mm")
-    r.add_argument("--moments", default=None, help="comma-separated moments in N m (default: 0..15, -1..-15)")
-    r.add_argument("--resume", action="store_true", help="continue an interrupted run from its last state")
-    r.add_argument("--tol-force", type=float, default=None,
-                   help="equilibrium tolerance on the residual force norm, relative to the load (default: the scenario's)")
+    sc, model = _scenario_defaults()
+    parser = _Parser(prog="tiknee", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    r = sub.add_parser("run", help="run a scenario into OUT/run.h5 and report it",
+                       description="Run a scenario into OUT/run.h5 (each state written as it converges), then write "
+                                   "OUT/report.md with the figures and print a summary.")
+    r.add_argument("scenario", choices=SCENARIOS, help=f"the scenario to run: {_choices(SCENARIOS)}")
+    r.add_argument("--out", default="output/mootanah2014",
+                   help="output folder for run.h5, report.md and the figures (default: %(default)s)")
+    r.add_argument("--element-size", type=float, default=sc.element_size, metavar="MM",
+                   help="cartilage and meniscus element size, mm, 0.2 to 20 (default: %(default)s)")
+    r.add_argument("--moments", type=parse_moments, default=None, metavar="LIST",
+                   help="the states' frontal moments, N m, varus positive, comma-separated: 0 first, then "
+                        "increasing varus, then decreasing valgus, e.g. 0,5,10,-5,-10 (default: 0 to 15, then "
+                        "-1 to -15, in 1 N m steps)")
+    excl = r.add_mutually_exclusive_group()
+    excl.add_argument("--resume", action="store_true",
+                      help="continue the run in OUT/run.h5 from its last finished state (same options as it was "
+                           "started with)")
+    excl.add_argument("--overwrite", action="store_true",
+                      help="replace a run already in OUT/run.h5 (without it, such a run is refused)")
+    r.add_argument("--tol-force", type=float, default=None, metavar="REL",
+                   help=f"equilibrium tolerance: residual force relative to the load, > 0 (default: {sc.tol_force:g})")
     r.add_argument("--damping", choices=("kinetic", "adaptive"), default=None,
-                   help="dynamic-relaxation damping scheme (default: the scenario's, kinetic)")
+                   help=f"dynamic-relaxation damping: kinetic (velocity reset at kinetic-energy peaks) or adaptive "
+                        f"(mass-proportional, from the lowest mode) (default: {sc.damping})")
     r.add_argument("--bones", choices=("rigid", "deformable"), default=None,
-                   help="tibia and fibula rigid bodies or deformable T4 bone (default: the scenario's, rigid)")
+                   help="tibia and fibula as rigid bodies or as deformable T4 bone (default: "
+                        f"{'rigid' if model.rigid_bones else 'deformable'})")
     r.add_argument("--untuned-ligaments", action="store_true",
-                   help="keep Table 4's 0 N m ligament moduli at every moment (the effect of the paper's tuning)")
+                   help="keep Table 4's 0 N m ligament moduli at every moment (default: moduli tuned per moment, "
+                        "as in the paper)")
     r.add_argument("--horns", choices=("slide", "fixed"), default=None,
-                   help="meniscal horns slide along the tibial axis (the default, rigid bones) or are fully fixed "
-                        "to the tibia")
-    r.add_argument("--backend", choices=("cpu", "cuda"), default="cpu")
-    r.add_argument("--precision", choices=("f64", "f32"), default="f64")
+                   help="meniscal horns slide along the tibial axis or are fully fixed to the tibia (default: "
+                        f"{'slide' if model.horns_slide else 'fixed'})")
+    r.add_argument("--backend", choices=BACKENDS, default="cpu",
+                   help="Taichi backend: cpu, or cuda on an NVIDIA GPU (refused, not run on the CPU, where Taichi "
+                        "finds no CUDA device) (default: %(default)s)")
+    r.add_argument("--precision", choices=PRECISIONS, default="f64",
+                   help="floating-point precision of the solve: f64 (double, the verified one) or f32 (single) "
+                        "(default: %(default)s)")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
-    p = sub.add_parser("report", help="post-process a run file (no Taichi)")
-    p.add_argument("run", help="the run's HDF5 file")
-    p.add_argument("--out", default=None, help="folder for report.md and figures (default: the file's folder)")
+    r.add_argument("--debug", action="store_true", help="show the Python traceback of an error")
+    p = sub.add_parser("report", help="post-process a run file (no Taichi)",
+                       description="Write report.md and the figures of a run file (read only; no Taichi).")
+    p.add_argument("run", help="the run's HDF5 file, e.g. output/mootanah2014/run.h5")
+    p.add_argument("--out", default=None, help="folder for report.md and the figures (default: the run file's folder)")
+    p.add_argument("--debug", action="store_true", help="show the Python traceback of an error")
     return parser
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    if args.command == "run":
-        try:
-            run_scenario(args)
-        except BackendError as err:
-            print(f"tiknee: {err}", file=sys.stderr)
-            return 2
-    else:
-        from .post.report import make_report
+def _report(args: argparse.Namespace) -> None:
+    from .io import RunFileError
+    from .post.report import make_report, run_summary
 
-        out = Path(args.out) if args.out else Path(args.run).parent
-        print(make_report(args.run, out))
+    path = Path(args.run)
+    out = Path(args.out) if args.out else path.parent
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out}: is a file; expected a folder")
+    try:
+        report = make_report(path, out)
+        lines = run_summary(path)
+    except RunFileError as exc:
+        raise UsageError(str(exc)) from None
+    except (OSError, KeyError) as exc:  # h5py's errors on a damaged file
+        raise UsageError(f"{path}: cannot be read as a run file ({exc})") from None
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    for line in lines:
+        print(line)
+    print(report)
+
+
+def main(argv: list[str] | None = None) -> int:
+    os.environ.setdefault("ENABLE_TAICHI_HEADER_PRINT", "False")  # Taichi's banner on import; the run file records the version
+    args = build_parser().parse_args(argv)
+    prog = f"tiknee {args.command}"
+    try:
+        if args.command == "run":
+            run_scenario(args)
+        else:
+            _report(args)
+    except UsageError as exc:
+        if args.debug:
+            exc.__suppress_context__ = False  # show the error it was made from, too
+            raise
+        print(f"{prog}: {exc}", file=sys.stderr)
+        return 2
+    except RunFailed as exc:
+        if args.debug:
+            raise
+        print(f"{prog}: failed: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        if args.debug:
+            raise
+        return 130
+    except Exception as exc:  # a fault of tiknee, not of the input: still one line
+        if args.debug:
+            raise
+        print(f"{prog}: internal error: {type(exc).__name__}: {exc} (rerun with --debug for the traceback, "
+              "and please report it)", file=sys.stderr)
+        return 1
     return 0
 
 

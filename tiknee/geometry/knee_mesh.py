@@ -23,36 +23,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..mesh import Mesh, merge_coincident_nodes
+from ..mesh import Mesh
 from .blocks import Assembly, mapped_block, split_tets
 from .knee import Compartment, KneeGeometry
-
-
-@dataclass(frozen=True)
-class KneeMeshSettings:
-    """Element sizes (mm) and layer counts.
-
-    ``element_size`` applies in cartilage and menisci (the paper's Table 1 sizes: 2, 1.5, 1
-    (its chosen Case 3), 0.75 mm). Bones are coarse (``bone_size``): rigid by default, their
-    mesh then only places the landmarks and shows the bones in pictures; deformable bones
-    (``KneeModelSettings.rigid_bones = False``) are solved on this mesh, tied to the finer
-    cartilage by dual mortar.
-    """
-
-    element_size: float = 1.0
-    cartilage_layers: int = 2
-    meniscus_layers: int = 2
-    ligament_size: float = 2.0
-    bone_size: float = 8.0
-
-    def __post_init__(self) -> None:
-        for k in ("element_size", "ligament_size", "bone_size"):
-            v = getattr(self, k)
-            if not (np.isfinite(v) and 0.2 <= v <= 20.0):
-                raise ValueError(f"KneeMeshSettings.{k} = {v!r}: expected 0.2..20 mm")
-        for k in ("cartilage_layers", "meniscus_layers"):
-            if int(getattr(self, k)) < 1:
-                raise ValueError(f"KneeMeshSettings.{k} = {getattr(self, k)}: expected an integer >= 1")
+from .mesh_settings import KneeMeshSettings
 
 
 @dataclass

@@ -10,8 +10,10 @@ from tiknee.io.runfile import (
     UNITS,
     RunFile,
     RunFileError,
+    RunFileWriteError,
     RunWriter,
     ScenarioMismatchError,
+    check_resume,
 )
 
 __all__ = [
@@ -21,6 +23,8 @@ __all__ = [
     "UNITS",
     "RunFile",
     "RunFileError",
+    "RunFileWriteError",
     "RunWriter",
     "ScenarioMismatchError",
+    "check_resume",
 ]

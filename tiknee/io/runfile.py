@@ -45,18 +45,32 @@ Layout (schema ``tiknee-run/1``; all floating-point data float64, all ids int64 
         the moment about the knee centre, N mm, that the tissues exert on the fixed femur)
         restart/<key>        arrays the solver needs to resume exactly (opaque here)
 
-A state counts only once its ``complete`` attr is set; the writer flushes the file after it, so a
-run killed between states keeps every finished state, and :meth:`RunWriter.resume` deletes the
-unfinished one. :class:`RunFile` (read-only) ignores incomplete states.
+Optional root attrs: ``planned_states`` (int, the states the run means to write; a reader of a
+shorter run knows it is incomplete) and ``failure`` (JSON: ``state``, ``name``, ``error``,
+``message`` of the state that ended the run; removed when a later state is written).
+
+Restart arrays are stored gzip-compressed (lossless, with the byte shuffle) and only for the
+states a resume can start from: a writer told which (``write_state(keep_restarts=...)``, as the
+sweep does) drops the others, so a finished sweep keeps none.
+
+Crash safety: the file on disk is only ever replaced whole. Every change (the file's creation,
+each state, a failure record) is written into a new file ``<name>.part`` beside it, which is
+synced to disk and then renamed over the run file (``os.replace``, atomic on POSIX). A process
+killed at any moment, or a write that fails (a full disk), leaves the previous file intact: every
+state finished before it stays readable, and a ``.part`` file left behind is removed by the next
+writer. A state counts only once its ``complete`` attr is set (files of older writers could hold
+an unfinished one; :meth:`RunWriter.resume` drops it, :class:`RunFile` ignores it).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
+import os
+import re
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Iterable, Mapping
 
 import h5py
 import numpy as np
@@ -84,7 +98,7 @@ MODEL_AXES = ("knee_centre", "medial_axis", "anterior_axis", "proximal_axis")
 NODES_PER_CELL = {"tetra": 4, "hexahedron": 8, "wedge": 6, "pyramid": 5, "tetra10": 10, "hexahedron20": 20}
 """Cell types (meshio names) a part may have, with their node counts."""
 
-_ROOT_ATTRS = ("schema", "tiknee_version", "units", "scenario_name", "scenario", "created")
+_ROOT_ATTRS = ("schema", "tiknee_version", "units", "scenario_name", "scenario", "created", "planned_states", "failure")
 
 
 class RunFileError(ValueError):
@@ -93,6 +107,14 @@ class RunFileError(ValueError):
 
 class ScenarioMismatchError(RunFileError):
     """A run is resumed with scenario settings other than those stored in its file."""
+
+
+class RunFileWriteError(RunFileError):
+    """Writing to a run file failed (e.g. a full disk); the file keeps what it held before."""
+
+
+RESTART_COMPRESSION = {"compression": "gzip", "compression_opts": 4, "shuffle": True}
+"""h5py dataset options of the restart arrays: lossless gzip (level 4) after a byte shuffle."""
 
 
 NUMERIC_METADATA = ("precision", "arch")
@@ -187,15 +209,17 @@ def _attrs(obj: h5py.HLObject) -> dict[str, Any]:
     return {k: _decode_attr(v) for k, v in obj.attrs.items()}
 
 
-def _write_tree(group: h5py.Group, data: Mapping[str, Any], where: str) -> None:
-    """Write a nested dict: dicts become groups, everything else datasets."""
+def _write_tree(group: h5py.Group, data: Mapping[str, Any], where: str, **options: Any) -> None:
+    """Write a nested dict: dicts become groups, everything else datasets (``options`` go to
+    ``create_dataset`` for arrays of more than one element, e.g. compression)."""
     for key, value in data.items():
         if "/" in key or not key:
             raise RunFileError(f"{where}: bad dataset name {key!r}")
         if isinstance(value, Mapping):
-            _write_tree(group.require_group(key), value, f"{where}/{key}")
+            _write_tree(group.require_group(key), value, f"{where}/{key}", **options)
         else:
-            group.create_dataset(key, data=_as_array(value, f"{where}/{key}"))
+            arr = _as_array(value, f"{where}/{key}")
+            group.create_dataset(key, data=arr, **(options if arr.size > 1 else {}))
 
 
 def _read_tree(group: h5py.Group) -> dict[str, Any]:
@@ -210,6 +234,81 @@ def _complete_indices(f: h5py.File) -> list[int]:
     if states is None:
         return []
     return sorted(int(k) for k, g in states.items() if bool(g.attrs.get("complete", False)))
+
+
+def _part_path(path: Path) -> Path:
+    return path.with_name(path.name + ".part")
+
+
+def _fsync(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _replace_atomically(path: Path, fill) -> None:
+    """Write a new file with ``fill(h5py.File)`` into ``path``'s ``.part`` sibling, sync it and
+    rename it over ``path``; on any error (or interruption) the ``.part`` file is removed and
+    ``path`` is left as it was. Errors of the file system are raised as :class:`RunFileWriteError`."""
+    part = _part_path(path)
+    try:
+        with h5py.File(part, "w") as dst:
+            fill(dst)
+        _fsync(part)
+        os.replace(part, path)
+        try:
+            _fsync(path.parent)
+        except OSError:  # some file systems cannot sync a directory; the rename is done
+            pass
+    except BaseException as exc:
+        part.unlink(missing_ok=True)
+        if isinstance(exc, OSError):
+            raise RunFileWriteError(f"{path}: writing failed: {_os_reason(exc, path)}") from exc
+        raise
+
+
+def _os_reason(exc: OSError, path: Path) -> str:
+    """A short reason for a failed write: the system's own message where HDF5's long one holds it."""
+    text = exc.strerror or str(exc)
+    found = re.search(r"error message = '([^']*)'", text)
+    reason = found.group(1) if found else text.strip().splitlines()[0][:200]
+    if "No space" not in reason and _disk_full(path):
+        reason = f"{reason} (no space left on device)"
+    return reason
+
+
+def _disk_full(path: Path) -> bool:
+    """Whether ``path``'s file system has no room left (h5py reports a full disk only as a failed write)."""
+    try:
+        st = os.statvfs(path.parent)
+    except OSError:
+        return False
+    return st.f_bavail * st.f_frsize < 1 << 20
+
+
+def _copy_run(src: h5py.File, dst: h5py.File, keep_restarts: set[int] | None) -> None:
+    """Copy a run file's attrs, mesh, model and complete states (with the restart arrays of
+    ``keep_restarts`` only; None: of all) into an empty file."""
+    for name in src.attrs:
+        dst.attrs.create(name, src.attrs[name], dtype=src.attrs.get_id(name).dtype)
+    for name, item in src.items():
+        if name != "states":
+            src.copy(item, dst, name=name)
+    states = dst.create_group("states")
+    for key, g in src.get("states", {}).items():
+        if not bool(g.attrs.get("complete", False)):
+            continue
+        if keep_restarts is None or int(key) in keep_restarts or "restart" not in g:
+            src.copy(g, states, name=key)
+            continue
+        new = states.create_group(key, track_order=True)
+        for item in g:
+            if item != "restart":
+                g.copy(g[item], new, name=item)
+        for name in g.attrs:
+            new.attrs.create(name, g.attrs[name], dtype=g.attrs.get_id(name).dtype)
 
 
 # --------------------------------------------------------------------------------------------
@@ -249,6 +348,7 @@ class RunWriter:
         ligament_names: list[str] | tuple[str, ...] = (),
         metadata: Mapping[str, Any] | None = None,
         overwrite: bool = False,
+        planned_states: int | None = None,
     ) -> "RunWriter":
         """Create a run file and write the mesh and the model data.
 
@@ -276,7 +376,9 @@ class RunWriter:
         metadata
             Extra root attrs (e.g. ``backend``, ``precision``); may not reuse a schema attr name.
         overwrite
-            Replace an existing file.
+            Replace an existing file (the old one stays until the new one is complete on disk).
+        planned_states
+            How many states the run means to write (root attr ``planned_states``).
 
         Returns
         -------
@@ -304,14 +406,18 @@ class RunWriter:
                 raise RunFileError(f"{where}: node ids outside 0..{n - 1} (min {arr.min()}, max {arr.max()})")
             return arr
 
-        f = h5py.File(path, "w")
-        try:
+        if planned_states is not None and not (isinstance(planned_states, (int, np.integer)) and planned_states >= 1):
+            raise RunFileError(f"planned_states = {planned_states!r}: expected an integer >= 1")
+
+        def fill(f: h5py.File) -> None:
             f.attrs["schema"] = SCHEMA
             f.attrs["tiknee_version"] = tiknee.__version__
             f.attrs["units"] = json.dumps(UNITS)
             f.attrs["scenario_name"] = str(scenario_name)
             f.attrs["scenario"] = scenario_json(scenario)
             f.attrs["created"] = datetime.now(timezone.utc).isoformat(timespec="seconds")
+            if planned_states is not None:
+                f.attrs["planned_states"] = np.int64(planned_states)
             for key, value in metadata.items():
                 f.attrs[key] = _attr_value(value, f"metadata[{key!r}]")
 
@@ -384,12 +490,10 @@ class RunWriter:
             lig = model.create_group("ligaments")
             lig.attrs["names"] = np.array([str(s) for s in ligament_names], dtype=h5py.string_dtype())
             f.create_group("states")
-            f.flush()
-        except BaseException:
-            f.close()
-            path.unlink(missing_ok=True)
-            raise
-        return cls(f, path)
+
+        _part_path(path).unlink(missing_ok=True)
+        _replace_atomically(path, fill)
+        return cls(h5py.File(path, "r"), path)
 
     @classmethod
     def resume(cls, path: str | Path, scenario: Mapping[str, Any],
@@ -421,29 +525,22 @@ class RunWriter:
         path = Path(path)
         if not path.exists():
             raise FileNotFoundError(f"{path}: no run file to resume")
-        f = h5py.File(path, "r+")
+        _part_path(path).unlink(missing_ok=True)  # left by a process killed while writing
+        f = _open_h5(path)
         try:
-            _check_schema(f, path)
-            stored = json.loads(_decode_attr(f.attrs["scenario"]))
-            given = json.loads(scenario_json(scenario))
-            diff = _diff_keys(stored, given)
-            if diff:
-                raise ScenarioMismatchError(f"{path}: scenario differs from the stored one at keys: {', '.join(diff)}")
-            for key in NUMERIC_METADATA:
-                if key in f.attrs and key in (metadata or {}):
-                    was, now = _decode_attr(f.attrs[key]), metadata[key]
-                    if str(was) != str(now):
-                        raise ScenarioMismatchError(f"{path}: the run was made with {key} {was!r}, resumed with "
-                                                    f"{now!r}; its states would mix the two")
-            for name in [k for k, g in f["states"].items() if not bool(g.attrs.get("complete", False))]:
-                del f["states"][name]
+            check_resumable(f, path, scenario, metadata)
+            unfinished = [k for k, g in f["states"].items() if not bool(g.attrs.get("complete", False))]
             done = _complete_indices(f)
             if done != list(range(len(done))):
                 raise RunFileError(f"{path}: complete states {done} are not 0..{len(done) - 1}")
-            f.flush()
         except BaseException:
             f.close()
             raise
+        if unfinished:  # a file of an older, in-place writer: rewrite it without them
+            f.close()
+            with h5py.File(path, "r") as old:
+                _replace_atomically(path, lambda dst: _copy_run(old, dst, None))
+            f = h5py.File(path, "r")
         return cls(f, path)
 
     # ---- state access
@@ -474,8 +571,9 @@ class RunWriter:
         attrs: Mapping[str, Any],
         datasets: Mapping[str, Any],
         restart: Mapping[str, np.ndarray] | None = None,
+        keep_restarts: Iterable[int] | None = None,
     ) -> None:
-        """Write one converged state; ``complete`` is set last, then the file is flushed.
+        """Write one converged state: the file is replaced by one with the state added, atomically.
 
         Parameters
         ----------
@@ -488,13 +586,18 @@ class RunWriter:
             (k,), ``ligament_force`` (n_lig, 3), ``kinematics`` (6,), ``attachment_force`` (3,)
             are checked against the model when present.
         restart
-            Arrays the solver needs to resume exactly from this state.
+            Arrays the solver needs to resume exactly from this state (stored compressed).
+        keep_restarts
+            The earlier states whose restart arrays the file keeps (None: all); a run passes the
+            states a resume may still start from, so the others' arrays are dropped.
 
         Raises
         ------
         RunFileError
             If the state ``index`` is already complete, is not the next index, or data are missing
             or of the wrong shape (the message names the state and the item).
+        RunFileWriteError
+            If the file system fails (a full disk): the file keeps the states it had.
         """
         where = f"{self.path}: state {index}"
         done = self.n_complete
@@ -510,18 +613,46 @@ class RunWriter:
         if "complete" in attrs:
             raise RunFileError(f"{where}: 'complete' is set by the writer, not passed in attrs")
         self._check_datasets(where, datasets)
-        if key in states:  # a half-written state from this session
-            del states[key]
-        g = states.create_group(key, track_order=True)  # attrs listed in write order: complete last
-        _write_tree(g, datasets, f"{where}")
-        if "kinematics" in g:
-            g["kinematics"].attrs["names"] = np.array(KINEMATICS_NAMES, dtype=h5py.string_dtype())
-        if restart:
-            _write_tree(g.create_group("restart"), restart, f"{where} restart")
-        for k, v in attrs.items():
-            g.attrs[k] = _attr_value(v, f"{where} attr {k!r}")
-        g.attrs["complete"] = True
-        self._f.flush()
+        attr_values = {k: _attr_value(v, f"{where} attr {k!r}") for k, v in attrs.items()}
+        keep = None if keep_restarts is None else {int(i) for i in keep_restarts}
+
+        def fill(src: h5py.File, dst: h5py.File) -> None:
+            _copy_run(src, dst, keep)
+            if "failure" in dst.attrs:  # the run has moved past the state that failed
+                del dst.attrs["failure"]
+            g = dst["states"].create_group(key, track_order=True)  # attrs listed in write order: complete last
+            _write_tree(g, datasets, f"{where}")
+            if "kinematics" in g:
+                g["kinematics"].attrs["names"] = np.array(KINEMATICS_NAMES, dtype=h5py.string_dtype())
+            if restart:
+                _write_tree(g.create_group("restart"), restart, f"{where} restart", **RESTART_COMPRESSION)
+            for k, v in attr_values.items():
+                g.attrs[k] = v
+            g.attrs["complete"] = True
+
+        self._commit(fill)
+
+    def record_failure(self, state: int, name: str, error: str, message: str) -> None:
+        """Record in the file (root attr ``failure``, JSON) that state ``state`` (``name``)
+        failed with ``error`` (the exception's class name) and ``message``; the states before it
+        stay as they are. A later :meth:`write_state` removes the record."""
+        text = json.dumps({"state": int(state), "name": str(name), "error": str(error), "message": str(message)})
+
+        def fill(src: h5py.File, dst: h5py.File) -> None:
+            _copy_run(src, dst, None)
+            dst.attrs["failure"] = text
+
+        self._commit(fill)
+
+    def _commit(self, fill) -> None:
+        """Replace the file on disk by the new version ``fill(src, dst)`` writes into ``dst`` from
+        the current one, ``src`` (:func:`_replace_atomically`)."""
+        self._f.close()
+        try:
+            with h5py.File(self.path, "r") as src:
+                _replace_atomically(self.path, lambda dst: fill(src, dst))
+        finally:
+            self._f = h5py.File(self.path, "r")
 
     def _check_datasets(self, where: str, datasets: Mapping[str, Any]) -> None:
         if "u" not in datasets:
@@ -542,9 +673,8 @@ class RunWriter:
     # ---- closing
 
     def close(self) -> None:
-        """Flush and close the file (idempotent)."""
+        """Close the file (idempotent); everything written is already on disk."""
         if self._f.id.valid:
-            self._f.flush()
             self._f.close()
 
     def __enter__(self) -> "RunWriter":
@@ -558,6 +688,79 @@ def _check_schema(f: h5py.File, path: Path) -> None:
     schema = _decode_attr(f.attrs.get("schema", ""))
     if schema != SCHEMA:
         raise RunFileError(f"{path}: schema {schema!r}, expected {SCHEMA!r} (not a tiknee run file?)")
+    missing = [g for g in ("mesh", "mesh/nodes", "mesh/parts", "model", "states") if g not in f]
+    if missing:
+        raise RunFileError(f"{path}: not a complete tiknee run file (missing /{', /'.join(missing)})")
+
+
+def _open_h5(path: Path) -> h5py.File:
+    """Open a run file read-only; a missing file, a folder or bytes that are not HDF5 raise one
+    :class:`RunFileError` naming the path (HDF5 data are only read as data: nothing is executed)."""
+    if path.is_dir():
+        raise RunFileError(f"{path}: is a folder, expected a run file (for example OUT/run.h5)")
+    if not path.exists():
+        raise RunFileError(f"{path}: no such run file")
+    try:
+        return h5py.File(path, "r")
+    except OSError as exc:
+        size = path.stat().st_size
+        what = "an empty file" if size == 0 else f"not a readable HDF5 file ({size} bytes; damaged or truncated?)"
+        raise RunFileError(f"{path}: {what}") from exc
+
+
+def _stored_scenario(f: h5py.File, path: Path) -> Any:
+    try:
+        return json.loads(_decode_attr(f.attrs["scenario"]))
+    except (KeyError, ValueError, TypeError) as exc:
+        raise RunFileError(f"{path}: its scenario attr is missing or not JSON") from exc
+
+
+def check_resumable(f: h5py.File, path: Path, scenario: Mapping[str, Any],
+                    metadata: Mapping[str, Any] | None = None) -> None:
+    """Raise :class:`ScenarioMismatchError` unless the run in ``f`` can be continued with
+    ``scenario`` and ``metadata`` (same settings; same :data:`NUMERIC_METADATA` where both give one)."""
+    _check_schema(f, path)
+    stored = _stored_scenario(f, path)
+    given = json.loads(scenario_json(scenario))
+    diff = _diff_keys(stored, given)
+    if diff:
+        shown = ", ".join(_describe_diff(stored, given, k) for k in diff[:4]) + (", ..." if len(diff) > 4 else "")
+        raise ScenarioMismatchError(f"{path}: made with other settings ({shown}); resume with the run's own "
+                                    "settings, or start a new run with --overwrite or another --out")
+    for key in NUMERIC_METADATA:
+        if key in f.attrs and key in (metadata or {}):
+            was, now = _decode_attr(f.attrs[key]), metadata[key]
+            if str(was) != str(now):
+                raise ScenarioMismatchError(f"{path}: the run was made with {key} {was!r}, resumed with "
+                                            f"{now!r}; its states would mix the two")
+
+
+def _describe_diff(stored: Any, given: Any, key: str) -> str:
+    """``key: file X, given Y`` for a dotted key of :func:`_diff_keys`."""
+    def at(tree: Any, dotted: str) -> Any:
+        for part in dotted.split(" ")[0].split("."):
+            if not isinstance(tree, dict) or part not in tree:
+                return "-"
+            tree = tree[part]
+        return tree
+
+    def short(v: Any) -> str:
+        text = json.dumps(v)
+        return text if len(text) <= 40 else text[:37] + "..."
+
+    if key == "<root>":
+        return "scenario"
+    return f"{key}: file {short(at(stored, key))}, given {short(at(given, key))}"
+
+
+def check_resume(path: str | Path, scenario: Mapping[str, Any], metadata: Mapping[str, Any] | None = None) -> int:
+    """Check, without changing it, that the run file ``path`` can be resumed with ``scenario``
+    and ``metadata``; returns its number of complete states. Raises :class:`RunFileError`
+    (:class:`ScenarioMismatchError` for other settings) naming the file."""
+    path = Path(path)
+    with _open_h5(path) as f:
+        check_resumable(f, path, scenario, metadata)
+        return len(_complete_indices(f))
 
 
 # --------------------------------------------------------------------------------------------
@@ -580,12 +783,15 @@ class RunFile:
 
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
-        if not self.path.exists():
-            raise FileNotFoundError(f"{self.path}: no such run file")
-        self._f = h5py.File(self.path, "r")
+        self._f = _open_h5(self.path)
         try:
             _check_schema(self._f, self.path)
             done = _complete_indices(self._f)
+        except (KeyError, ValueError, OSError) as exc:
+            self._f.close()
+            if isinstance(exc, RunFileError):
+                raise
+            raise RunFileError(f"{self.path}: damaged run file ({exc})") from exc
         except BaseException:
             self._f.close()
             raise
@@ -607,10 +813,31 @@ class RunFile:
     def meta(self) -> dict[str, Any]:
         """Root attrs, with ``units`` and ``scenario`` decoded from JSON."""
         out = _attrs(self._f)
-        for key in ("units", "scenario"):
+        for key in ("units", "scenario", "failure"):
             if key in out:
-                out[key] = json.loads(out[key])
+                try:
+                    out[key] = json.loads(out[key])
+                except (TypeError, ValueError) as exc:
+                    raise RunFileError(f"{self.path}: its root attr {key!r} is not JSON") from exc
         return out
+
+    @property
+    def planned_states(self) -> int | None:
+        """How many states the run meant to write (None: not recorded)."""
+        v = self._f.attrs.get("planned_states")
+        return None if v is None else int(v)
+
+    @property
+    def failure(self) -> dict[str, Any] | None:
+        """The failure that ended the run (``state``, ``name``, ``error``, ``message``), or None."""
+        v = self._f.attrs.get("failure")
+        if v is None:
+            return None
+        try:
+            out = json.loads(_decode_attr(v))
+        except ValueError as exc:
+            raise RunFileError(f"{self.path}: its failure attr is not JSON") from exc
+        return out if isinstance(out, dict) else {"message": str(out)}
 
     @property
     def model_attrs(self) -> dict[str, Any]:
@@ -685,12 +912,15 @@ class RunFile:
         """
         g = self._state(index)
         out = _attrs(g)
-        for key, item in g.items():
-            if key == "restart" and not restart:
-                continue
-            if key in out:
-                raise RunFileError(f"{self.path}: state {index} has both an attr and a dataset named {key!r}")
-            out[key] = _read_tree(item) if isinstance(item, h5py.Group) else item[()]
+        try:
+            for key, item in g.items():
+                if key == "restart" and not restart:
+                    continue
+                if key in out:
+                    raise RunFileError(f"{self.path}: state {index} has both an attr and a dataset named {key!r}")
+                out[key] = _read_tree(item) if isinstance(item, h5py.Group) else item[()]
+        except (OSError, KeyError) as exc:
+            raise RunFileError(f"{self.path}: state {index} cannot be read, the file is damaged ({exc})") from exc
         return out
 
     @property

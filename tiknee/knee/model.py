@@ -30,7 +30,6 @@ of the reference pose); the tibia turns by a few degrees under the largest momen
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -39,72 +38,10 @@ from ..geometry.grood_suntay import FemurLandmarks, TibiaLandmarks, joint_kinema
 from ..geometry.knee_mesh import KneeMesh
 from ..solver import ContactPair, Model, RigidBody, Springs, Tie
 from . import materials as mats
+from .scenario import KneeModelSettings
 
 TIBIA_PARTS = ("tibia", "fibula", "medial_meniscus_anchor", "lateral_meniscus_anchor")
 LIGAMENTS = ("mcl", "lcl", "acl", "pcl")
-
-
-@dataclass(frozen=True)
-class KneeModelSettings:
-    """Modelling choices.
-
-    Attributes
-    ----------
-    materials : :class:`~tiknee.knee.materials.KneeMaterials`, every tissue's parameters (Tables 3, 4)
-    tuned_ligaments : ligament moduli vary with the moment (Table 4); False keeps the 0 N m values
-    rigid_bones : tibia and fibula rigid (True) or deformable T4 (Table 3 bone): the tibial
-        cartilage and the fibula are then tied to the tibia (dual mortar), the ligament insertions,
-        meniscal horns and anchor rings to the nearest bone surface (node ties), and the load
-        acts through a coupling on the distal tibia. The femur is rigid and fixed in both.
-        The anchor rings are then placeholder spring ends of negligible stiffness (see
-        ``KneeModel``). The deformable bone keeps its physical density (1.9e-9 tonne/mm^3), so the
-        heavy tibia's rigid-body motion against the soft restraints is the slowest mode: with
-        kinetic damping the 1 mm knee's states before lift-off converge to the sweep's tolerance
-        in 1600-7600 increments (rigid: 300-1350), those past it, where only the collateral
-        ligament holds the turning tibia, in over 20 000, each increment about twice the cost
-        (``scenarios/bone_model.py`` measures what rigid bones change). A lighter bone would need
-        the mass-scaling target taken from the soft tissues' stable step rather than the model's
-        (``dt_target_factor`` multiplies the latter, which a light bone lowers).
-    tibia_density : tonne/mm^3 of the rigid tibia body. A quasi-static answer does not depend on
-        it; it only places the tibia's rigid-body frequencies among the tissue's, which sets how
-        fast the relaxation converges (a physical bone density, 1.9e-9, makes the tibia the
-        slowest mode by far)
-    contact_kappa, contact_penalty, contact_damping : contact multiplier step, penalty step and
-        damping (:class:`~tiknee.solver.ContactPair`)
-    meniscus_two_pass : the tibial cartilage / meniscus contact also in reverse for the edges of
-        the meniscus' inferior surface (its free-boundary nodes as slaves against the tibial
-        cartilage; ``ContactPair(two_pass="boundary")``). With one pass (tibial cartilage slaves
-        only) the meniscus' lower rim edge can sink into the cartilage unseen, as no slave node
-        lies on it: in passive flexion at 50 degrees a cartilage node so passed was found
-        0.52 mm inside when the rim slid off it, and its ejection stalled the run.
-    contact_extension : how far past a master surface's free boundary contact still acts, fading,
-        as a fraction of the mean master edge (``ContactPair.extension``; None: no limit, the
-        slave pushed by the boundary's nodal normal however far beyond it lies)
-    dt_target_factor : mass scaling target as a multiple of the unscaled stable step (None: none)
-    horns_slide : with rigid bones, the meniscal horns' end-face nodes follow the tibia in the plane
-        normal to the tibial axis and slide freely along it (``RigidBody.slide_nodes``); False
-        slaves them fully. Deformable bones always tie them fully (a node tie has no sliding form).
-    soft_formulation : element formulation of the soft-tissue hexahedra ("h8": F-bar)
-    """
-
-    materials: mats.KneeMaterials = field(default_factory=mats.KneeMaterials)
-    tuned_ligaments: bool = True
-    rigid_bones: bool = True
-    tibia_density: float = 2.0e-12
-    contact_kappa: float = 0.05
-    contact_penalty: float = 0.25
-    contact_damping: float = 0.2
-    meniscus_two_pass: bool = True
-    contact_extension: float | None = 0.1
-    dt_target_factor: float | None = 1.5
-    horns_slide: bool = True
-    soft_formulation: str = "h8r"
-
-    def __post_init__(self) -> None:
-        if not self.tibia_density > 0:
-            raise ValueError(f"KneeModelSettings.tibia_density = {self.tibia_density}: expected > 0 tonne/mm^3")
-        if self.soft_formulation not in ("h8", "h8r"):
-            raise ValueError(f"KneeModelSettings.soft_formulation = {self.soft_formulation!r}: expected 'h8' or 'h8r'")
 
 
 TIBIAL_TOPS = ("medial_tibial_cartilage_top", "lateral_tibial_cartilage_top")

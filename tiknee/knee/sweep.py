@@ -5,121 +5,29 @@ moments 1..15 N m in 1 N m steps, each from the previous equilibrium, then valgu
 -1..-15 N m, the first of them from the 0 N m equilibrium (state 0). Each converged state is
 written to the run file at once, with the solver snapshot it ends in; ``resume`` restores the
 snapshot of the state a missing one starts from and continues, giving the same numbers as an
-uninterrupted run.
+uninterrupted run. Only the states a resume may start from keep their snapshot (the last one,
+and state 0 until the valgus branch has started from it), so a finished sweep keeps none. A
+state that fails (divergence, no convergence) ends the run: the states before it stay, and the
+file records the failure (:meth:`~tiknee.io.RunWriter.record_failure`).
 """
 
 from __future__ import annotations
 
-import dataclasses
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from ..conventions import ANTERIOR_AXIS, MEDIAL_AXIS, PROXIMAL_AXIS
-from ..geometry.knee import KneeGeometry
-from ..geometry.knee_mesh import KneeMeshSettings, build_knee_mesh
+from ..geometry.knee_mesh import build_knee_mesh
 from ..io import RunWriter
-from ..solver import AdaptiveDamping, KineticDamping, LoadStep, Solver
-from .model import LIGAMENTS, KneeModel, KneeModelSettings
+from ..solver import AdaptiveDamping, KineticDamping, LoadStep, Solver, SolverError
+from .model import LIGAMENTS, KneeModel
+from .scenario import SweepScenario
 
 
 DAMPING_SCHEMES = {"kinetic": KineticDamping, "adaptive": AdaptiveDamping}
-"""The damping schemes a knee scenario may name (its ``damping`` field)."""
-
-
-def check_damping(owner: str, name: str) -> None:
-    if name not in DAMPING_SCHEMES:
-        raise ValueError(f"{owner}.damping = {name!r}: expected 'kinetic' or 'adaptive'")
-
-
-def default_moments() -> tuple[float, ...]:
-    return tuple(float(m) for m in range(0, 16)) + tuple(-float(m) for m in range(1, 16))
-
-
-@dataclass(frozen=True)
-class SweepScenario:
-    """The varus/valgus sweep (Mootanah et al. 2014): loads, moments, mesh and solver settings.
-
-    Attributes
-    ----------
-    axial_n : axial load along the tibia, N (paper: 374)
-    moments_nm : the states' frontal moments, N m, varus > 0; must start with 0, then the varus
-        moments in increasing order, then the valgus moments in decreasing order
-    element_size : cartilage and meniscus element size, mm (paper's Case 3: 1 mm)
-    tol_force, tol_disp : equilibrium tolerances (:class:`~tiknee.solver.LoadStep`). 2e-3 of the
-        load is a residual of 0.75 N on 374 N, in norm over all nodes and in every part's net
-        force; all 31 default states reach it (300-1350 increments with kinetic damping, measured). The compartment
-        forces differed from a 5e-3 run by at most 3.6 N (measured before the meniscus-edge
-        contact). What a tighter tolerance
-        changes is measured by ``scenarios/tolerance_effect.py``; the tibia's axial balance is
-        tested (tests/test_knee.py)
-    accept_force, stall_steps : a state whose residual stalls (no 5 % gain in ``stall_steps``
-        increments) below ``accept_force`` is kept, marked ``converged = False`` in the run file
-        and the report (:class:`~tiknee.solver.LoadStep`); None makes such a state an error
-    ramp_steps, max_steps, check_every : increments per state
-    damping : "kinetic" (:class:`~tiknee.solver.KineticDamping`, the default here) or "adaptive"
-        (the solver's default). Measured on the 1 mm knee, states 0, 3, 6, 9, 12 N m: 4450
-        increments in all with kinetic damping, 6300 with adaptive (54.6 s against 75.6 s), the
-        varus angle within 0.025 deg of each other
-    model : :class:`KneeModelSettings` (its ``materials``: every tissue parameter)
-    geometry : :class:`~tiknee.geometry.knee.KneeGeometry`, every dimension
-    cartilage_layers, meniscus_layers, ligament_size, bone_size : the rest of
-        :class:`~tiknee.geometry.knee_mesh.KneeMeshSettings` (element_size above)
-    """
-
-    name: str = "mootanah2014"
-    axial_n: float = 374.0
-    moments_nm: tuple[float, ...] = field(default_factory=default_moments)
-    element_size: float = 1.0
-    tol_force: float = 2e-3
-    tol_disp: float = 1e-2
-    accept_force: float | None = 2e-2
-    stall_steps: int = 2500
-    ramp_steps: int = 300
-    max_steps: int = 40_000
-    check_every: int = 50
-    damping: str = "kinetic"
-    model: KneeModelSettings = field(default_factory=KneeModelSettings)
-    geometry: KneeGeometry = field(default_factory=KneeGeometry)
-    cartilage_layers: int = 2
-    meniscus_layers: int = 2
-    ligament_size: float = 2.0
-    bone_size: float = 8.0
-
-    def __post_init__(self) -> None:
-        m = list(self.moments_nm)
-        if not m or m[0] != 0.0:
-            raise ValueError(f"SweepScenario.moments_nm = {self.moments_nm}: the first state must be 0 N m")
-        varus = [x for x in m[1:] if x > 0]
-        valgus = [x for x in m[1:] if x < 0]
-        if m[1:] != varus + valgus or varus != sorted(varus) or valgus != sorted(valgus, reverse=True) or 0.0 in m[1:]:
-            raise ValueError(f"SweepScenario.moments_nm = {self.moments_nm}: expected 0, increasing varus (> 0), "
-                             "then decreasing valgus (< 0) moments, each once")
-        check_damping("SweepScenario", self.damping)
-        if not (np.isfinite(self.axial_n) and self.axial_n > 0):
-            raise ValueError(f"SweepScenario.axial_n = {self.axial_n}: expected a compressive load > 0 N")
-
-    def parents(self) -> list[int]:
-        """Index of the state each state starts from (-1: the unloaded reference)."""
-        out = []
-        for i, m in enumerate(self.moments_nm):
-            if i == 0:
-                out.append(-1)
-            elif m < 0 and self.moments_nm[i - 1] > 0:
-                out.append(0)
-            else:
-                out.append(i - 1)
-        return out
-
-    def as_dict(self) -> dict:
-        return dataclasses.asdict(self)
-
-    def mesh_settings(self) -> KneeMeshSettings:
-        return KneeMeshSettings(element_size=self.element_size, cartilage_layers=self.cartilage_layers,
-                                meniscus_layers=self.meniscus_layers, ligament_size=self.ligament_size,
-                                bone_size=self.bone_size)
+"""The damping scheme classes of the names a knee scenario may give (:data:`~tiknee.knee.scenario.DAMPING_NAMES`)."""
 
 
 def flatten_snapshot(snap: dict) -> dict:
@@ -138,7 +46,8 @@ def build(scenario: SweepScenario) -> KneeModel:
     return KneeModel(km, scenario.model)
 
 
-def open_run_file(path: Path, knee: KneeModel, name: str, settings: dict, metadata: dict) -> RunWriter:
+def open_run_file(path: Path, knee: KneeModel, name: str, settings: dict, metadata: dict,
+                  planned_states: int | None = None) -> RunWriter:
     """A new run file for a knee scenario: mesh, reported contact passes, axes, landmarks, ligaments."""
     mesh = knee.km.mesh
     surfaces = {k: s.facets for k, s in mesh.surfaces.items()}
@@ -160,7 +69,7 @@ def open_run_file(path: Path, knee: KneeModel, name: str, settings: dict, metada
                             model_attrs=model_attrs, scenario_name=name, scenario=settings,
                             node_sets=dict(mesh.node_sets), surfaces=surfaces, landmarks=knee.km.landmarks,
                             contact_passes=passes, ligament_names=list(LIGAMENTS), metadata=metadata,
-                            overwrite=True)
+                            overwrite=True, planned_states=planned_states)
 
 
 def state_record(knee: KneeModel, res, out: dict) -> tuple[dict, dict]:
@@ -199,7 +108,8 @@ def run_sweep(scenario: SweepScenario, path: str | Path, *, resume: bool = False
     if resume and path.exists():
         writer = RunWriter.resume(path, scenario.as_dict(), metadata)
     else:
-        writer = open_run_file(path, knee, scenario.name, scenario.as_dict(), meta)
+        writer = open_run_file(path, knee, scenario.name, scenario.as_dict(), meta,
+                               planned_states=len(scenario.moments_nm))
     solver = Solver(knee.model, damping=DAMPING_SCHEMES[scenario.damping](), timer=timer)
     parents = scenario.parents()
     start = writer.n_complete
@@ -231,7 +141,11 @@ def run_sweep(scenario: SweepScenario, path: str | Path, *, resume: bool = False
                 monitor = lambda it, res: bar.set_postfix_str(f"{m:+g} Nm  step {it}  residual {res:.2e}")  # noqa: E731
             else:
                 monitor = None
-            res = solver.solve_step(step, monitor=monitor)
+            try:
+                res = solver.solve_step(step, monitor=monitor)
+            except SolverError as exc:  # the states before it stay; the file says which state failed and why
+                writer.record_failure(i, step.name, type(exc).__name__, str(exc))
+                raise
             out = timed("step end: knee outputs (kinematics, loads)", knee.outputs)(solver, res)
             snap = solver.snapshot()
             if i in parents[i + 1:]:
@@ -239,7 +153,11 @@ def run_sweep(scenario: SweepScenario, path: str | Path, *, resume: bool = False
             attrs, datasets = state_record(knee, res, out)
             attrs.update({"moment_Nm": m, "axial_N": scenario.axial_n, "parent": parent, "tol_force": scenario.tol_force})
             datasets["ligament_modulus"] = np.array([moduli[n] for n in LIGAMENTS])
-            timed("step end: run-file write", writer.write_state)(i, attrs, datasets, restart=flatten_snapshot(snap))
+            # restart arrays only where a resume may start: the states that later states start from
+            resumable = {p for p in parents[i + 1:] if 0 <= p <= i}
+            timed("step end: run-file write", writer.write_state)(
+                i, attrs, datasets, restart=flatten_snapshot(snap) if i in resumable else None,
+                keep_restarts=resumable)
             written += 1
             if bar is not None:
                 bar.update(1)

@@ -361,11 +361,11 @@ class Mesh:
             raise MeshError(f"Mesh.add_surface: a surface named {surface.name!r} exists; pass replace=True")
         self.surfaces[surface.name] = surface
 
-    def validate(self, rel_tol: float = 1e-9) -> None:
+    def validate(self, rel_tol: float = 1e-9, interface_nodes: np.ndarray | None = None) -> None:
         """Raise `MeshError` unless the mesh passes `tiknee.mesh.validate.validate_mesh`."""
         from .validate import validate_mesh  # validate.py imports this module
 
-        validate_mesh(self, rel_tol=rel_tol)
+        validate_mesh(self, rel_tol=rel_tol, interface_nodes=interface_nodes)
 
     def copy(self, nodes: np.ndarray | None = None) -> Mesh:
         """Return a new mesh sharing the immutable blocks and surfaces, optionally with new nodes."""

@@ -136,7 +136,7 @@ def _check_block(nodes: np.ndarray, block: ElementBlock, vol_tol: float, geometr
     return problems
 
 
-def validate_mesh(mesh: Mesh, rel_tol: float = 1e-9) -> None:
+def validate_mesh(mesh: Mesh, rel_tol: float = 1e-9, interface_nodes: np.ndarray | None = None) -> None:
     """Check a mesh and raise one `MeshError` listing every problem found.
 
     Checks: finite coordinates; connectivity in range; no element repeating a
@@ -153,6 +153,9 @@ def validate_mesh(mesh: Mesh, rel_tol: float = 1e-9) -> None:
         Mesh to check.
     rel_tol : float
         Tolerance relative to the bounding-box diagonal ``d`` (lengths) or ``d**3`` (volumes).
+    interface_nodes : array of node ids, optional
+        Nodes of interfaces the model declares (tie and contact surfaces, coupled node sets):
+        coincident nodes of different parts of which one is among them are not warned about.
 
     Raises
     ------
@@ -185,9 +188,14 @@ def validate_mesh(mesh: Mesh, rel_tol: float = 1e-9) -> None:
             same = ~used[pairs[:, 0]] | ~used[pairs[:, 1]]
             for mask in part_sets:
                 same |= mask[pairs[:, 0]] & mask[pairs[:, 1]]
-            if (~same).any():
-                warnings.warn(f"{int((~same).sum())} pairs of coincident nodes belong to different parts, e.g. "
-                              f"{_ids(pairs[~same])}: an interface to tie or contact, or to merge with "
+            declared = np.zeros(n, dtype=bool)
+            if interface_nodes is not None:
+                ids = np.asarray(interface_nodes, dtype=np.int64).ravel()
+                declared[ids[(ids >= 0) & (ids < n)]] = True
+            undeclared = ~same & ~declared[pairs[:, 0]] & ~declared[pairs[:, 1]]
+            if undeclared.any():
+                warnings.warn(f"{int(undeclared.sum())} pairs of coincident nodes belong to different parts, e.g. "
+                              f"{_ids(pairs[undeclared])}: an interface to tie or contact, or to merge with "
                               "tiknee.mesh.merge_coincident_nodes", stacklevel=3)
             pairs = pairs[same]
         if len(pairs):

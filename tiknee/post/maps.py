@@ -115,6 +115,7 @@ def pressure_maps(
     out.parent.mkdir(parents=True, exist_ok=True)
     was_off_screen = pv.OFF_SCREEN
     pv.OFF_SCREEN = True
+    logger = _quiet_vtk_warnings()
     try:
         plotter = pv.Plotter(shape=(1, len(panels)), off_screen=True,
                              window_size=(panel_size[0] * len(panels), panel_size[1]), border=False)
@@ -144,5 +145,21 @@ def pressure_maps(
                            "a VTK with OSMesa/EGL or an X server is needed") from exc
     finally:
         pv.OFF_SCREEN = was_off_screen
+        if logger is not None:
+            logger[0].SetStderrVerbosity(logger[1])
     return out
+
+
+def _quiet_vtk_warnings():
+    """Raise VTK's stderr threshold to errors while rendering off screen: its render-window
+    chain first tries an X server and warns "bad X server connection" before falling back to
+    EGL or OSMesa, which render the same picture. Returns (vtkLogger, previous verbosity), or
+    None where this VTK has no vtkLogger."""
+    try:
+        from vtkmodules.vtkCommonCore import vtkLogger
+    except ImportError:  # pragma: no cover - every VTK 9 has it
+        return None
+    previous = vtkLogger.GetCurrentVerbosityCutoff()
+    vtkLogger.SetStderrVerbosity(vtkLogger.VERBOSITY_ERROR)
+    return vtkLogger, previous
 

@@ -69,7 +69,7 @@ def _run_section(run: RunFile, path: Path, states: list[dict]) -> list[str]:
     attrs = [run.state_attrs(i) for i in range(run.n_states)]
     steps = np.array([a["n_steps"] for a in attrs], dtype=float)
     wall = sum(float(a["wall_s"]) for a in attrs)
-    standard = {"schema", "tiknee_version", "units", "scenario_name", "scenario", "created"}
+    standard = {"schema", "tiknee_version", "units", "scenario_name", "scenario", "created", "planned_states", "failure"}
     lines = [
         f"- file: `{path.name}` (schema {meta.get('schema')}, created {meta.get('created')})",
         f"- scenario: **{meta.get('scenario_name')}**; tiknee {meta.get('tiknee_version')}",
@@ -232,6 +232,60 @@ def _state_section(curves: CompartmentCurves, states: list[dict]) -> list[str]:
     return _table(header, body)
 
 
+def completeness(run: RunFile) -> list[str]:
+    """Sentences saying that a run is incomplete (states present of those planned) and how it
+    failed, if it did; empty for a finished run."""
+    out = []
+    planned, failure = run.planned_states, run.failure
+    if planned is not None and run.n_states < planned:
+        how = "it failed (below)" if failure else "it was interrupted or is still running"
+        out.append(f"Incomplete run: {run.n_states} of {planned} planned states; {how}. "
+                   "`tiknee run ... --resume` with the same options continues it.")
+    if failure:
+        first = str(failure.get("message", "")).strip().splitlines()
+        out.append(f"The run failed at state {failure.get('state')} ({failure.get('name')}): "
+                   f"{failure.get('error')}: {first[0] if first else ''}")
+    return out
+
+
+def run_summary(h5_path: str | Path) -> list[str]:
+    """A few lines for the terminal at the end of a run: states, the normalised and absolute
+    force FSE and the normalised peak-pressure FSE against the cadaver, lift-off, medial share."""
+    with RunFile(h5_path) as run:
+        lines = completeness(run)
+        n = run.n_states
+        if n == 0:
+            return lines + ["no complete state"]
+        attrs = [run.state_attrs(i) for i in range(n)]
+        stalled = sum(not bool(a.get("converged", True)) for a in attrs)
+        lines.append(f"states: {n}" + (f" ({stalled} stalled below the acceptance limit)" if stalled else
+                                       ", every one converged"))
+        if "prescribed_flexion_deg" in attrs[0]:
+            return lines
+        curves, _ = compartment_curves(run).unique_by_moment()
+    try:
+        rows = compare_with_table5(curves, require_all=False)
+    except ValueError as exc:
+        return lines + [f"no Table 5 comparison: {exc}"]
+    fse = {(r.quantity, r.compartment, r.kind): r.fse_percent for r in rows}
+
+    def pair(q: str, kind: str) -> str:
+        return " / ".join(_f(fse.get((q, c, kind)), 1) for c in ("medial", "lateral"))
+
+    lines.append(f"FSE vs cadaver, medial / lateral, % (over {len(rows[0].moments)} moments): normalised force "
+                 f"{pair('force', 'normalised')}, normalised peak pressure {pair('peak_pressure', 'normalised')}, "
+                 f"absolute force {pair('force', 'absolute')}")
+    exp = table5_curves("exp")
+    lift = []
+    for side, comp in (("varus", "lateral"), ("valgus", "medial")):
+        v, m = (lift_off_moment(c.moment_Nm, getattr(c, f"{comp}_force"), c.axial_N, side=side) for c in (curves, exp))
+        lift.append(f"{side} {v:.2f} N m" if v is not None else f"{side} not reached")
+        lift[-1] += f" (cadaver {m:.2f})" if m is not None else ""
+    lines.append("lift-off: " + ", ".join(lift))
+    lines += _share_section(curves)
+    return lines
+
+
 def make_report(h5_path: str | Path, out_dir: str | Path) -> Path:
     """Write ``report.md`` and figures 10-12 for one run.
 
@@ -265,7 +319,11 @@ def make_report(h5_path: str | Path, out_dir: str | Path) -> Path:
         maps_states = figure10_states(curves)
         pressure_maps(run, maps_states, out / "fig10_pressure_maps.png")
         comparison, rows = _comparison_section(curves)
-        lines = [f"# tiknee run report: {run.meta.get('scenario_name')}", "", "## Run", ""]
+        lines = [f"# tiknee run report: {run.meta.get('scenario_name')}", ""]
+        status = completeness(run)
+        if status:
+            lines += [f"**{s}**" for s in status] + [""]
+        lines += ["## Run", ""]
         lines += _run_section(run, h5_path, states)
         if dropped:
             lines += ["", f"States {[int(all_curves.state_index[d]) for d in dropped]} repeat an earlier moment and are "

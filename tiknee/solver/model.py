@@ -56,7 +56,7 @@ class Model:
             "h8r" (uniform strain with hourglass control, :mod:`tiknee.solver.hex8r`).
         """
         if validate:
-            mesh.validate()
+            mesh.validate(interface_nodes=_declared_interface_nodes(mesh, bodies, contacts, ties))
         if not 0.0 < dt_safety <= 1.0:
             raise ValueError(f"dt_safety = {dt_safety}: expected 0 < dt_safety <= 1")
         self = cls()
@@ -398,3 +398,33 @@ class Model:
     @property
     def n_elements(self) -> int:
         return sum(g.n_elem for g in self.groups)
+
+
+def _declared_interface_nodes(mesh, bodies, contacts, ties) -> np.ndarray:
+    """Node ids on the interfaces a model declares: contact and tie surfaces (or tied node sets)
+    and the node sets coupled to rigid bodies. Coincident nodes of different parts there are
+    meant, so mesh validation does not warn about them."""
+    def nodes_of(names) -> list[np.ndarray]:
+        out = []
+        for name in ((names,) if isinstance(names, str) else tuple(names or ())):
+            if name in mesh.surfaces:
+                out.append(np.asarray(mesh.surfaces[name].nodes, dtype=np.int64))
+            elif name in mesh.node_sets:
+                out.append(np.asarray(mesh.node_sets[name], dtype=np.int64))
+        return out
+
+    def given(value) -> list[np.ndarray]:
+        if value is None:
+            return []
+        if isinstance(value, str):
+            return nodes_of(value)
+        return [np.asarray(value, dtype=np.int64).ravel()]
+
+    found: list[np.ndarray] = [np.zeros(0, dtype=np.int64)]
+    for pair in contacts:
+        found += nodes_of(pair.slave) + nodes_of(pair.master)
+    for tie in ties:
+        found += nodes_of(tie.slave) + nodes_of(tie.master)
+    for body in bodies:
+        found += given(body.nodes) + given(body.slide_nodes)
+    return np.unique(np.concatenate(found))

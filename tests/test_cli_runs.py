@@ -1,0 +1,60 @@
+"""``tiknee run`` end to end on a coarse knee: a failing state keeps and reports the states
+before it, ``--overwrite`` replaces a run, kill -9 at random moments loses nothing and the
+resumed run equals the uninterrupted one bit for bit, and a full disk fails with one line."""
+
+from __future__ import annotations
+
+import pytest
+
+from test_cli import tiknee
+
+import crash_harness
+
+pytestmark = pytest.mark.slow
+
+
+def test_a_diverging_state_ends_the_run_with_the_states_before_it_reported(tmp_path):
+    from tiknee.io import RunFile
+
+    out = tmp_path / "run"
+    proc = tiknee("run", "mootanah2014", "--element-size", "3", "--moments", "0,1000", "--out", str(out), "--quiet")
+    assert proc.returncode == 1, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in proc.stderr
+    assert "DivergenceError" in lines[0] and "+1000 Nm" in lines[0] and "1 state before it kept and reported" in lines[0]
+    with RunFile(out / "run.h5") as run:
+        assert run.n_states == 1 and run.planned_states == 2 and run.failure["state"] == 1
+    report = (out / "report.md").read_text()
+    assert "Incomplete run: 1 of 2 planned states" in report and "The run failed at state 1 (+1000 Nm)" in report
+    assert "states: 1, every one converged" in proc.stdout  # the summary
+
+    again = tiknee("run", "mootanah2014", "--element-size", "3", "--moments", "0,1000", "--out", str(out))
+    assert again.returncode == 2 and "a run is already there" in again.stderr  # never replaced silently
+    done = tiknee("run", "mootanah2014", "--element-size", "3", "--moments", "0,3", "--out", str(out), "--quiet",
+                  "--overwrite")
+    assert done.returncode == 0, done.stderr
+    with RunFile(out / "run.h5") as run:
+        assert run.n_states == 2 and run.failure is None
+        assert list(run.moments) == [0.0, 3.0]
+    assert "Incomplete" not in (out / "report.md").read_text()
+    assert "FSE vs cadaver" in done.stdout and "lift-off" in done.stdout and "Medial share" in done.stdout
+
+
+def test_kill_9_at_random_moments_loses_no_state_and_resumes_bit_for_bit(tmp_path):
+    """Three kills (the script ``scenarios/crash_harness.py`` makes 20): at a random moment, during
+    a state's write, at a random moment; then a resume to the end equals the uninterrupted run."""
+    record = crash_harness.harness(tmp_path / "harness", kills=3, seed=11, moments="0,3,-3")
+    for row in record["kills"]:
+        assert row["opens"] and row["lost_states"] == 0 and not row["differences"], row
+    assert record["final"]["exit"] == 0 and record["final"]["states"] == 3
+    assert record["final"]["differences"] == []
+    assert record["ok"]
+
+
+def test_a_full_disk_fails_with_one_line_and_keeps_the_finished_states(tmp_path):
+    result = crash_harness.full_disk(tmp_path, size_kib=1200, moments="0,3,-3")
+    if "skipped" in result:
+        pytest.skip(result["skipped"])
+    assert result["exit"] == 1
+    assert len(result["stderr"]) == 1 and "No space left on device" in result["stderr"][0], result
+    assert not result["part_left"]
