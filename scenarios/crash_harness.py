@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import random
 import shutil
 import signal
@@ -170,7 +169,7 @@ def main(argv: list[str] | None = None) -> int:
     # a file system with room for the reference's finished file but not for a run's restart
     # arrays and the new copy of the file a state's write makes beside it
     size = (args.out / "reference" / "run.h5").stat().st_size
-    record["full_disk"] = full_disk(args.out, size_kib=int(1.3 * size / 1024))
+    record["full_disk"] = full_disk(args.out, size_kib=int(1.6 * size / 1024))
     print(f"final resume: exit {record['final']['exit']}, {record['final']['states']} of "
           f"{record['final']['planned']} states, {len(record['final']['differences'])} differing from the reference")
     print(f"full disk: {record['full_disk']}")

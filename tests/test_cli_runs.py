@@ -52,9 +52,11 @@ def test_kill_9_at_random_moments_loses_no_state_and_resumes_bit_for_bit(tmp_pat
 
 
 def test_a_full_disk_fails_with_one_line_and_keeps_the_finished_states(tmp_path):
-    result = crash_harness.full_disk(tmp_path, size_kib=1200, moments="0,3,-3")
+    """A 3.5 MB file system holds the 3 mm knee's run file with its first state, not the second."""
+    result = crash_harness.full_disk(tmp_path, size_kib=3500, moments="0,3,-3")
     if "skipped" in result:
         pytest.skip(result["skipped"])
     assert result["exit"] == 1
     assert len(result["stderr"]) == 1 and "No space left on device" in result["stderr"][0], result
+    assert result["states_kept"] >= 1 and "state before it kept" in result["stderr"][0]
     assert not result["part_left"]

@@ -10,6 +10,7 @@ from tiknee.solver import FixedDofs, LoadStep, Model, RigidBody, Solver, Springs
 MAT = StVenantKirchhoff(100.0, 0.3, 1e-9)
 
 
+@pytest.mark.slow
 def test_moment_through_coupling_is_balanced_by_reactions():
     mesh = box("hexahedron", (2, 2, 4), (4.0, 4.0, 8.0))
     ref = np.array([2.0, 2.0, 9.0])  # reference node above the top face

@@ -105,6 +105,7 @@ def _soft_block_under_a_plate(contact):
                            tol_force=1e-8, tol_disp=1e-8, max_steps=5000)
 
 
+@pytest.mark.slow
 def test_weakly_held_contact_nodes_converge():
     """The knee's relaxation stalled on such nodes (a meniscus edge on the tibial cartilage) with
     the plain multiplier update; the default law converges and the plain one does not."""
@@ -166,6 +167,7 @@ def test_smooth_normals_keep_the_gap_continuous_across_a_facet_edge():
     assert np.abs(np.diff(facet)).max() > 8e-3
 
 
+@pytest.mark.slow
 def test_two_deformable_blocks_same_pressure_whichever_is_master():
     def run(slave, master):
         mesh = combine(block=(box_hex((4, 4, 2), (4.0, 4.0, 2.0)), (0, 0, 0)),
@@ -255,6 +257,7 @@ def _punch_edge_penetration(two_pass) -> float:
     return float(deepest)
 
 
+@pytest.mark.slow
 def test_a_master_edge_sinks_into_a_coarse_slave_in_one_pass_but_not_in_two():
     one, two, edge = (_punch_edge_penetration(t) for t in (False, True, "boundary"))
     # measured: 0.098 mm of the 0.2 mm press in one pass, 2.5e-7 mm in two; the bounds leave

@@ -11,6 +11,7 @@ import pytest
 import verify_hertz
 
 
+@pytest.mark.slow
 def test_hertz_sphere_on_block():
     ref = verify_hertz.hertz()
     out = verify_hertz.run(h_min=0.6)
@@ -20,6 +21,7 @@ def test_hertz_sphere_on_block():
     assert out["max_penetration"] < 0.01 * 0.6  # a stated fraction (1 %) of the element size
 
 
+@pytest.mark.slow
 def test_sphere_on_bonded_thin_layer():
     out = verify_hertz.run(layer=2.0, h_min=0.4)
     assert out["peak_pressure"] == pytest.approx(5.09, rel=0.05)  # axisymmetric FE reference

@@ -242,6 +242,7 @@ def _h8r_cantilever(m, L):
     return float(np.sum(c.node_force * res.u) / 0.01)
 
 
+@pytest.mark.slow
 def test_cantilever_converges_to_timoshenko():
     # measured (kappa 0.05): m = 4, 6, 8 -> +2.09 %, +0.93 %, +0.53 % (too flexible, rate ~2);
     # m = 2 is +9.2 %. Bounds: finest error < 1 %, fitted rate >= 1.5.

@@ -152,6 +152,7 @@ def coarse_run(tmp_path_factory):
     return full, part, n_first, knee
 
 
+@pytest.mark.slow
 def test_compartment_forces_follow_the_moment(coarse_run):
     full, *_ = coarse_run
     with RunFile(full) as r:
@@ -163,6 +164,7 @@ def test_compartment_forces_follow_the_moment(coarse_run):
     assert c.medial_peak_pressure[iv] > c.medial_peak_pressure[ig]
 
 
+@pytest.mark.slow
 def test_tibia_is_in_equilibrium_and_nothing_penetrates(coarse_run):
     full, *_ = coarse_run
     with RunFile(full) as r:
@@ -174,6 +176,7 @@ def test_tibia_is_in_equilibrium_and_nothing_penetrates(coarse_run):
                 assert c["gap"].min(initial=0.0) > -PENETRATION_TOL_MM, name
 
 
+@pytest.mark.slow
 def test_resume_gives_the_uninterrupted_results(coarse_run):
     full, part, n_first, _ = coarse_run
     assert n_first == 2
@@ -186,6 +189,7 @@ def test_resume_gives_the_uninterrupted_results(coarse_run):
                 assert np.array_equal(sa["contact"][name]["fn"], sb["contact"][name]["fn"]), (i, name)
 
 
+@pytest.mark.slow
 def test_deformable_bones_converge_and_balance(tmp_path):
     """The tibia and fibula as deformable T4 bone (tied cartilage, load through a distal
     coupling): every state reaches the sweep's tolerance, the tibia balances as with rigid bones
@@ -208,6 +212,7 @@ def test_deformable_bones_converge_and_balance(tmp_path):
     assert c.medial_force[1] > c.medial_force[0] and c.lateral_force[1] < c.lateral_force[0]
 
 
+@pytest.mark.slow
 def test_bone_model_summary_reads_run_files(coarse_run, tmp_path):
     """The Table-2-style comparison on real run files: one run against itself differs by nothing."""
     import bone_model

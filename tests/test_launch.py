@@ -52,6 +52,7 @@ def _solve(monkeypatch, mode):
                                              max_steps=3000))
 
 
+@pytest.mark.slow
 def test_serial_and_parallel_loops_agree_and_each_repeats_bitwise(monkeypatch):
     """Serial and parallel variants of every kernel solve the same problem to rounding; not always
     bitwise, since Taichi compiles with fast math and LLVM may order a variant's operations

@@ -69,6 +69,7 @@ def test_power_iteration_frequency_matches_eigensolver():
     assert model.dt <= 2.0 / omega
 
 
+@pytest.mark.slow
 def test_cantilever_converges_to_timoshenko():
     # L = 5 mm (shear is 2.4 % of the deflection) and m = 3, 4, 6 elements across: past the
     # pre-asymptotic m = 2, within the suite's time; the finest error bound of 1 % is about 3x the
@@ -129,6 +130,7 @@ def _uniaxial(cell_type, mat, stretch, axis, fibres=None):
     return force, lateral
 
 
+@pytest.mark.slow
 def test_neo_hooke_uniaxial_stress_closed_form():
     mat = NeoHookean(25.0, 0.45, 1e-9)
     c10, d1 = mat.params()
@@ -147,6 +149,7 @@ def test_neo_hooke_uniaxial_stress_closed_form():
         assert force == pytest.approx(sigma * (2.0 * lt) ** 2, rel=1e-6)  # current area
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("axis,along", [(0, True), (1, False)])
 def test_transversely_isotropic_uniaxial_closed_form(axis, along):
     mat = TransverselyIsotropic(1e-9, G23=20.0 / 2.4)

@@ -212,10 +212,27 @@ def test_reader_errors_name_file_and_group(tmp_path):
             run.state(7)
 
 
-def test_killed_process_keeps_finished_states(tmp_path):
+@pytest.mark.parametrize("where", ["building the new file", "writing its bytes"])
+def test_killed_process_keeps_finished_states(tmp_path, where):
     """A writer process that dies (os._exit, no clean-up) in the middle of writing state 2 keeps
-    states 0 and 1; the half-written new file is left beside the run file and removed on resume."""
+    states 0 and 1: killed while the new version of the file is built (in memory) or while its
+    bytes go to disk (half of them written to ``run.h5.part``, which a resume removes)."""
     path = tmp_path / "run.h5"
+    die = {
+        "building the new file": """
+write_tree = rf._write_tree
+def die(group, data, where, **options):
+    write_tree(group, {k: data[k] for k in list(data)[:1]}, where, **options)
+    os._exit(3)
+rf._write_tree = die
+""",
+        "writing its bytes": """
+def die(fd):
+    os.ftruncate(fd, os.fstat(fd).st_size // 2)
+    os._exit(3)
+os.fsync = die
+""",
+    }[where]
     script = f"""
 import os, sys
 sys.path.insert(0, {str(Path(__file__).parent)!r})
@@ -224,24 +241,20 @@ import tiknee.io.runfile as rf
 w = t._create({str(path)!r})
 for i in range(2):
     w.write_state(i, *t._state(i))
-write_tree = rf._write_tree
-def die_in_the_middle(group, data, where, **options):
-    write_tree(group, {{k: data[k] for k in list(data)[:1]}}, where, **options)
-    group.file.flush()
-    os._exit(3)
-rf._write_tree = die_in_the_middle
+{die}
 w.write_state(2, *t._state(2))
 """
     proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120,
                           cwd=Path(__file__).resolve().parents[1])
     assert proc.returncode == 3, proc.stderr
-    assert path.with_name("run.h5.part").exists()  # the interrupted write
+    part = path.with_name("run.h5.part")
+    assert part.exists() == (where == "writing its bytes")
     with RunFile(path) as run:
         assert run.n_states == 2
         np.testing.assert_array_equal(run.state(1)["u"], _state(1)[1]["u"])
     with RunWriter.resume(path, SCENARIO) as w:
         assert w.n_complete == 2
-    assert not path.with_name("run.h5.part").exists()
+    assert not part.exists()
 
 
 def test_restart_arrays_are_compressed_and_only_those_kept_that_a_resume_needs(tmp_path):

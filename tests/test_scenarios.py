@@ -2,9 +2,12 @@
 
 import json
 
+import pytest
+
 import verify_cantilever
 
 
+@pytest.mark.slow
 def test_verify_cantilever_main_writes_results(tmp_path):
     result = verify_cantilever.main(["--out", str(tmp_path), "--sizes", "2", "3", "--no-init"])
     saved = json.loads((tmp_path / "results.json").read_text())
@@ -41,6 +44,7 @@ def test_mesh_sensitivity_build_and_table():
     assert "+20.00" in text and text.index("| 2 |") < text.index("| 1 |")
 
 
+@pytest.mark.slow
 def test_passive_flexion_build_prescribes_flexion_and_follows_the_tibia():
     import numpy as np
 
@@ -56,6 +60,7 @@ def test_passive_flexion_build_prescribes_flexion_and_follows_the_tibia():
     assert x[:, 1].min() < -25.0
 
 
+@pytest.mark.slow
 def test_passive_flexion_run_file_resumes_to_the_uninterrupted_result(tmp_path):
     """Each solved angle is written to the run file; a run stopped after one angle and resumed
     gives the same displacements and kinematics, bit for bit, as one uninterrupted run."""
@@ -205,6 +210,7 @@ def test_bench_kernel_ab_times_each_checkout_in_turn(tmp_path):
         bench_kernel_ab.main([str(tmp_path), "--rounds", "1"])
 
 
+@pytest.mark.slow
 def test_profile_knee_times_every_phase(tmp_path):
     """One coarse state profiled: every element group, contact pass and integrator phase is timed
     once per increment, the increments match the run file's, and the phases (disjoint in time)

@@ -198,7 +198,8 @@ def run_scenario(args: argparse.Namespace) -> Path:
     if failure or unreported:
         kept = (f"{_states(n)} before it kept" + (" and reported" if report else "")) if n else \
             "no state was finished"
-        raise RunFailed("; ".join(x for x in (failure, kept if failure else None, unreported) if x) + f" ({h5})")
+        text = "; ".join(x for x in (failure, kept if failure else None, unreported) if x)
+        raise RunFailed(text if str(h5) in text else f"{text} ({h5})")
     return h5
 
 

@@ -54,8 +54,9 @@ states a resume can start from: a writer told which (``write_state(keep_restarts
 sweep does) drops the others, so a finished sweep keeps none.
 
 Crash safety: the file on disk is only ever replaced whole. Every change (the file's creation,
-each state, a failure record) is written into a new file ``<name>.part`` beside it, which is
-synced to disk and then renamed over the run file (``os.replace``, atomic on POSIX). A process
+each state, a failure record) makes a new version of the file in memory, whose bytes are written
+to ``<name>.part`` beside it, synced to disk and renamed over the run file (``os.replace``,
+atomic on POSIX); a write so needs room for both files on disk for a moment. A process
 killed at any moment, or a write that fails (a full disk), leaves the previous file intact: every
 state finished before it stays readable, and a ``.part`` file left behind is removed by the next
 writer. A state counts only once its ``complete`` attr is set (files of older writers could hold
@@ -249,14 +250,24 @@ def _fsync(path: Path) -> None:
 
 
 def _replace_atomically(path: Path, fill) -> None:
-    """Write a new file with ``fill(h5py.File)`` into ``path``'s ``.part`` sibling, sync it and
-    rename it over ``path``; on any error (or interruption) the ``.part`` file is removed and
-    ``path`` is left as it was. Errors of the file system are raised as :class:`RunFileWriteError`."""
+    """Build a new file with ``fill(h5py.File)`` in memory, write its bytes to ``path``'s
+    ``.part`` sibling, sync it and rename it over ``path``; on any error (or interruption) the
+    ``.part`` file is removed and ``path`` is left as it was. Errors of the file system are raised
+    as :class:`RunFileWriteError`.
+
+    The file is built in memory (HDF5's core driver, no backing store) so that HDF5 itself never
+    writes to the disk: a write that fails (a full disk) fails in a plain ``write`` of bytes, not
+    inside HDF5, which cannot close a file whose flush failed and crashes the process later."""
     part = _part_path(path)
     try:
-        with h5py.File(part, "w") as dst:
+        with h5py.File(part.name, "w", driver="core", backing_store=False) as dst:
             fill(dst)
-        _fsync(part)
+            dst.flush()
+            image = dst.id.get_file_image()
+        with open(part, "wb") as fh:
+            fh.write(image)
+            fh.flush()
+            os.fsync(fh.fileno())
         os.replace(part, path)
         try:
             _fsync(path.parent)
