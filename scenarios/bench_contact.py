@@ -23,22 +23,16 @@ import numpy as np
 
 def build(n: int = 99, layers: int = 2):
     from tiknee.materials import StVenantKirchhoff
-    from tiknee.mesh import ElementBlock, Mesh, Surface, box_hex, box_tet
+    from tiknee.mesh import box_hex, box_tet, join_meshes
     from tiknee.solver import ContactPair, FixedDofs, Model, RigidBody
 
     slab = box_tet((n, n, layers), (float(n), float(n), 2.0))
     plate = box_hex((20, 20, 1), (n + 2.0, n + 2.0, 1.0), origin=(-1.0, -1.0, 2.01))
-    off = slab.n_nodes
-    mesh = Mesh(np.vstack([slab.nodes, plate.nodes]),
-                {"slab": ElementBlock("slab", "tetra", slab.blocks["block"].conn),
-                 "plate": ElementBlock("plate", "hexahedron", plate.blocks["block"].conn + off)},
-                {"bottom": slab.node_sets["zmin"]},
-                {"top": Surface("top", "slab", "triangle", slab.surfaces["zmax"].facets),
-                 "plate_face": Surface("plate_face", "plate", "quad", plate.surfaces["zmin"].facets + off)})
+    mesh = join_meshes({"slab": slab, "plate": plate})
     mat = StVenantKirchhoff(10.0, 0.3, 1e-9)
-    model = Model.from_mesh(mesh, {"slab": mat, "plate": mat}, fixed=[FixedDofs("bottom")],
+    model = Model.from_mesh(mesh, {"slab": mat, "plate": mat}, fixed=[FixedDofs("slab_zmin")],
                             bodies=[RigidBody("plate", part="plate", fixed_dofs=(0, 1, 2, 3, 4, 5))],
-                            contacts=[ContactPair("press", slave="top", master="plate_face")])
+                            contacts=[ContactPair("press", slave="slab_zmax", master="plate_zmin")])
     return mesh, model
 
 

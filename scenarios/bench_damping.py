@@ -239,7 +239,8 @@ def fmt_ratio(x) -> str:
 
 def table(rows: list[dict]) -> str:
     head = (f"{'n':>3s} {'elems':>5s} {'dt s':>9s} {'w_min':>9s} {'w_load':>9s} {'2w_min':>6s} "
-            f"{'opt c':>9s} {'plateau of c':>19s} {'c/2w_min':>8s} {'c/2w_load':>9s} {'fixed':>6s} {'adapt':>6s} {'kinetic':>7s} {'ad/opt':>6s} {'kin/opt':>7s} "
+            f"{'opt c':>9s} {'plateau of c':>19s} {'c/2w_min':>8s} {'c/2w_load':>9s} {'fixed':>6s} {'adapt':>6s} "
+            f"{'kinetic':>7s} {'ad/opt':>6s} {'kin/opt':>7s} "
             f"{'ad/opt relax':>12s} {'kin/opt relax':>13s} {'wmax mdl/eig':>12s}")
     lines = [head, "-" * len(head)]
     for r in rows:

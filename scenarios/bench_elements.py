@@ -49,8 +49,8 @@ write), which are counted once per node and divided by n_elem. With k nodes per 
 p = 4 or 8 bytes per real and 4-byte ints:
   connectivity 4k; the per-element entries of the reference arrays in ``ElementGroup.data``, read
   from the group's ``DEVICE_FIELDS`` (at the time of writing T4: Dm_inv, vol = 10p; H8: Jinv,
-  wdet = 80p; H8R: B, hx, vol, hg = 38p; the 64 dN/dxi vectors and the material parameters are shared by all elements and
-  counted 0) plus the fibre axis (3p) for TransverselyIsotropic;
+  wdet = 80p; H8R: B, hx, vol, hg = 38p; the 64 dN/dxi vectors and the material parameters are shared by all
+  elements and counted 0) plus the fibre axis (3p) for TransverselyIsotropic;
   gathered nodal displacements 3pk; slot write + read 2 x 3pk; adjacency read 4k + 4 (n_nodes+1)/n_elem;
   nodal force write 3p n_nodes/n_elem.
 Like the triad's, this count leaves out write-allocate reads. The "frac BW" column is
@@ -383,12 +383,14 @@ def run_precision(args, precision: str) -> dict:
                     f = generator_numbering(case, case.f.to_numpy())
                     if material in first_f:  # same field, other numbering: equal to rounding
                         ref = first_f[material]
-                        row["max_rel_diff_vs_first_order"] = float(np.abs(f - ref).max() / max(np.abs(ref).max(), 1e-300))
+                        row["max_rel_diff_vs_first_order"] = float(np.abs(f - ref).max()
+                                                                   / max(np.abs(ref).max(), 1e-300))
                     else:
                         first_f[material] = f
                     cases.append(row)
                     print(f"[{precision}] {cell} {material:12s} {order:9s} {case.n_elem:>8d} el  "
-                          f"{row['rate_per_s']:.3g} upd/s  ({row['reps']} reps, identical {row['identical']})", flush=True)
+                          f"{row['rate_per_s']:.3g} upd/s  ({row['reps']} reps, identical {row['identical']})",
+                          flush=True)
                     if cell == "T4" and material == "neo_hookean":
                         sc = run_scatter(case, args.reps, args.budget, row["rate_per_s"])
                         sc.update(n_target=n_target, order=order)
@@ -504,19 +506,18 @@ def main(argv=None) -> None:
         results = []
         for precision in ("f32", "f64"):
             cmd = [sys.executable, str(Path(__file__).resolve()), "--precision", precision, "--arch", args.arch,
-                   "--out", str(args.out), "--reps", str(args.reps), "--budget", str(args.budget), "--order", args.order,
-                   "--no-table"]
+                   "--out", str(args.out), "--reps", str(args.reps), "--budget", str(args.budget),
+                   "--order", args.order, "--no-table"]
             subprocess.run(cmd + (["--quick"] if args.quick else []), check=True)
             results.append(json.loads((args.out / f"bench_elements_{precision}.json").read_text())["results"][0])
     else:
-        fp = ti.f32 if args.precision == "f32" else ti.f64
         # ERROR level: in float32, from_numpy of tiknee's float64 reference data warns once per array shape
         from tiknee.runtime import init_taichi
 
         init_taichi(args.arch, args.precision, random_seed=0, log_level=ti.ERROR)
         results = [run_precision(args, args.precision)]
-    meta = {"code": code_version(), "other_load": load.report(), "arch": args.arch, "quick": args.quick, "order": args.order,
-            "reps_max": args.reps, "budget_s": args.budget,
+    meta = {"code": code_version(), "other_load": load.report(), "arch": args.arch, "quick": args.quick,
+            "order": args.order, "reps_max": args.reps, "budget_s": args.budget,
             "min_reps": MIN_REPS, "machine": platform.processor() or platform.machine(), "cpus": os.cpu_count(),
             "taichi": ".".join(map(str, ti.__version__)), "wall_s": time.perf_counter() - t0}
     name = "bench_elements.json" if args.precision == "both" else f"bench_elements_{args.precision}.json"

@@ -2,8 +2,9 @@
 
 A coarse sweep is run once without interruption (the reference). Then the same sweep is started
 and killed with SIGKILL again and again, each process resuming the run file the last one left:
-half of the kills at a random moment of the process' life (import, build, solve), half at the
-moment a state is being written (when the writer's ``run.h5.part`` file appears). After every
+half of the kills at a random moment of the process' life (import, build, solve), half while a
+state is being written (the n-th time, n drawn among the states still to come, that the
+writer's ``run.h5.part`` file appears beside the run file). After every
 kill the run file must open, hold at least the states it held before that process started, and
 those states must equal the reference's. A last ``--resume`` finishes the run, and every dataset
 and every state attr but the timings (``wall_s``; the ``build_s`` root attr) must equal the
@@ -75,24 +76,36 @@ def differences(a: dict, b: dict) -> list[str]:
     return out
 
 
-def _kill_when(proc: subprocess.Popen, part: Path, at_write: bool, delay: float) -> str:
-    """Kill ``proc`` with SIGKILL: after ``delay`` s, or (``at_write``) as soon as a state is
-    being written; returns when it was killed ("exited" if it ended first)."""
-    start = time.perf_counter()
+def _kill_when(proc: subprocess.Popen, part: Path, nth_write: int | None, delay: float) -> str:
+    """Kill ``proc`` with SIGKILL after ``delay`` s or, with ``nth_write``, while it writes its
+    ``nth_write``-th state (the ``nth_write``-th time the writer's ``.part`` file appears beside
+    an existing run file); returns when it was killed ("exited" if it ended first)."""
+    start, seen, present = time.perf_counter(), 0, False
+    h5 = part.with_suffix("")
     while proc.poll() is None:
         now = time.perf_counter() - start
-        if (at_write and part.exists() and part.with_suffix("").exists()) or (not at_write and now >= delay):
-            proc.send_signal(signal.SIGKILL)
-            proc.wait()
-            return "during a write" if part.exists() or at_write else f"at {now:.1f} s"
-        if at_write and now > 600:
-            break
-        time.sleep(0.0005 if at_write else 0.01)
+        if nth_write is not None:
+            there = part.exists() and h5.exists()
+            if there and not present:
+                seen += 1
+                if seen >= nth_write:
+                    proc.send_signal(signal.SIGKILL)
+                    proc.wait()
+                    return f"in write {seen}"
+            present = there
+            time.sleep(0.0002)
+        else:
+            if now >= delay:
+                proc.send_signal(signal.SIGKILL)
+                proc.wait()
+                return f"at {now:.1f} s"
+            time.sleep(0.01)
     return "exited"
 
 
 def harness(out: Path, kills: int, seed: int, element_size: float = ELEMENT_SIZE, moments: str = MOMENTS) -> dict:
-    """Run the reference, then ``kills`` killed processes and a final resume; returns the record."""
+    """Run the reference, then processes until ``kills`` of them were killed (one that finishes
+    first does not count, and the run starts over), then a final resume; returns the record."""
     rng = random.Random(seed)
     if out.exists():
         shutil.rmtree(out)
@@ -105,13 +118,15 @@ def harness(out: Path, kills: int, seed: int, element_size: float = ELEMENT_SIZE
     reference = read_states(ref_dir / "run.h5")
     h5, part = run_dir / "run.h5", run_dir / "run.h5.part"
     record = {"element_size": element_size, "moments": moments, "seed": seed, "reference_s": ref_s, "kills": []}
-    for k in range(kills):
+    k = 0
+    while sum(r["killed"] != "exited" for r in record["kills"]) < kills and k < 3 * kills:
         held = len(read_states(h5)) if h5.exists() else 0
         at_write = k % 2 == 1
         delay = rng.uniform(0.5, ref_s)
+        nth = rng.randint(1, len(reference) - held) if at_write else None
         p = subprocess.Popen(command(run_dir, h5.exists(), element_size, moments), stdout=subprocess.DEVNULL,
                              stderr=subprocess.PIPE, cwd=ROOT)
-        when = _kill_when(p, part, at_write, delay)
+        when = _kill_when(p, part, nth, delay)
         err = p.stderr.read().decode() if p.stderr else ""
         opens, states, diff = True, [], []
         if h5.exists():
@@ -123,18 +138,21 @@ def harness(out: Path, kills: int, seed: int, element_size: float = ELEMENT_SIZE
         row = {"kill": k + 1, "target": "write" if at_write else "random", "killed": when,
                "states_before": held, "states_after": len(states), "opens": opens,
                "lost_states": max(0, held - len(states)), "differences": diff[:5],
-               "part_left": part.exists(), "exit": p.returncode, "stderr": err.strip()[-300:] if when == "exited" else ""}
+               "part_left": part.exists(), "exit": p.returncode,
+               "stderr": err.strip()[-300:] if when == "exited" else ""}
         record["kills"].append(row)
-        print(f"kill {k + 1:2d} ({row['target']:6s}, {when:>16s}): states {held} -> {len(states)}, "
+        print(f"kill {k + 1:2d} ({row['target']:6s}, {when:>20s}): states {held} -> {len(states)}, "
               f"opens {opens}, lost {row['lost_states']}, differing {len(diff)}", flush=True)
         if len(states) == len(reference):  # finished before a kill: start over so later kills still hit a run
             shutil.rmtree(run_dir)
+        k += 1
     final = subprocess.run(command(run_dir, h5.exists(), element_size, moments), capture_output=True, text=True,
                            cwd=ROOT)
     states = read_states(h5)
     diff = [d for i, s in enumerate(states) for d in (f"{i}:{x}" for x in differences(reference[i], s))]
     record["final"] = {"exit": final.returncode, "states": len(states), "planned": len(reference),
                        "differences": diff, "stderr": final.stderr.strip()[-300:]}
+    record["killed"] = sum(r["killed"] != "exited" for r in record["kills"])
     record["ok"] = bool(final.returncode == 0 and len(states) == len(reference) and not diff
                         and all(r["opens"] and r["lost_states"] == 0 and not r["differences"] for r in record["kills"]))
     return record

@@ -58,8 +58,9 @@ def table(rows: list[dict]) -> str:
     lines = ["| element size (mm) | femoral cartilage | tibial cartilage | menisci | max peak pressure (MPa) | "
              "change vs finest (%) | steps | wall s |", "|---|---|---|---|---|---|---|---|"]
     for r in sorted(rows, key=lambda r: -r["element_size_mm"]):
-        lines.append(f"| {r['element_size_mm']:g} | {r['femoral_cartilage']} | {r['tibial_cartilage']} | {r['menisci']} | "
-                     f"{r['max_peak_MPa']:.3f} | {r['change_vs_finest_pct']:+.2f} | {sum(r['steps'])} | {r['wall_s']:.0f} |")
+        lines.append(f"| {r['element_size_mm']:g} | {r['femoral_cartilage']} | {r['tibial_cartilage']} | "
+                     f"{r['menisci']} | {r['max_peak_MPa']:.3f} | {r['change_vs_finest_pct']:+.2f} | "
+                     f"{sum(r['steps'])} | {r['wall_s']:.0f} |")
     return "\n".join(lines)
 
 

@@ -120,8 +120,8 @@ def run(knee, states, sc: PassiveFlexionScenario, writer, solver, stop_after: in
             break
         a, ctrl = states[i]
         try:
-            res = solver.solve_step(LoadStep(f"flexion {a:g} deg", ctrl, ramp_steps=sc.ramp_steps, max_steps=sc.max_steps,
-                                             tol_force=sc.tol_force, tol_disp=sc.tol_disp))
+            res = solver.solve_step(LoadStep(f"flexion {a:g} deg", ctrl, ramp_steps=sc.ramp_steps,
+                                             max_steps=sc.max_steps, tol_force=sc.tol_force, tol_disp=sc.tol_disp))
         except NotConvergedError as err:  # the angles already solved stay in the run file
             print(f"{a:5.1f} deg: {err}", flush=True)
             return str(err)
@@ -132,7 +132,8 @@ def run(knee, states, sc: PassiveFlexionScenario, writer, solver, stop_after: in
                            keep_restarts=())  # each angle starts from the one before it
         kin = out["kinematics"]
         print(f"{a:5.1f} deg: flexion {kin[0]:6.2f}, varus {kin[1]:+.2f}, internal {kin[2]:+.2f} deg; "
-              f"medial {kin[3]:+.2f}, anterior {kin[4]:+.2f}, distraction {kin[5]:+.2f} mm; {res.n_steps} steps", flush=True)
+              f"medial {kin[3]:+.2f}, anterior {kin[4]:+.2f}, distraction {kin[5]:+.2f} mm; {res.n_steps} steps",
+              flush=True)
     return None
 
 
@@ -177,7 +178,8 @@ def rows_from(path: Path) -> list[dict]:
             st = rf.state(i)
             row = {"prescribed_flexion_deg": float(st["prescribed_flexion_deg"])}
             row.update({k: float(v) for k, v in zip(KINEMATICS_NAMES, st["kinematics"])})
-            row.update({"medial_force_N": float(curves.medial_force[i]), "lateral_force_N": float(curves.lateral_force[i]),
+            row.update({"medial_force_N": float(curves.medial_force[i]),
+                        "lateral_force_N": float(curves.lateral_force[i]),
                         "ligament_force_N": {n: float(np.linalg.norm(f)) for n, f in zip(names, st["ligament_force"])},
                         "steps": int(st["n_steps"]), "residual": float(st["residual"]), "wall_s": float(st["wall_s"])})
             rows.append(row)
@@ -194,10 +196,16 @@ def plot(rows: list[dict], out_png: Path) -> None:
     fig, ax = plt.subplots(1, 2, figsize=(10, 4))
     for k in ("varus_deg", "internal_rotation_deg"):
         ax[0].plot(a, [r[k] for r in rows], marker="o", label=k.replace("_deg", ""))
-    ax[0].set_xlabel("flexion (deg)"); ax[0].set_ylabel("rotation (deg)"); ax[0].legend(); ax[0].grid(alpha=0.3)
+    ax[0].set_xlabel("flexion (deg)")
+    ax[0].set_ylabel("rotation (deg)")
+    ax[0].legend()
+    ax[0].grid(alpha=0.3)
     for k in ("medial_mm", "anterior_mm", "distraction_mm"):
         ax[1].plot(a, [r[k] for r in rows], marker="o", label=k.replace("_mm", ""))
-    ax[1].set_xlabel("flexion (deg)"); ax[1].set_ylabel("translation (mm)"); ax[1].legend(); ax[1].grid(alpha=0.3)
+    ax[1].set_xlabel("flexion (deg)")
+    ax[1].set_ylabel("translation (mm)")
+    ax[1].legend()
+    ax[1].grid(alpha=0.3)
     fig.suptitle("Passive flexion: tibia relative to femur (Grood-Suntay)")
     fig.tight_layout()
     fig.savefig(out_png, dpi=120)
@@ -220,15 +228,17 @@ def main(argv: list[str] | None = None) -> int:
     t = time.perf_counter()
     sc = PassiveFlexionScenario(axial_n=args.axial, element_size=args.element_size, damping=args.damping)
     path = out / "run.h5"
-    failed, n_done = solve(sc, path, resume=args.resume, metadata={"backend": args.backend, "arch": arch, "precision": "f64"})
+    failed, n_done = solve(sc, path, resume=args.resume,
+                           metadata={"backend": args.backend, "arch": arch, "precision": "f64"})
     rows = rows_from(path)
     stopped = None if failed is None else {"prescribed_flexion_deg": sc.angles_deg[n_done], "failed": failed}
     (out / "passive_flexion.json").write_text(json.dumps(rows + ([stopped] if stopped else []), indent=2))
     plot(rows, out / "passive_flexion.png")
-    lines = ["# Passive flexion (0 to 65 deg)", "", f"Element size {sc.element_size:g} mm, axial load {sc.axial_n:g} N, {sc.damping} damping, "
+    lines = ["# Passive flexion (0 to 65 deg)", "",
+             f"Element size {sc.element_size:g} mm, axial load {sc.axial_n:g} N, {sc.damping} damping, "
              f"{time.perf_counter() - t:.0f} s in this call{' (resumed)' if args.resume else ''}; run file {path}.", "",
-             "| prescribed | flexion | varus | internal rot. | medial mm | anterior mm | distraction mm | medial N | lateral N | "
-             "MCL N | LCL N | ACL N | PCL N | steps |",
+             "| prescribed | flexion | varus | internal rot. | medial mm | anterior mm | distraction mm | "
+             "medial N | lateral N | MCL N | LCL N | ACL N | PCL N | steps |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lf = r["ligament_force_N"]

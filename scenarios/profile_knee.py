@@ -88,7 +88,8 @@ def markdown(res: dict) -> str:
     lines = [f"# Where the time goes: {res['scenario']['name']}, {res['scenario']['element_size']} mm, "
              f"{len(res['scenario']['moments_nm'])} states", "",
              f"Wall time {res['wall_s']:.1f} s, {res['increments']} increments, "
-             f"{res['us_per_increment']:.0f} us per increment in its phases, kernels and launches (first calls excluded); "
+             f"{res['us_per_increment']:.0f} us per increment in its phases, kernels and launches "
+             "(first calls excluded); "
              f"first calls (compilation included) {res['compile_and_first_calls_s']:.1f} s."]
     lines.append(f"Loops: {res.get('loops', 'auto')} (tiknee.solver.launch).")
     if "kernel_profiler_total_s" in res:

@@ -52,11 +52,13 @@ def main(argv: list[str] | None = None) -> int:
                              "medial_force": [float(v) for v in c.medial_force],
                              "lateral_force": [float(v) for v in c.lateral_force],
                              "medial_peak": [float(v) for v in c.medial_peak_pressure],
-                             "lateral_peak": [float(v) for v in c.lateral_peak_pressure], "steps": steps, "wall_s": wall}
+                             "lateral_peak": [float(v) for v in c.lateral_peak_pressure],
+                             "steps": steps, "wall_s": wall}
     (out / "tolerance_effect.json").write_text(json.dumps({str(k): v for k, v in res.items()}, indent=2))
     loose, tight = (res[sc.tol_force] for sc in scs)
     lines = [f"# Tolerance effect (element size {args.element_size:g} mm)", "",
-             f"| moment N m | quantity | tol {scs[0].tol_force:g} | tol {scs[1].tol_force:g} | difference |", "|---|---|---|---|---|"]
+             f"| moment N m | quantity | tol {scs[0].tol_force:g} | tol {scs[1].tol_force:g} | difference |",
+             "|---|---|---|---|---|"]
     for i, m in enumerate(loose["moment_Nm"]):
         for q, unit in (("medial_force", "N"), ("lateral_force", "N"), ("medial_peak", "MPa"), ("lateral_peak", "MPa")):
             a, b = loose[q][i], tight[q][i]

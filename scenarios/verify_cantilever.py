@@ -71,7 +71,6 @@ def main(argv=None) -> dict:
     ap.add_argument("--arch", default="cpu", choices=["cpu", "cuda"])
     ap.add_argument("--no-init", action="store_true", help="Taichi is already initialised (tests)")
     args = ap.parse_args(argv)
-    import taichi as ti
     if not args.no_init:
         from tiknee.runtime import init_taichi
 
@@ -90,7 +89,8 @@ def main(argv=None) -> dict:
                      "wall_s": time.perf_counter() - t0, "deflection": d, "error": abs(d - exact) / exact})
         r = rows[-1]
         print(f"{m:>3} {r['elements']:>9} {r['steps']:>8} {r['wall_s']:>7.1f} {d:>14.6e} {100 * r['error']:>8.3f}")
-    rate = float(np.polyfit(np.log([r["h"] for r in rows]), np.log([r["error"] for r in rows]), 1)[0]) if len(rows) > 1 else None
+    rate = (float(np.polyfit(np.log([r["h"] for r in rows]), np.log([r["error"] for r in rows]), 1)[0])
+            if len(rows) > 1 else None)
     print(f"Timoshenko {exact:.6e} mm; fitted convergence rate {rate}")
     import meshio
     m_out = mesh.to_meshio()

@@ -1,8 +1,8 @@
 """Verification scenario: a rigid sphere pressed on an elastic block (Hertz) or on a bonded thin layer.
 
 Physics: a rigid sphere, R = 20 mm, pressed by F = 100 N on a small-strain linear elastic block
-(E = 25 MPa, nu = 0.3; geometrically linear, as Hertz's theory is), frictionless contact. Hertz (Johnson 1985, Contact Mechanics, Eq. 4.22):
-E* = E / (1 - nu^2), a = (3 F R / (4 E*))^(1/3), p0 = 3 F / (2 pi a^2); for these values
+(E = 25 MPa, nu = 0.3; geometrically linear, as Hertz's theory is), frictionless contact. Hertz (Johnson 1985,
+Contact Mechanics, Eq. 4.22): E* = E / (1 - nu^2), a = (3 F R / (4 E*))^(1/3), p0 = 3 F / (2 pi a^2); for these values
 a = 3.79 mm, p0 = 3.32 MPa. The block is a quarter model (symmetry planes x = 0 and y = 0)
 30 mm x 30 mm x 30 mm (about 8 a; the half-space is approximated), bottom fixed in z, meshed with
 hexahedra of h_min = 0.25 mm under the contact, graded by 1.2 outwards; mass scaling lifts the

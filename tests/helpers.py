@@ -21,14 +21,5 @@ def boundary_nodes(mesh):
 def combine(**parts):
     """One mesh from several single-part box meshes: part names from the keywords; node sets and
     surfaces renamed '<part>_<name>'. Nodes are not merged (separate bodies)."""
-    from tiknee.mesh import ElementBlock, Mesh, Surface
-    nodes, blocks, sets, surfs, off = [], {}, {}, {}, 0
-    for name, (mesh, shift) in parts.items():
-        nodes.append(mesh.nodes + np.asarray(shift, float))
-        blocks[name] = ElementBlock(name, mesh.blocks["block"].cell_type, mesh.blocks["block"].conn + off)
-        for k, v in mesh.node_sets.items():
-            sets[f"{name}_{k}"] = v + off
-        for k, s in mesh.surfaces.items():
-            surfs[f"{name}_{k}"] = Surface(f"{name}_{k}", name, s.cell_type, s.facets + off)
-        off += mesh.n_nodes
-    return Mesh(np.vstack(nodes), blocks, sets, surfs)
+    from tiknee.mesh import join_meshes
+    return join_meshes({name: (mesh, shift) for name, (mesh, shift) in parts.items()})

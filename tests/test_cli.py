@@ -95,6 +95,12 @@ def _setup(kind: str, tmp: Path) -> Path:
         out = tmp / "other.h5"
         with h5py.File(out, "w") as f:
             f["x"] = np.arange(3)
+    elif kind == "scenario file, unknown field":
+        out = tmp / "s.json"
+        out.write_text('{"tiknee_scenario": "mootanah2014", "settings": {"element_sise": 2}}')
+    elif kind == "scenario file, bad value":
+        out = tmp / "s.json"
+        out.write_text('{"tiknee_scenario": "mootanah2014", "settings": {"model": {"tibia_density": -1}}}')
     elif kind == "folder to report":
         out = tmp / "adir"
         out.mkdir()
@@ -136,6 +142,14 @@ CASES = [
     ("resume, other precision (f32 run)", "f32 run there", BASE + ["--out", "{out}", "--resume"], 2, "precision"),
     ("resume, untuned ligaments", "run there", BASE + ["--out", "{out}", "--resume", "--untuned-ligaments"], 2,
      "tuned_ligaments"),
+    ("scenario file missing", None, ["run", "--scenario-file", "{out}.json", "--out", "{out}"], 2,
+     "out.json: cannot be read"),
+    ("scenario file, unknown field", "scenario file, unknown field",
+     ["run", "--scenario-file", "{out}", "--out", "{out}_run"], 2, "unknown field 'element_sise'"),
+    ("scenario file, bad value", "scenario file, bad value",
+     ["run", "--scenario-file", "{out}", "--out", "{out}_run"], 2, "KneeModelSettings.tibia_density = -1.0"),
+    ("scenario file, bad option over it", "scenario file, unknown field",
+     ["run", "--scenario-file", "{out}", "--element-size", "0", "--out", "{out}_run"], 2, "element_sise"),
     ("report, missing file", None, ["report", "{out}/run.h5"], 2, "no such run file"),
     ("report, a folder", "folder to report", ["report", "{out}"], 2, "is a folder"),
     ("report, empty file", "empty file", ["report", "{out}"], 2, "an empty file"),

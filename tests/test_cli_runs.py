@@ -21,7 +21,8 @@ def test_a_diverging_state_ends_the_run_with_the_states_before_it_reported(tmp_p
     assert proc.returncode == 1, proc.stderr
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and "Traceback" not in proc.stderr
-    assert "DivergenceError" in lines[0] and "+1000 Nm" in lines[0] and "1 state before it kept and reported" in lines[0]
+    assert "DivergenceError" in lines[0] and "+1000 Nm" in lines[0]
+    assert "1 state before it kept and reported" in lines[0]
     with RunFile(out / "run.h5") as run:
         assert run.n_states == 1 and run.planned_states == 2 and run.failure["state"] == 1
     report = (out / "report.md").read_text()
@@ -30,9 +31,12 @@ def test_a_diverging_state_ends_the_run_with_the_states_before_it_reported(tmp_p
 
     again = tiknee("run", "mootanah2014", "--element-size", "3", "--moments", "0,1000", "--out", str(out))
     assert again.returncode == 2 and "a run is already there" in again.stderr  # never replaced silently
-    done = tiknee("run", "mootanah2014", "--element-size", "3", "--moments", "0,3", "--out", str(out), "--quiet",
-                  "--overwrite")
+    made = tiknee("scenario", "mootanah2014", "--element-size", "3", "--moments", "0,3", "--out",
+                  str(tmp_path / "s.json"))
+    assert made.returncode == 0, made.stderr
+    done = tiknee("run", "--scenario-file", str(tmp_path / "s.json"), "--out", str(out), "--quiet", "--overwrite")
     assert done.returncode == 0, done.stderr
+    assert (out / "scenario.json").read_text() == (tmp_path / "s.json").read_text()  # the run's own copy
     with RunFile(out / "run.h5") as run:
         assert run.n_states == 2 and run.failure is None
         assert list(run.moments) == [0.0, 3.0]

@@ -1,5 +1,6 @@
 """Frictionless contact: uniform punch pressure, force balance, no penetration, two-pass symmetry,
-a master edge that only two passes keep out, sub-surface totals, and the closest-point projection against a NumPy twin."""
+a master edge that only two passes keep out, sub-surface totals, and the closest-point projection against a
+NumPy twin."""
 
 import numpy as np
 import pytest
@@ -8,7 +9,7 @@ import taichi as ti
 from helpers import combine
 from tiknee.materials import StVenantKirchhoff
 from tiknee.mesh import box_hex, box_tet
-from tiknee.solver import ContactPair, FixedDofs, LoadStep, Model, RigidBody, Solver
+from tiknee.solver import ContactPair, FixedDofs, LoadStep, Model, RigidBody, Solver, Tie
 from tiknee.solver.contact import A_MAX, contact_step_radius, surface_pressure, worst_contact_step_radius
 from tiknee.solver.errors import NotConvergedError
 from tiknee.solver.contact_geometry import closest_on_triangle, closest_on_triangle_np, triangles_of
@@ -99,7 +100,8 @@ def _soft_block_under_a_plate(contact):
                    stiff=(box_hex((1, 1, 1), (1.0, 1.0, 1.0)), (10, 0, 0)))
     model = Model.from_mesh(mesh, {"block": MAT, "plate": MAT, "stiff": stiff},
                             fixed=SYMMETRY + [FixedDofs("stiff_zmin", (0, 1, 2))],
-                            bodies=[RigidBody("plate", part="plate", fixed_dofs=(0, 1, 2, 3, 4, 5))], contacts=[contact])
+                            bodies=[RigidBody("plate", part="plate", fixed_dofs=(0, 1, 2, 3, 4, 5))],
+                            contacts=[contact])
     assert model.time_step.controlling.startswith("part 'stiff'")
     return model, LoadStep("press", model.control().prescribe_body("plate", 2, -0.15), ramp_steps=300,
                            tol_force=1e-8, tol_disp=1e-8, max_steps=5000)
@@ -216,7 +218,8 @@ def test_contact_input_errors():
     mesh = combine(block=(box_hex((1, 1, 1), (1.0, 1.0, 1.0)), (0, 0, 0)),
                    plate=(box_hex((1, 1, 1), (1.0, 1.0, 1.0)), (0, 0, 1.1)))
     with pytest.raises(KeyError, match="surface 'nope' is not in the mesh"):
-        Model.from_mesh(mesh, {"block": MAT, "plate": MAT}, contacts=[ContactPair("c", slave="nope", master="plate_zmin")])
+        Model.from_mesh(mesh, {"block": MAT, "plate": MAT},
+                        contacts=[ContactPair("c", slave="nope", master="plate_zmin")])
     with pytest.raises(ValueError, match="kappa"):
         ContactPair("c", slave="a", master="b", kappa=1.0)
     with pytest.raises(ValueError, match="penalty"):
@@ -235,7 +238,8 @@ def _punch_edge_penetration(two_pass) -> float:
     mesh = combine(block=(box_hex((4, 4, 2), (8.0, 8.0, 4.0)), (0, 0, 0)),
                    top=(box_hex((3, 3, 1), (3.0, 3.0, 1.0)), (0, 0, 4.0)))
     fixed = SYMMETRY + [FixedDofs("top_xmin", (0,)), FixedDofs("top_ymin", (1,)), FixedDofs("top_zmax", (2,))]
-    model = Model.from_mesh(mesh, {"block": StVenantKirchhoff(1.0, 0.3, 1e-9), "top": StVenantKirchhoff(100.0, 0.3, 1e-9)},
+    model = Model.from_mesh(mesh, {"block": StVenantKirchhoff(1.0, 0.3, 1e-9),
+                                   "top": StVenantKirchhoff(100.0, 0.3, 1e-9)},
                             fixed=fixed, contacts=[ContactPair("c", slave="block_zmax", master="top_zmin",
                                                                two_pass=two_pass)])
     ctrl = model.control().prescribe("top_zmax", 2, -0.2)
@@ -288,3 +292,19 @@ def test_no_contact_beyond_the_master_edge_past_the_extension():
     # without the limit the node is pushed by a surface that ends 0.2 mm before it
     facets, forces = _facets_beyond_the_edge(None)
     assert np.all(facets >= 0) and forces[-1] > 0
+
+
+def test_coincident_nodes_warn_only_where_the_model_declares_no_interface():
+    """Two blocks stacked node on node: a warning for a bare mesh, none once a contact (or a tie)
+    declares the interface between them."""
+    import warnings
+
+    mesh = combine(block=(box_hex((2, 2, 1), (2.0, 2.0, 1.0)), (0, 0, 0)),
+                   lid=(box_hex((2, 2, 1), (2.0, 2.0, 1.0)), (0, 0, 1.0)))
+    with pytest.warns(UserWarning, match=r"9 pairs of coincident nodes belong to different parts"):
+        Model.from_mesh(mesh, {"block": MAT, "lid": MAT}, fixed=SYMMETRY)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        Model.from_mesh(mesh, {"block": MAT, "lid": MAT}, fixed=SYMMETRY,
+                        contacts=[ContactPair("stack", slave="lid_zmin", master="block_zmax")])
+        Model.from_mesh(mesh, {"block": MAT, "lid": MAT}, fixed=SYMMETRY, ties=[Tie("glue", "lid_zmin", "block_zmax")])

@@ -28,7 +28,8 @@ def test_mesh_parts_sets_and_lever_arms():
         assert mesh.blocks[part].n_elements > 0, part
     x = mesh.nodes
     # the paper's frontal lever arms (Figure 13): plateau ends at 40 mm, collaterals at 45 mm
-    assert np.isclose(x[mesh.part_nodes("tibia")][:, 0].max(), 40.0) and np.isclose(x[mesh.part_nodes("tibia")][:, 0].min(), -40.0)
+    assert (np.isclose(x[mesh.part_nodes("tibia")][:, 0].max(), 40.0)
+            and np.isclose(x[mesh.part_nodes("tibia")][:, 0].min(), -40.0))
     assert abs(x[mesh.node_sets["mcl_tibial_insertion"]][:, 0].mean() - 44.5) < 0.6
     assert abs(x[mesh.node_sets["lcl_femoral_insertion"]][:, 0].mean() + 45.0) < 0.5
     # medial meniscus on the medial side, its horns toward the notch (C open laterally)
@@ -98,7 +99,8 @@ def assert_femur_takes_the_load(s):
     force = s["axial_N"] * PROXIMAL_AXIS
     moment = varus_moment_vector(s["moment_Nm"] * NM_TO_NMM) + np.cross(s["tibia_u"], force)
     got = s["femur_load"]
-    scale = abs(s["moment_Nm"]) * NM_TO_NMM + s["axial_N"] * 40.0  # N mm: the moment and the axial load at the plateau edge
+    # N mm: the moment and the axial load at the plateau edge
+    scale = abs(s["moment_Nm"]) * NM_TO_NMM + s["axial_N"] * 40.0
     assert np.allclose(got[:3], force, atol=0.01 * s["axial_N"]), (got[:3], force)
     assert np.allclose(got[4:], moment[1:], atol=0.01 * scale), (got[3:], moment)
 

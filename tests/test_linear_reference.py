@@ -368,12 +368,12 @@ def test_transversely_isotropic_rejects_inconsistent_G23():
 
 def test_timoshenko_formula_terms():
     P, L, E, nu, b, h = 2.0, 10.0, 1000.0, 0.3, 1.0, 2.0
-    I, G, kappa = b * h**3 / 12, E / 2.6, 10 * 1.3 / (12 + 11 * 0.3)
-    expected = P * L**3 / (3 * E * I) + P * L / (kappa * G * b * h)
+    inertia, G, kappa = b * h**3 / 12, E / 2.6, 10 * 1.3 / (12 + 11 * 0.3)
+    expected = P * L**3 / (3 * E * inertia) + P * L / (kappa * G * b * h)
     assert np.isclose(timoshenko_cantilever_tip_deflection(P, L, E, nu, b, h), expected, rtol=1e-14)
     # Euler-Bernoulli limit when shear stiffness is infinite
     eb = timoshenko_cantilever_tip_deflection(P, L, E, nu, b, h, kappa=1e30)
-    assert np.isclose(eb, P * L**3 / (3 * E * I), rtol=1e-14)
+    assert np.isclose(eb, P * L**3 / (3 * E * inertia), rtol=1e-14)
 
 
 def test_inverted_element_and_repeated_dofs_are_rejected():

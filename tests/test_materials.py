@@ -10,7 +10,8 @@ from tiknee.materials import (LinearElastic, NeoHookean, StVenantKirchhoff, Tran
 from tiknee.materials import ti_math
 from tiknee.verify.linear_reference import isotropic_voigt, transversely_isotropic_voigt
 
-MATERIALS = [LinearElastic(25.0, 0.3, 1e-9), NeoHookean(25.0, 0.45, 1e-9), StVenantKirchhoff(1000.0, 0.3, 2e-9), TransverselyIsotropic(1e-9)]
+MATERIALS = [LinearElastic(25.0, 0.3, 1e-9), NeoHookean(25.0, 0.45, 1e-9), StVenantKirchhoff(1000.0, 0.3, 2e-9),
+             TransverselyIsotropic(1e-9)]
 FIBRE = np.array([0.36, 0.48, 0.8])
 
 
@@ -91,11 +92,11 @@ def _tangent_voigt(mat, a, h=1e-7):
     """Small-strain tangent (6x6, engineering shear) by central differences of the NumPy twin."""
     pairs = ((0, 0), (1, 1), (2, 2), (1, 2), (0, 2), (0, 1))
     C = np.zeros((6, 6))
-    for col, (k, l) in enumerate(pairs):
+    for col, (k, m) in enumerate(pairs):
         eps = np.zeros((3, 3))
-        g = h if k == l else h / 2  # engineering shear strain h
-        eps[k, l] += g
-        eps[l, k] += g if k != l else 0.0
+        g = h if k == m else h / 2  # engineering shear strain h
+        eps[k, m] += g
+        eps[m, k] += g if k != m else 0.0
         dP = (mat.pk1_np(np.eye(3) + eps, a) - mat.pk1_np(np.eye(3) - eps, a)) / (2 * h)
         C[:, col] = [dP[i, j] for i, j in pairs]
     return C
@@ -105,7 +106,8 @@ def test_small_strain_limit_is_hooke():
     a = FIBRE / np.linalg.norm(FIBRE)
     for mat, C_ref in [(NeoHookean(25.0, 0.45, 1e-9), isotropic_voigt(25.0, 0.45)),
                        (StVenantKirchhoff(1000.0, 0.3, 1e-9), isotropic_voigt(1000.0, 0.3)),
-                       (TransverselyIsotropic(1e-9), transversely_isotropic_voigt(120.0, 20.0, 57.7, 20.0 / 2.4, 0.3, 0.2, a))]:
+                       (TransverselyIsotropic(1e-9),
+                        transversely_isotropic_voigt(120.0, 20.0, 57.7, 20.0 / 2.4, 0.3, 0.2, a))]:
         if isinstance(mat, TransverselyIsotropic):
             mat = TransverselyIsotropic(1e-9, G23=20.0 / 2.4)
         C = _tangent_voigt(mat, a)

@@ -32,7 +32,8 @@ def test_relaxed_patch_reproduces_the_field(cell_type):
     bnd = boundary_nodes(mesh)
     model = Model.from_mesh(mesh, {"block": StVenantKirchhoff(100.0, 0.3, 1e-9)}, fixed=[FixedDofs(bnd)])
     exact = mesh.nodes @ A.T
-    ctrl = model.control().prescribe(bnd, 0, exact[bnd, 0]).prescribe(bnd, 1, exact[bnd, 1]).prescribe(bnd, 2, exact[bnd, 2])
+    ctrl = (model.control().prescribe(bnd, 0, exact[bnd, 0]).prescribe(bnd, 1, exact[bnd, 1])
+            .prescribe(bnd, 2, exact[bnd, 2]))
     res = Solver(model).solve_step(LoadStep("patch", ctrl, ramp_steps=50, tol_force=1e-11, tol_disp=1e-11))
     err = np.abs(res.u - exact).max() / np.abs(exact).max()
     assert err < 1e-8

@@ -50,7 +50,8 @@ def _geometry():
 
 def _write_run(path, moments, medial, lateral, p_med, p_lat, plane_force=None, plane_pressure=None):
     """A run whose tibial pass 'tf' carries 90 % of each compartment's force (on the nodes that are not
-    slaves of 'tm') and pass 'tm' (every other tibial node) 10 %; the femoral pass 'ft' must not count; pressures rise to exactly p_med / p_lat on one node per side."""
+    slaves of 'tm') and pass 'tm' (every other tibial node) 10 %; the femoral pass 'ft' must not count; pressures
+    rise to exactly p_med / p_lat on one node per side."""
     g = _geometry()
     slave, n = g["slave"], g["nodes"].shape[0]
     tm_slave = slave[::2]
@@ -98,7 +99,8 @@ def _write_run(path, moments, medial, lateral, p_med, p_lat, plane_force=None, p
                 {"u": u,
                  "contact": {"tf": {"fn": fn, "pressure": pressure, "gap": np.zeros(slave.size)},
                              "tm": {"fn": fn_tm, "pressure": np.zeros(tm_slave.size), "gap": np.zeros(tm_slave.size)},
-                             "ft": {"fn": np.full(g["fem_slave"].size, 1e3), "pressure": np.full(g["fem_slave"].size, 99.0),
+                             "ft": {"fn": np.full(g["fem_slave"].size, 1e3),
+                                    "pressure": np.full(g["fem_slave"].size, 99.0),
                                     "gap": np.zeros(g["fem_slave"].size)}},
                  "ligament_force": np.ones((4, 3)), "kinematics": np.array([20.0, 0.1 * m, 0.0, 0.0, 0.0, -0.5]),
                  "attachment_force": np.zeros(3)},
@@ -197,7 +199,8 @@ def test_report_full_sweep(tmp_path):
         _assert_png(tmp_path / "out" / png)
         assert png in text
     assert "Compared at all 31 Table 5 moments" in text
-    # the run is the paper's FE model, so tiknee's columns equal the paper's: 7.56 % twice on the normalised medial force row
+    # the run is the paper's FE model, so tiknee's columns equal the paper's: 7.56 % twice on the normalised medial
+    # force row
     row = next(line for line in text.splitlines() if line.startswith("| force | medial | normalised"))
     assert row.count("7.56") == 2
     assert "holds for tiknee over the 31 compared moments" in text
@@ -220,6 +223,7 @@ def test_report_coarse_run_from_command_line(tmp_path):
 
 
 def test_post_and_io_do_not_import_taichi():
-    code = "import tiknee.post, tiknee.io, sys; tiknee.post.make_report; assert 'taichi' not in sys.modules, 'taichi imported'"
+    code = ("import tiknee.post, tiknee.io, sys; tiknee.post.make_report; "
+            "assert 'taichi' not in sys.modules, 'taichi imported'")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert proc.returncode == 0, proc.stderr

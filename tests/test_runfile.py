@@ -12,7 +12,8 @@ import pytest
 import tiknee
 from tiknee.io import KINEMATICS_NAMES, SCHEMA, UNITS, RunFile, RunFileError, RunWriter, ScenarioMismatchError
 
-SCENARIO = {"name": "tiny", "moments_Nm": [0.0, 5.0], "axial_N": 374.0, "solver": {"tol_force": 1e-4, "damping": "adaptive"}}
+SCENARIO = {"name": "tiny", "moments_Nm": [0.0, 5.0], "axial_N": 374.0,
+            "solver": {"tol_force": 1e-4, "damping": "adaptive"}}
 
 
 def _mesh():

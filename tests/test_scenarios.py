@@ -39,7 +39,8 @@ def test_mesh_sensitivity_build_and_table():
     scs = mesh_sensitivity.build()
     assert [s.element_size for s in scs] == [2.0, 1.5, 1.0, 0.75]
     rows = [{"element_size_mm": h, "femoral_cartilage": 1, "tibial_cartilage": 1, "menisci": 1, "max_peak_MPa": p,
-             "change_vs_finest_pct": 100 * (p - 1.0), "steps": [10], "wall_s": 1.0} for h, p in ((2.0, 1.2), (1.0, 1.0))]
+             "change_vs_finest_pct": 100 * (p - 1.0), "steps": [10], "wall_s": 1.0}
+            for h, p in ((2.0, 1.2), (1.0, 1.0))]
     text = mesh_sensitivity.table(rows)
     assert "+20.00" in text and text.index("| 2 |") < text.index("| 1 |")
 
@@ -107,7 +108,8 @@ def test_bone_model_builds_both_scenarios_and_compares_like_table2():
     def curves(shift):
         return SimpleNamespace(moment_Nm=m, lateral_force=np.array([150.0, 80.0, 220.0]) + shift,
                                medial_force=np.array([200.0, 300.0, 120.0]) - shift,
-                               lateral_peak_pressure=np.array([1.0, 0.8, 1.4]), medial_peak_pressure=np.array([1.2, 1.9, 0.9]),
+                               lateral_peak_pressure=np.array([1.0, 0.8, 1.4]),
+                               medial_peak_pressure=np.array([1.2, 1.9, 0.9]),
                                medial_share=np.array([57.0, 79.0, 35.0]))
 
     kin = {"rigid": np.zeros((3, 6)), "deformable": np.full((3, 6), 0.1)}

@@ -24,7 +24,8 @@ def _patch(top_generator, method):
     # three non-collinear bottom nodes hold the rigid motion (values from the exact field)
     base = mesh.node_sets["bottom_zmin"]
     x = mesh.nodes[base]
-    n0, n1, n2 = base[np.argmin(x[:, 0] + x[:, 1])], base[np.argmax(x[:, 0] - x[:, 1])], base[np.argmax(x[:, 1] - x[:, 0])]
+    n0, n1, n2 = (base[np.argmin(x[:, 0] + x[:, 1])], base[np.argmax(x[:, 0] - x[:, 1])],
+                  base[np.argmax(x[:, 1] - x[:, 0])])
     fixed = [FixedDofs(np.array([n0]), (0, 1, 2)), FixedDofs(np.array([n1]), (1, 2)), FixedDofs(np.array([n2]), (2,))]
     model = Model.from_mesh(mesh, {"bottom": MAT, "top": MAT}, fixed=fixed,
                             ties=[Tie("glue", slave="top_zmin", master="bottom_zmax", method=method)])
@@ -66,7 +67,8 @@ def test_tie_kinematics_and_load_transfer_are_exact():
     total force and moment of the slave forces."""
     mesh = combine(bottom=(box_hex((4, 4, 2), (3.0, 3.0, 2.0)), (0, 0, 0)),
                    top=(box_tet((3, 3, 2), (3.0, 3.0, 1.5)), (0, 0, 2.0)))
-    model = Model.from_mesh(mesh, {"bottom": MAT, "top": MAT}, ties=[Tie("glue", slave="top_zmin", master="bottom_zmax")])
+    model = Model.from_mesh(mesh, {"bottom": MAT, "top": MAT},
+                            ties=[Tie("glue", slave="top_zmin", master="bottom_zmax")])
     t = model.ties
     T = t.T.toarray()
     rng = np.random.default_rng(1)

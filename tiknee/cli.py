@@ -66,12 +66,28 @@ def parse_moments(text: str) -> tuple[float, ...]:
 
 
 def scenario_from_args(args: argparse.Namespace):
-    """The :class:`~tiknee.knee.scenario.SweepScenario` of ``tiknee run``'s options (unset ones:
-    the scenario's defaults). A value the scenario refuses raises :class:`UsageError` naming the option."""
-    from .knee.scenario import KneeModelSettings, SweepScenario
+    """The scenario of ``tiknee run``'s options: the scenario file's (``--scenario-file``) or the
+    named scenario's defaults, with the options given on the command line put over them. A value
+    the scenario refuses raises :class:`UsageError` naming the option or the file's field."""
+    import dataclasses
 
+    from .io.scenario_file import ScenarioFileError, read_scenario
+    from .knee.scenario import SCENARIOS as REGISTRY
+
+    path = getattr(args, "scenario_file", None)
+    if path is not None:
+        try:
+            name, base = read_scenario(path, REGISTRY)
+        except ScenarioFileError as exc:
+            raise UsageError(str(exc)) from None
+        if args.scenario not in (None, name):
+            raise UsageError(f"--scenario-file {path}: holds scenario {name!r}, but {args.scenario!r} was named")
+    else:
+        base = REGISTRY[args.scenario or "mootanah2014"]()
     moments = args.moments if isinstance(args.moments, tuple) or args.moments is None else parse_moments(args.moments)
-    kw = {"element_size": args.element_size}
+    kw = {}
+    if getattr(args, "element_size", None) is not None:
+        kw["element_size"] = args.element_size
     if moments is not None:
         kw["moments_nm"] = moments
     if getattr(args, "tol_force", None) is not None:
@@ -87,8 +103,8 @@ def scenario_from_args(args: argparse.Namespace):
         model["horns_slide"] = args.horns == "slide"
     try:
         if model:
-            kw["model"] = KneeModelSettings(**model)
-        return SweepScenario(**kw)
+            kw["model"] = dataclasses.replace(base.model, **model)
+        return dataclasses.replace(base, **kw) if kw else base
     except ValueError as exc:
         message = str(exc)
         for name, option in OPTION_OF_FIELD.items():
@@ -162,6 +178,10 @@ def run_scenario(args: argparse.Namespace) -> Path:
         raise UsageError(str(exc)) from None
     _prepare_out(h5.parent)
     from .io import RunFileError, RunFileWriteError
+    from .io.scenario_file import scenario_text
+
+    (h5.parent / "scenario.json").write_text(scenario_text(args.scenario or _registered_name(scenario), scenario),
+                                             encoding="utf-8")
     from .knee.sweep import run_sweep
     from .post.report import make_report, run_summary
     from .solver import SolverError
@@ -211,29 +231,20 @@ def _choices(values) -> str:
     return ", ".join(values)
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The ``tiknee`` command line: ``run SCENARIO [options]`` and ``report RUN.h5``."""
+def _add_scenario_options(r: argparse.ArgumentParser) -> None:
+    """The options that set scenario fields (``tiknee run`` and ``tiknee scenario``)."""
     sc, model = _scenario_defaults()
-    parser = _Parser(prog="tiknee", description=__doc__.splitlines()[0])
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
-    r = sub.add_parser("run", help="run a scenario into OUT/run.h5 and report it",
-                       description="Run a scenario into OUT/run.h5 (each state written as it converges), then write "
-                                   "OUT/report.md with the figures and print a summary.")
-    r.add_argument("scenario", choices=SCENARIOS, help=f"the scenario to run: {_choices(SCENARIOS)}")
-    r.add_argument("--out", default="output/mootanah2014",
-                   help="output folder for run.h5, report.md and the figures (default: %(default)s)")
-    r.add_argument("--element-size", type=float, default=sc.element_size, metavar="MM",
-                   help="cartilage and meniscus element size, mm, 0.2 to 20 (default: %(default)s)")
+    r.add_argument("scenario", nargs="?", choices=SCENARIOS,
+                   help=f"the scenario: {_choices(SCENARIOS)} (default: the scenario file's, or mootanah2014)")
+    r.add_argument("--scenario-file", metavar="FILE", default=None,
+                   help="a scenario file (JSON, as `tiknee scenario` writes it); the options below, where given, "
+                        "are put over its settings")
+    r.add_argument("--element-size", type=float, default=None, metavar="MM",
+                   help=f"cartilage and meniscus element size, mm, 0.2 to 20 (default: {sc.element_size:g})")
     r.add_argument("--moments", type=parse_moments, default=None, metavar="LIST",
                    help="the states' frontal moments, N m, varus positive, comma-separated: 0 first, then "
                         "increasing varus, then decreasing valgus, e.g. 0,5,10,-5,-10 (default: 0 to 15, then "
                         "-1 to -15, in 1 N m steps)")
-    excl = r.add_mutually_exclusive_group()
-    excl.add_argument("--resume", action="store_true",
-                      help="continue the run in OUT/run.h5 from its last finished state (same options as it was "
-                           "started with)")
-    excl.add_argument("--overwrite", action="store_true",
-                      help="replace a run already in OUT/run.h5 (without it, such a run is refused)")
     r.add_argument("--tol-force", type=float, default=None, metavar="REL",
                    help=f"equilibrium tolerance: residual force relative to the load, > 0 (default: {sc.tol_force:g})")
     r.add_argument("--damping", choices=("kinetic", "adaptive"), default=None,
@@ -248,6 +259,24 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--horns", choices=("slide", "fixed"), default=None,
                    help="meniscal horns slide along the tibial axis or are fully fixed to the tibia (default: "
                         f"{'slide' if model.horns_slide else 'fixed'})")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``tiknee`` command line: ``run``, ``report RUN.h5`` and ``scenario``."""
+    parser = _Parser(prog="tiknee", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    r = sub.add_parser("run", help="run a scenario into OUT/run.h5 and report it",
+                       description="Run a scenario into OUT/run.h5 (each state written as it converges), then write "
+                                   "OUT/report.md with the figures and print a summary.")
+    _add_scenario_options(r)
+    r.add_argument("--out", default="output/mootanah2014",
+                   help="output folder for run.h5, scenario.json, report.md and the figures (default: %(default)s)")
+    excl = r.add_mutually_exclusive_group()
+    excl.add_argument("--resume", action="store_true",
+                      help="continue the run in OUT/run.h5 from its last finished state (same options as it was "
+                           "started with)")
+    excl.add_argument("--overwrite", action="store_true",
+                      help="replace a run already in OUT/run.h5 (without it, such a run is refused)")
     r.add_argument("--backend", choices=BACKENDS, default="cpu",
                    help="Taichi backend: cpu, or cuda on an NVIDIA GPU (refused, not run on the CPU, where Taichi "
                         "finds no CUDA device) (default: %(default)s)")
@@ -261,7 +290,37 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("run", help="the run's HDF5 file, e.g. output/mootanah2014/run.h5")
     p.add_argument("--out", default=None, help="folder for report.md and the figures (default: the run file's folder)")
     p.add_argument("--debug", action="store_true", help="show the Python traceback of an error")
+    s = sub.add_parser("scenario", help="write a scenario file (JSON) of a scenario and options",
+                       description="Print (or write with --out) the scenario file of a scenario with the options "
+                                   "given: every setting, for `tiknee run --scenario-file`.")
+    _add_scenario_options(s)
+    s.add_argument("--out", default=None, metavar="FILE", help="write the file here (default: print it)")
+    s.add_argument("--debug", action="store_true", help="show the Python traceback of an error")
     return parser
+
+
+def _scenario_file(args: argparse.Namespace) -> None:
+    from .io.scenario_file import scenario_text
+
+    scenario = scenario_from_args(args)
+    text = scenario_text(args.scenario or _registered_name(scenario), scenario)
+    if args.out is None:
+        sys.stdout.write(text)
+        return
+    out = Path(args.out)
+    if out.is_dir():
+        raise UsageError(f"--out {out}: is a folder; expected a file name, e.g. {out / 'scenario.json'}")
+    try:
+        out.write_text(text, encoding="utf-8")
+    except OSError as exc:
+        raise UsageError(f"--out {out}: cannot be written ({exc.strerror or exc})") from None
+    print(out)
+
+
+def _registered_name(scenario) -> str:
+    from .knee.scenario import SCENARIOS as REGISTRY
+
+    return next(name for name, cls in REGISTRY.items() if isinstance(scenario, cls))
 
 
 def _report(args: argparse.Namespace) -> None:
@@ -287,12 +346,15 @@ def _report(args: argparse.Namespace) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    os.environ.setdefault("ENABLE_TAICHI_HEADER_PRINT", "False")  # Taichi's banner on import; the run file records the version
+    # no Taichi banner on import (the run file records the version)
+    os.environ.setdefault("ENABLE_TAICHI_HEADER_PRINT", "False")
     args = build_parser().parse_args(argv)
     prog = f"tiknee {args.command}"
     try:
         if args.command == "run":
             run_scenario(args)
+        elif args.command == "scenario":
+            _scenario_file(args)
         else:
             _report(args)
     except UsageError as exc:
@@ -313,8 +375,9 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as exc:  # a fault of tiknee, not of the input: still one line
         if args.debug:
             raise
-        print(f"{prog}: internal error: {type(exc).__name__}: {exc} (rerun with --debug for the traceback, "
-              "and please report it)", file=sys.stderr)
+        lines = [ln.strip() for ln in str(exc).strip().splitlines() if ln.strip()]
+        print(f"{prog}: internal error: {type(exc).__name__}: {lines[-1][:300] if lines else ''} (rerun with --debug "
+              "for the traceback, and please report it)", file=sys.stderr)
         return 1
     return 0
 

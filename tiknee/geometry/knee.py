@@ -83,7 +83,8 @@ class Compartment:
                   femoral_cartilage=self.femoral_cartilage)
         if not self.condyle_frontal < self.tibial_radius or not self.condyle_sagittal < self.tibial_radius:
             raise ValueError(f"{owner}: the condyle radii ({self.condyle_frontal}, {self.condyle_sagittal} mm) must be "
-                             f"below the tibial dish radius {self.tibial_radius} mm, or the surfaces touch at more than one point")
+                             f"below the tibial dish radius {self.tibial_radius} mm, or the surfaces touch at more "
+                             "than one point")
         if not 0.3 <= self.meniscus_inner < 0.9:
             raise ValueError(f"{owner}.meniscus_inner = {self.meniscus_inner}: expected a fraction in [0.3, 0.9)")
         if not 5.0 <= self.meniscus_gap <= 150.0:
@@ -241,7 +242,8 @@ class KneeGeometry:
         if self.medial.side != 1 or self.lateral.side != -1:
             raise ValueError("KneeGeometry: medial needs side=+1 and lateral side=-1")
         if self.flexion_axis_z is not None and not np.isfinite(self.flexion_axis_z):
-            raise ValueError(f"KneeGeometry.flexion_axis_z = {self.flexion_axis_z!r}: expected a finite height (mm) or None")
+            raise ValueError(f"KneeGeometry.flexion_axis_z = {self.flexion_axis_z!r}: expected a finite height (mm) "
+                             "or None")
         if not 0.0 <= self.flexion_deg <= 120.0:
             raise ValueError(f"KneeGeometry.flexion_deg = {self.flexion_deg}: expected 0..120")
         for c in (self.medial, self.lateral):

@@ -111,7 +111,8 @@ def _ogrid_disk(n_core: int, n_ring: int, q: float = 0.45) -> tuple[np.ndarray, 
     _, first, inv = np.unique(key, axis=0, return_index=True, return_inverse=True)
     P, Q = P[first], inv.ravel()[Q]
     a = P[Q]
-    area = 0.5 * ((a[:, 1, 0] - a[:, 0, 0]) * (a[:, 3, 1] - a[:, 0, 1]) - (a[:, 3, 0] - a[:, 0, 0]) * (a[:, 1, 1] - a[:, 0, 1]))
+    area = 0.5 * ((a[:, 1, 0] - a[:, 0, 0]) * (a[:, 3, 1] - a[:, 0, 1])
+                  - (a[:, 3, 0] - a[:, 0, 0]) * (a[:, 1, 1] - a[:, 0, 1]))
     Q[area < 0] = Q[area < 0][:, ::-1]
     return P, Q
 
@@ -120,8 +121,8 @@ def _extrude(P: np.ndarray, Q: np.ndarray, z_bot, z_top, layers: int):
     """Hexahedra between z_bot(x, y) and z_top(x, y): nodes, cells, top and bottom quads, bottom nodes."""
     n2 = len(P)
     zb, zt = z_bot(P[:, 0], P[:, 1]), z_top(P[:, 0], P[:, 1])
-    nodes = np.concatenate([np.column_stack([P, zb + (zt - zb) * (l / layers)]) for l in range(layers + 1)])
-    cells = np.concatenate([np.column_stack([Q + l * n2, Q + (l + 1) * n2]) for l in range(layers)])
+    nodes = np.concatenate([np.column_stack([P, zb + (zt - zb) * (layer / layers)]) for layer in range(layers + 1)])
+    cells = np.concatenate([np.column_stack([Q + layer * n2, Q + (layer + 1) * n2]) for layer in range(layers)])
     top = Q + layers * n2
     bottom = Q[:, ::-1]
     return nodes, cells, top, bottom, np.arange(n2)
@@ -253,7 +254,8 @@ def _bone_interfaces(mesh: Mesh, geom: KneeGeometry) -> None:
 
     faces("tibia", "tibia_plateau", lambda p: np.abs(p[..., 2]) < tol)
     faces("tibia", "tibia_fibular_facet", lambda p: np.abs(p[..., 0] + w) < tol)
-    faces("fibula", "fibula_tibial_facet", lambda p: (np.abs(p[..., 0] + w) < tol) & (p[..., 2] > -geom.proximal_tibia_height - tol))
+    faces("fibula", "fibula_tibial_facet",
+          lambda p: (np.abs(p[..., 0] + w) < tol) & (p[..., 2] > -geom.proximal_tibia_height - tol))
     mesh.add_surface(mesh.boundary_surface("tibia", "tibia_surface"))
     mesh.add_surface(mesh.boundary_surface("fibula", "fibula_surface"))
     tib = mesh.part_nodes("tibia")
@@ -299,8 +301,8 @@ def build_knee_mesh(geom: KneeGeometry | None = None, settings: KneeMeshSettings
     fem_cells.append(sc + fem_off)
     # intercondylar block joining the condyles to the shaft
     e = geom.epicondyle_half_width - 8.0
-    bn, bc = _voxel_tets(_axis(-e, e, st.bone_size), _axis(-12.0, 12.0, st.bone_size), _axis(zc - 4.0, zc + 8.0, st.bone_size),
-                         lambda x, y, z: np.ones_like(x, bool))
+    bn, bc = _voxel_tets(_axis(-e, e, st.bone_size), _axis(-12.0, 12.0, st.bone_size),
+                         _axis(zc - 4.0, zc + 8.0, st.bone_size), lambda x, y, z: np.ones_like(x, bool))
     bn = geom.femur_point(bn + np.array([0.0, geom.knee_centre[1], 0.0]))
     fem_nodes.append(bn)
     fem_cells.append(bc + fem_off + len(sn))
@@ -350,7 +352,8 @@ def build_knee_mesh(geom: KneeGeometry | None = None, settings: KneeMeshSettings
         shaft = (np.abs(x) < geom.shaft_width / 2) & (np.abs(y - y0) < geom.shaft_width / 2)
         return prox | shaft
 
-    xs = np.unique(np.concatenate([_axis(-w, -geom.shaft_width / 2, hb), _axis(-geom.shaft_width / 2, geom.shaft_width / 2, hb),
+    xs = np.unique(np.concatenate([_axis(-w, -geom.shaft_width / 2, hb),
+                                   _axis(-geom.shaft_width / 2, geom.shaft_width / 2, hb),
                                    _axis(geom.shaft_width / 2, w, hb)]))
     ys = np.unique(np.concatenate([_axis(y0 - d, y0 - geom.shaft_width / 2, hb),
                                    _axis(y0 - geom.shaft_width / 2, y0 + geom.shaft_width / 2, hb),

@@ -437,11 +437,13 @@ class RunWriter:
             n_cells = 0
             for name, (cell_type, cells) in parts.items():
                 if cell_type not in NODES_PER_CELL:
-                    raise RunFileError(f"part {name!r}: cell type {cell_type!r}, expected one of {sorted(NODES_PER_CELL)}")
+                    raise RunFileError(f"part {name!r}: cell type {cell_type!r}, "
+                                       f"expected one of {sorted(NODES_PER_CELL)}")
                 arr = ids(cells, f"part {name!r} cells", 2)
                 if arr.shape[1] != NODES_PER_CELL[cell_type]:
                     raise RunFileError(
-                        f"part {name!r}: {arr.shape[1]} nodes per {cell_type} cell, expected {NODES_PER_CELL[cell_type]}"
+                        f"part {name!r}: {arr.shape[1]} nodes per {cell_type} cell, "
+                        f"expected {NODES_PER_CELL[cell_type]}"
                     )
                 g = mesh.create_group(f"parts/{name}")
                 g.create_dataset("cells", data=arr)
@@ -488,10 +490,12 @@ class RunWriter:
                 slave = ids(spec["slave_nodes"], f"contact pass {name!r} slave_nodes", 1)
                 area = np.asarray(spec["slave_area"], dtype=np.float64)
                 if area.shape != slave.shape:
-                    raise RunFileError(f"contact pass {name!r}: slave_area shape {area.shape}, slave_nodes {slave.shape}")
+                    raise RunFileError(f"contact pass {name!r}: slave_area shape {area.shape}, "
+                                       f"slave_nodes {slave.shape}")
                 for key in ("slave_surface", "master_surface"):
                     if spec[key] not in surfaces:
-                        raise RunFileError(f"contact pass {name!r}: {key} {spec[key]!r} is not a surface in /mesh/surfaces")
+                        raise RunFileError(f"contact pass {name!r}: {key} {spec[key]!r} "
+                                           "is not a surface in /mesh/surfaces")
                 g = contact.create_group(name)
                 g.create_dataset("slave_nodes", data=slave)
                 g.create_dataset("slave_area", data=area)
@@ -668,13 +672,15 @@ class RunWriter:
     def _check_datasets(self, where: str, datasets: Mapping[str, Any]) -> None:
         if "u" not in datasets:
             raise RunFileError(f"{where}: missing dataset 'u'")
-        shapes = {"u": (self._n_nodes, 3), "ligament_force": (self._n_lig, 3), "kinematics": (6,), "attachment_force": (3,)}
+        shapes = {"u": (self._n_nodes, 3), "ligament_force": (self._n_lig, 3), "kinematics": (6,),
+                  "attachment_force": (3,)}
         for name, shape in shapes.items():
             if name in datasets and np.shape(datasets[name]) != shape:
                 raise RunFileError(f"{where}: {name} shape {np.shape(datasets[name])}, expected {shape}")
         for pname, arrays in dict(datasets.get("contact", {})).items():
             if pname not in self._pass_sizes:
-                raise RunFileError(f"{where}: contact pass {pname!r} is not in /model/contact {sorted(self._pass_sizes)}")
+                raise RunFileError(f"{where}: contact pass {pname!r} is not in /model/contact "
+                                   f"{sorted(self._pass_sizes)}")
             for aname, arr in arrays.items():
                 if np.shape(arr) != (self._pass_sizes[pname],):
                     raise RunFileError(

@@ -75,6 +75,16 @@ class KneeMaterials:
     ligament_moduli: dict = field(default_factory=lambda: {k: dict(v) for k, v in TABLE4_MPA.items()})
 
     def __post_init__(self) -> None:
+        if (not isinstance(self.ligament_moduli, dict)
+                or not all(isinstance(t, dict) for t in self.ligament_moduli.values())):
+            raise ValueError(f"KneeMaterials.ligament_moduli = {self.ligament_moduli!r}: expected ligament -> "
+                             "{moment N m: modulus MPa}")
+        try:  # moments as numbers (a scenario file's JSON gives the keys as strings)
+            moduli = {str(n): {float(m): float(e) for m, e in t.items()} for n, t in self.ligament_moduli.items()}
+        except (TypeError, ValueError):
+            raise ValueError(f"KneeMaterials.ligament_moduli = {self.ligament_moduli!r}: expected numbers as moments "
+                             "and moduli") from None
+        object.__setattr__(self, "ligament_moduli", moduli)
         for name, table in self.ligament_moduli.items():
             keys = sorted(float(m) for m in table)
             if keys != [-15.0, 0.0, 15.0] or not all(np.isfinite(float(e)) and float(e) > 0 for e in table.values()):
@@ -112,7 +122,8 @@ class KneeMaterials:
         return t[0.0] + s * (t[end] - t[0.0])
 
     def ligament(self, name: str, moment_nm: float, tuned: bool = True) -> NeoHookean:
-        return NeoHookean(E=self.ligament_modulus(name, moment_nm, tuned), nu=self.ligament_nu, density=self.soft_density)
+        return NeoHookean(E=self.ligament_modulus(name, moment_nm, tuned), nu=self.ligament_nu,
+                          density=self.soft_density)
 
     def stiffest_ligament(self, name: str) -> NeoHookean:
         """The largest modulus over the sweep: the model is built with it so its time step holds for all states."""

@@ -140,7 +140,8 @@ class KneeModel:
         self._lig_nodes = {name: sets[f"{name}_tibial_insertion"] for name in LIGAMENTS}
         self._horns = sets["meniscal_horns"]
         lm = km.landmarks
-        self.femur_landmarks = FemurLandmarks(lm["medial_epicondyle"], lm["lateral_epicondyle"], lm["femoral_shaft_point"])
+        self.femur_landmarks = FemurLandmarks(lm["medial_epicondyle"], lm["lateral_epicondyle"],
+                                              lm["femoral_shaft_point"])
         self.tibia_landmarks = TibiaLandmarks(lm["medial_tibial_condyle"], lm["lateral_tibial_condyle"],
                                               lm["distal_posterior_tibia"])
         self.kinematics_reference = joint_kinematics(self.femur_landmarks, self.tibia_landmarks)

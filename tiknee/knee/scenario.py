@@ -216,3 +216,7 @@ class SweepScenario:
         return KneeMeshSettings(element_size=self.element_size, cartilage_layers=self.cartilage_layers,
                                 meniscus_layers=self.meniscus_layers, ligament_size=self.ligament_size,
                                 bone_size=self.bone_size)
+
+
+SCENARIOS = {"mootanah2014": SweepScenario}
+"""The scenarios ``tiknee run NAME`` and scenario files (``tiknee_scenario``) can name, with their dataclass."""

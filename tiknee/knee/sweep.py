@@ -57,8 +57,8 @@ def open_run_file(path: Path, knee: KneeModel, name: str, settings: dict, metada
         for joined in (slave, master):
             if joined not in surfaces:
                 surfaces[joined] = np.concatenate([mesh.surfaces[n].facets for n in joined.split("+")])
-        passes[pass_name] = {"slave_nodes": info["slave_nodes"], "slave_area": info["slave_area"], "slave_surface": slave,
-                        "master_surface": master, "tibial": info["tibial"]}
+        passes[pass_name] = {"slave_nodes": info["slave_nodes"], "slave_area": info["slave_area"],
+                             "slave_surface": slave, "master_surface": master, "tibial": info["tibial"]}
     ts = knee.model.time_step
     model_attrs = {"knee_centre": knee.knee_centre, "medial_axis": MEDIAL_AXIS, "anterior_axis": ANTERIOR_AXIS,
                    "proximal_axis": PROXIMAL_AXIS, "dt_stable": ts.dt_stable, "dt": ts.dt,
@@ -77,9 +77,9 @@ def state_record(knee: KneeModel, res, out: dict) -> tuple[dict, dict]:
     ``moment_Nm``, ``axial_N`` and its own): solver statistics, displacements, contact, ligament
     and attachment forces, kinematics, the tibia's motion."""
     attrs = {"name": res.name, "n_steps": res.n_steps, "time": res.time, "residual": res.residual,
-             "disp_change": res.disp_change, "kinetic_energy": res.kinetic_energy, "internal_energy": res.internal_energy,
-             "ke_ie_ratio": res.ke_ie_ratio, "wall_s": res.wall_s, "dt": res.dt, "damping_c": res.damping_c,
-             "converged": bool(res.converged)}
+             "disp_change": res.disp_change, "kinetic_energy": res.kinetic_energy,
+             "internal_energy": res.internal_energy, "ke_ie_ratio": res.ke_ie_ratio, "wall_s": res.wall_s, "dt": res.dt,
+             "damping_c": res.damping_c, "converged": bool(res.converged)}
     datasets = {"u": res.u, "contact": out["contact"], "ligament_force": out["ligament_force"],
                 "kinematics": out["kinematics"], "attachment_force": out["attachment_force"],
                 "tibial_contact_force": out["tibial_contact_force"],
@@ -151,7 +151,8 @@ def run_sweep(scenario: SweepScenario, path: str | Path, *, resume: bool = False
             if i in parents[i + 1:]:
                 branch[i] = snap
             attrs, datasets = state_record(knee, res, out)
-            attrs.update({"moment_Nm": m, "axial_N": scenario.axial_n, "parent": parent, "tol_force": scenario.tol_force})
+            attrs.update({"moment_Nm": m, "axial_N": scenario.axial_n, "parent": parent,
+                          "tol_force": scenario.tol_force})
             datasets["ligament_modulus"] = np.array([moduli[n] for n in LIGAMENTS])
             # restart arrays only where a resume may start: the states that later states start from
             resumable = {p for p in parents[i + 1:] if 0 <= p <= i}

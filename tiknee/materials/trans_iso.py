@@ -27,12 +27,12 @@ _KEYS = ("lam", "mu_t", "mu_l", "alpha", "beta")
 @ti.func
 def _ti_stress_from_strain(E, a, p):
     lam, mu_t, mu_l, alpha, beta = p[0], p[1], p[2], p[3], p[4]
-    I = ti.Matrix.identity(float, 3)
+    eye = ti.Matrix.identity(float, 3)
     Ea = E @ a
     aEa = a.dot(Ea)
     trE = E.trace()
     aa = a.outer_product(a)
-    return (lam * trE * I + 2.0 * mu_t * E + alpha * (aEa * I + trE * aa)
+    return (lam * trE * eye + 2.0 * mu_t * E + alpha * (aEa * eye + trE * aa)
             + 2.0 * (mu_l - mu_t) * (a.outer_product(Ea) + Ea.outer_product(a)) + beta * aEa * aa)
 
 

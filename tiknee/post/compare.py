@@ -137,7 +137,8 @@ def match_moments(
     for j, tm in enumerate(np.asarray(table_moments, dtype=np.float64)):
         hits = np.flatnonzero(np.abs(m - tm) <= tol)
         if hits.size > 1:
-            raise ValueError(f"moment {tm:g} N m matches several states (positions {hits.tolist()}); keep one per moment")
+            raise ValueError(f"moment {tm:g} N m matches several states (positions {hits.tolist()}); "
+                             "keep one per moment")
         if hits.size == 0:
             missing.append(float(tm))
         else:
@@ -267,7 +268,8 @@ def lift_off_moment(
     if np.unique(m).size != m.size:
         raise ValueError(f"moments {m.tolist()} repeat; lift-off needs one state per moment")
     if side is None:
-        found = [x for x in (lift_off_moment(m, f, a, side=s, fraction=fraction) for s in ("varus", "valgus")) if x is not None]
+        found = [x for x in (lift_off_moment(m, f, a, side=s, fraction=fraction) for s in ("varus", "valgus"))
+                 if x is not None]
         return min(found) if found else None
     if side not in ("varus", "valgus"):
         raise ValueError(f"side {side!r}: expected 'varus', 'valgus' or None")

@@ -144,7 +144,8 @@ def tibial_nodes(run: RunFile) -> tuple[np.ndarray, np.ndarray]:
     """
     passes = {k: p for k, p in run.contact_passes.items() if p["tibial"]}
     if not passes:
-        raise ValueError(f"{run.path}: no contact pass is marked tibial in /model/contact ({sorted(run.contact_passes)})")
+        raise ValueError(f"{run.path}: no contact pass is marked tibial in /model/contact "
+                         f"({sorted(run.contact_passes)})")
     nodes = np.unique(np.concatenate([p["slave_nodes"] for p in passes.values()]))
     attrs = run.model_attrs
     return nodes, medial_weight(run.nodes[nodes], attrs["knee_centre"], attrs["medial_axis"])
@@ -217,4 +218,5 @@ def compartment_curves(run: RunFile) -> CompartmentCurves:
         rows["lateral_peak_pressure"].append(float(p[lat_side].max()) if lat_side.any() else 0.0)
         total = medial + lateral
         rows["medial_share"].append(100.0 * medial / total if total > 0.0 else float("nan"))
-    return CompartmentCurves(**{k: np.asarray(v) for k, v in rows.items()}, state_index=np.arange(run.n_states), label="tiknee")
+    return CompartmentCurves(**{k: np.asarray(v) for k, v in rows.items()}, state_index=np.arange(run.n_states),
+                             label="tiknee")

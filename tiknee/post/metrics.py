@@ -84,5 +84,6 @@ def normalise_by_max(a: ArrayLike, name: str = "series") -> np.ndarray:
         raise ValueError(f"{name}: empty series cannot be normalised")
     peak = float(np.max(x))
     if not peak > 0.0:
-        raise ValueError(f"{name}: maximum is {peak}; an all-zero (or non-positive) series cannot be normalised by its maximum")
+        raise ValueError(f"{name}: maximum is {peak}; an all-zero (or non-positive) series cannot be normalised "
+                         "by its maximum")
     return x / peak

@@ -30,7 +30,8 @@ def _three(ax: Axes, curves: CompartmentCurves, attr: str, compartment: str) -> 
     ax.plot(exp.moment_Nm, getattr(exp, attr), "o", ms=4, mfc="none", color=colour,
             label=f"{compartment}, measured")
     ax.plot(fe.moment_Nm, getattr(fe, attr), "--", color=colour, label=f"{compartment}, paper FE")
-    ax.plot(tk.moment_Nm, getattr(tk, attr), "-", marker=".", color=colour, lw=2, label=f"{compartment}, {curves.label}")
+    ax.plot(tk.moment_Nm, getattr(tk, attr), "-", marker=".", color=colour, lw=2,
+            label=f"{compartment}, {curves.label}")
 
 
 def _finish(ax: Axes, ylabel: str) -> None:

@@ -69,7 +69,8 @@ def _run_section(run: RunFile, path: Path, states: list[dict]) -> list[str]:
     attrs = [run.state_attrs(i) for i in range(run.n_states)]
     steps = np.array([a["n_steps"] for a in attrs], dtype=float)
     wall = sum(float(a["wall_s"]) for a in attrs)
-    standard = {"schema", "tiknee_version", "units", "scenario_name", "scenario", "created", "planned_states", "failure"}
+    standard = {"schema", "tiknee_version", "units", "scenario_name", "scenario", "created", "planned_states",
+                "failure"}
     lines = [
         f"- file: `{path.name}` (schema {meta.get('schema')}, created {meta.get('created')})",
         f"- scenario: **{meta.get('scenario_name')}**; tiknee {meta.get('tiknee_version')}",
@@ -81,7 +82,8 @@ def _run_section(run: RunFile, path: Path, states: list[dict]) -> list[str]:
     lines.append(f"- mesh: {model.get('n_elements')} elements, {model.get('n_nodes')} nodes ({parts})")
     rigid = meta.get("scenario", {}).get("model", {}).get("rigid_bones")
     if rigid is not None:
-        lines.append("- bones: " + ("tibia and fibula rigid" if rigid else "tibia and fibula deformable (T4, Table 3 bone)")
+        lines.append("- bones: "
+                     + ("tibia and fibula rigid" if rigid else "tibia and fibula deformable (T4, Table 3 bone)")
                      + "; femur rigid and fixed")
         lines.append("- meniscal horns: " + _horns(meta))
     lines.append(f"- states: {run.n_states}; total wall time {wall:.1f} s")
@@ -89,9 +91,11 @@ def _run_section(run: RunFile, path: Path, states: list[dict]) -> list[str]:
         last = attrs[-1]
         lines += [
             f"- steps per state: mean {steps.mean():.0f}, min {steps.min():.0f}, max {steps.max():.0f}",
-            f"- final state residual {float(last['residual']):.3g}, displacement change {float(last['disp_change']):.3g}; "
+            f"- final state residual {float(last['residual']):.3g}, "
+            f"displacement change {float(last['disp_change']):.3g}; "
             f"largest residual over states {max(float(a['residual']) for a in attrs):.3g}",
-            f"- KE/IE: final {float(last['ke_ie_ratio']):.3g}, largest {max(float(a['ke_ie_ratio']) for a in attrs):.3g}",
+            f"- KE/IE: final {float(last['ke_ie_ratio']):.3g}, "
+            f"largest {max(float(a['ke_ie_ratio']) for a in attrs):.3g}",
         ]
         stalled = [f"{float(a['moment_Nm']):g}" for a in attrs if not bool(a.get("converged", True))]
         if stalled:
@@ -129,7 +133,8 @@ def _comparison_section(curves: CompartmentCurves) -> tuple[list[str], list[Comp
     if missing:
         lines.append(f"Compared at the {len(compared)} of 31 Table 5 moments with a state: "
                      f"{', '.join(f'{m:g}' for m in compared)} N m (missing: {', '.join(f'{m:g}' for m in missing)}). "
-                     "Normalised series are divided by their maxima over these moments, for tiknee and the paper alike.")
+                     "Normalised series are divided by their maxima over these moments, "
+                     "for tiknee and the paper alike.")
     else:
         lines.append("Compared at all 31 Table 5 moments (15 N m varus to 15 N m valgus).")
     lines.append("")
@@ -148,8 +153,10 @@ def _lift_off_section(curves: CompartmentCurves) -> list[str]:
     exp, fe = table5_curves("exp"), table5_curves("fe")
     body = []
     for side, comp in (("varus", "lateral"), ("valgus", "medial")):
-        vals = [lift_off_moment(c.moment_Nm, getattr(c, f"{comp}_force"), c.axial_N, side=side) for c in (curves, exp, fe)]
-        body.append([f"{side} ({comp} force <= 1 % of axial)"] + [f"{v:.2f} N m" if v is not None else "not reached" for v in vals]
+        vals = [lift_off_moment(c.moment_Nm, getattr(c, f"{comp}_force"), c.axial_N, side=side)
+                for c in (curves, exp, fe)]
+        body.append([f"{side} ({comp} force <= 1 % of axial)"]
+                    + [f"{v:.2f} N m" if v is not None else "not reached" for v in vals]
                     + [f"{STATIC_LIFT_OFF_NM:.2f} N m"])
     return _table(["lift-off", "tiknee", "measured", "paper FE", "static estimate 374 N x (0.045 - 0.020) m"], body)
 
@@ -166,17 +173,18 @@ def _hypothesis_sentence(rows: list[ComparisonRow]) -> str:
     if not norm:
         return "The 10 % FSE hypothesis could not be tested (no comparison)."
     worst = max(norm, key=lambda r: r.fse_percent)
-    over = [f"{r.compartment} {r.quantity.replace('_', ' ')} ({r.fse_percent:.2f} %)" for r in norm if r.fse_percent >= FSE_HYPOTHESIS_PERCENT]
+    over = [f"{r.compartment} {r.quantity.replace('_', ' ')} ({r.fse_percent:.2f} %)" for r in norm
+            if r.fse_percent >= FSE_HYPOTHESIS_PERCENT]
     n = len(norm[0].moments)
     if n < 3:
         return (f"The 10 % FSE hypothesis cannot be judged from {n} compared moment(s): normalised curves need a sweep "
                 f"(largest normalised FSE here {worst.fse_percent:.2f} %).")
     if not over:
-        return (f"The paper's hypothesis (normalised force and peak pressure within {FSE_HYPOTHESIS_PERCENT:g} % FSE of the "
-                f"measurement) holds for tiknee over the {n} compared moments: the largest normalised FSE is "
+        return (f"The paper's hypothesis (normalised force and peak pressure within {FSE_HYPOTHESIS_PERCENT:g} % FSE "
+                f"of the measurement) holds for tiknee over the {n} compared moments: the largest normalised FSE is "
                 f"{worst.fse_percent:.2f} % ({worst.compartment} {worst.quantity.replace('_', ' ')}).")
-    return (f"The paper's hypothesis (normalised force and peak pressure within {FSE_HYPOTHESIS_PERCENT:g} % FSE of the "
-            f"measurement) does not hold for tiknee over the {n} compared moments: {', '.join(over)} exceed it.")
+    return (f"The paper's hypothesis (normalised force and peak pressure within {FSE_HYPOTHESIS_PERCENT:g} % FSE "
+            f"of the measurement) does not hold for tiknee over the {n} compared moments: {', '.join(over)} exceed it.")
 
 
 def _horns(meta: dict) -> str:
@@ -308,9 +316,9 @@ def make_report(h5_path: str | Path, out_dir: str | Path) -> Path:
         if run.n_states == 0:
             raise ValueError(f"{h5_path}: no complete state to report")
         if "prescribed_flexion_deg" in run.state_attrs(0):
-            raise ValueError(f"{h5_path}: a passive-flexion run ('{run.meta.get('scenario_name')}'); this report compares "
-                             "a varus/valgus sweep with Table 5, and passive flexion writes its own table "
-                             "(OUT/passive_flexion.md)")
+            raise ValueError(f"{h5_path}: a passive-flexion run ('{run.meta.get('scenario_name')}'); "
+                             "this report compares a varus/valgus sweep with Table 5, and passive flexion "
+                             "writes its own table (OUT/passive_flexion.md)")
         states = [run.state(i) for i in range(run.n_states)]  # read once for the sections below
         all_curves = compartment_curves(run)
         curves, dropped = all_curves.unique_by_moment()
@@ -326,8 +334,8 @@ def make_report(h5_path: str | Path, out_dir: str | Path) -> Path:
         lines += ["## Run", ""]
         lines += _run_section(run, h5_path, states)
         if dropped:
-            lines += ["", f"States {[int(all_curves.state_index[d]) for d in dropped]} repeat an earlier moment and are "
-                          "left out of the curves and comparisons (the first state at each moment is used)."]
+            lines += ["", f"States {[int(all_curves.state_index[d]) for d in dropped]} repeat an earlier moment "
+                          "and are left out of the curves and comparisons (the first state at each moment is used)."]
         lines += ["", "## Comparison with Mootanah et al. (2014), Table 5", "", f"Source: {TABLE5_SOURCE}.", "",
                   "RMSE and FSE (% of the larger maximum of the two series) vs the in vitro measurement; "
                   "beside them the paper's FE model vs the same measurement, computed by the same code, and "
@@ -343,8 +351,8 @@ def make_report(h5_path: str | Path, out_dir: str | Path) -> Path:
         lines += ["", "## Figures", "",
                   f"Figure 10: tibial contact pressure ({titles}), one colour scale.", "",
                   "![pressure maps](fig10_pressure_maps.png)", "",
-                  "Figure 11: normalised peak pressure and force (markers measured, dashed paper FE, solid tiknee).", "",
-                  "![normalised](fig11_normalised.png)", "",
+                  "Figure 11: normalised peak pressure and force (markers measured, dashed paper FE, solid tiknee).",
+                  "", "![normalised](fig11_normalised.png)", "",
                   "Figure 12: compartment force as % of the total.", "", "![share](fig12_share.png)", "",
                   "## States", "",
                   "Kinematics (Grood-Suntay) are changes from the model's reference pose, the unloaded knee "

@@ -8,6 +8,6 @@ from .errors import DivergenceError, NotConvergedError, SolverError
 from .model import Model
 from .solver import LoadStep, Solver, StepResult
 
-__all__ = ["ContactPair", "Model", "Solver", "LoadStep", "StepResult", "Control", "FixedDofs", "RigidBody", "Springs", "Tie",
-           "AdaptiveDamping", "FixedDamping", "KineticDamping", "SolverError", "DivergenceError",
+__all__ = ["ContactPair", "Model", "Solver", "LoadStep", "StepResult", "Control", "FixedDofs", "RigidBody", "Springs",
+           "Tie", "AdaptiveDamping", "FixedDamping", "KineticDamping", "SolverError", "DivergenceError",
            "NotConvergedError"]

@@ -111,7 +111,8 @@ class ContactPair:
         if self.slave == self.master:
             raise ValueError(f"ContactPair '{self.name}': slave and master are both '{self.slave}'")
         if self.two_pass not in (False, True, "boundary"):
-            raise ValueError(f"ContactPair '{self.name}'.two_pass = {self.two_pass!r}: expected False, True or 'boundary'")
+            raise ValueError(f"ContactPair '{self.name}'.two_pass = {self.two_pass!r}: expected False, True or "
+                             "'boundary'")
         if self.extension is not None and not self.extension >= 0.0:
             raise ValueError(f"ContactPair '{self.name}'.extension = {self.extension}: expected >= 0 (or None)")
 
@@ -272,9 +273,10 @@ class ContactPass:
         _triangle_geometry(self.tri, X, u, self.tri_x, self.tri_sphere, ser["tri"])
         _corner_normals(self.mn_start, self.mn_adj, self.tri_x, self.tri_cn, 1 if self.spec.smooth_normals else 0,
                         ser["master"])
-        _narrow_phase(self.sl_node, X, u, v, mass, minv if minv is not None else self._zero_minv(mass), self.tri, self.tri_x, self.tri_cn, self.tri_sphere, self.cell_start, self.cell_items, *lo, h, *d,
-                      self.search, self.extension, self.tri_edge, self.gain * self.spec.kappa / (dt * dt), self.gain * self.spec.penalty / (dt * dt),
-                      self.spec.damping, self.sl_lambda, self.sl_fn,
+        _narrow_phase(self.sl_node, X, u, v, mass, minv if minv is not None else self._zero_minv(mass), self.tri,
+                      self.tri_x, self.tri_cn, self.tri_sphere, self.cell_start, self.cell_items, *lo, h, *d,
+                      self.search, self.extension, self.tri_edge, self.gain * self.spec.kappa / (dt * dt),
+                      self.gain * self.spec.penalty / (dt * dt), self.spec.damping, self.sl_lambda, self.sl_fn,
                       self.sl_gap, self.sl_facet, self.sl_w, self.sl_n, slot, self.slot_offset, ser["slave"])
         _bucket(self.sl_facet, self.tri_count, self.tri_start, self.bucket, ser["bucket"])
         _sort_lists(self.tri_start, self.bucket, ser["bucket"])
@@ -326,13 +328,14 @@ def contact_passes(spec: ContactPair, mesh, nodes: np.ndarray, slot_offset: int)
     """The one or two passes of a pair (master and slave swapped in the second)."""
     for s in _names(spec.slave) + _names(spec.master) + tuple(spec.sub_surfaces):
         if s not in mesh.surfaces:
-            raise KeyError(f"ContactPair '{spec.name}': surface '{s}' is not in the mesh; known: {sorted(mesh.surfaces)}")
+            raise KeyError(f"ContactPair '{spec.name}': surface '{s}' is not in the mesh; "
+                           f"known: {sorted(mesh.surfaces)}")
     subs = {k: mesh.surfaces[k].nodes for k in spec.sub_surfaces}
     slave, master = _joined_surface(mesh, _names(spec.slave)), _joined_surface(mesh, _names(spec.master))
     passes = [ContactPass(spec.name, slave, master, nodes, spec, slot_offset, subs)]
     if spec.two_pass:
-        passes.append(ContactPass(spec.name + ":reverse", master, slave, nodes, spec, slot_offset + passes[0].n_slots, {},
-                                  boundary_only=spec.two_pass == "boundary"))
+        passes.append(ContactPass(spec.name + ":reverse", master, slave, nodes, spec, slot_offset + passes[0].n_slots,
+                                  {}, boundary_only=spec.two_pass == "boundary"))
     return passes
 
 

@@ -57,7 +57,8 @@ class Control:
         self.node_force[self._ids(nodes)] = force
         return self
 
-    def add_total_force(self, nodes: str | np.ndarray, total: np.ndarray, weights: np.ndarray | None = None) -> "Control":
+    def add_total_force(self, nodes: str | np.ndarray, total: np.ndarray,
+                        weights: np.ndarray | None = None) -> "Control":
         """Spread a total force (3,) N over nodes in proportion to weights (default equal shares)."""
         ids = self._ids(nodes)
         w = np.ones(len(ids)) if weights is None else np.asarray(weights, float)

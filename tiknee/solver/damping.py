@@ -1,8 +1,9 @@
 """Damping schemes for dynamic relaxation, each a small class with an on-device update.
 
-Every scheme has ``dt_fraction``, the fraction of the model's stable step it runs at, and sets, once per step, the mass-proportional damping coefficient c (1/s) used by the
-central-difference update v+ = ((1 - c dt/2) v- + dt M^-1 r) / (1 + c dt/2), and may ask for the
-velocities to be reset. ``glob`` holds per-step sums (see :mod:`tiknee.solver.kernels`).
+Every scheme has ``dt_fraction``, the fraction of the model's stable step it runs at, and sets, once
+per step, the mass-proportional damping coefficient c (1/s) used by the central-difference update
+v+ = ((1 - c dt/2) v- + dt M^-1 r) / (1 + c dt/2), and may ask for the velocities to be reset.
+``glob`` holds per-step sums (see :mod:`tiknee.solver.kernels`).
 """
 
 

@@ -11,7 +11,8 @@ variants) and its launcher passes :func:`serial_loop`: true where one thread fin
 before the parallel start plus the parallel work would, ``W (1 - 1/T) < PARALLEL_START_NS`` for a
 single-thread work W = ``n_items * ns_per_item`` and T threads, each kernel's cost per item
 stated where it launches (the element costs come from ``scenarios/bench_elements.py``, the
-others are estimates: an error only moves loops near the crossover). A loop's iterations are independent and its sums run in a fixed order,
+others are estimates: an error only moves loops near the crossover).
+A loop's iterations are independent and its sums run in a fixed order,
 so each variant repeats bitwise run to run and the two agree to rounding: not always bitwise, since
 Taichi compiles with fast math and LLVM may order a variant's operations differently (the H8R
 transversely isotropic kernel: 4e-16 of its forces; the 1 mm knee's 31 states moved by at most

@@ -140,7 +140,8 @@ class Model:
             # Scale the densities of the elements below the target, check the scaled model's own
             # largest frequency, and scale further where the element estimate was optimistic.
             for _ in range(6):
-                factor = {part: density_scale_to(kappa * dt_e, dt_safety, dt_target) for part, (g, dt_e) in per_part.items()}
+                factor = {part: density_scale_to(kappa * dt_e, dt_safety, dt_target)
+                          for part, (g, dt_e) in per_part.items()}
                 node_mass = self._lumped_mass(per_part, factor)
                 omega, _ = self._max_frequency(node_mass, free_all)
                 dt = min(dt_target, dt_safety * 2.0 / omega)
@@ -170,7 +171,8 @@ class Model:
                 if spec.nodes is not None:
                     carried[self._node_ids(spec.nodes, spec.name)] = True
             inv_a = np.where(carried[na], 0.0, 1.0 / np.maximum(node_mass[na], 1e-300))
-            inv_b = np.where((nb >= 0) & ~carried[np.maximum(nb, 0)], 1.0 / np.maximum(node_mass[np.maximum(nb, 0)], 1e-300), 0.0)
+            inv_b = np.where((nb >= 0) & ~carried[np.maximum(nb, 0)],
+                             1.0 / np.maximum(node_mass[np.maximum(nb, 0)], 1e-300), 0.0)
             inv_m = inv_a + inv_b
             dt_s = 2.0 / np.sqrt(np.maximum(self.springs.stiffness * inv_m, 1e-300))
             k = int(np.argmin(dt_s))
@@ -277,13 +279,15 @@ class Model:
                 if masses[b] < need:
                     scale = need / masses[b]
                     inertias[b] = inertias[b] * scale
-                    added[f"body '{names[b]}' (contact)"] = added.get(f"body '{names[b]}' (contact)", 0.0) + need - masses[b]
+                    added[f"body '{names[b]}' (contact)"] = (added.get(f"body '{names[b]}' (contact)", 0.0)
+                                                             + need - masses[b])
                     masses[b] = need
 
     def _build_slots(self, n: int) -> None:
         """Slots (element and spring force vectors) and the node -> slot CSR for the deterministic gather."""
         slot_node = [np.asarray(self.mesh.blocks[g.part].conn).ravel() for g in self.groups]
-        self.slot_node = np.concatenate(slot_node + [self.springs.slot_nodes()] + [p.slot_nodes() for p in self.contacts])
+        self.slot_node = np.concatenate(slot_node + [self.springs.slot_nodes()]
+                                        + [p.slot_nodes() for p in self.contacts])
         self.n_slots = len(self.slot_node)
         order, start = group_by_key(self.slot_node, n)
         self.slot_f = ti.Vector.ndarray(3, float, max(self.n_slots, 1))
@@ -349,7 +353,8 @@ class Model:
             xb = np.where((nb >= 0)[:, None], self.nodes_np[np.maximum(nb, 0)], sp.spr_anchor.to_numpy())
             d = xb - xa
             length = np.linalg.norm(d, axis=1)
-            axial = np.where(length > 0, np.sum(du * d, axis=1) / np.maximum(length, 1e-300), np.linalg.norm(du, axis=1))
+            axial = np.where(length > 0, np.sum(du * d, axis=1) / np.maximum(length, 1e-300),
+                             np.linalg.norm(du, axis=1))
             e = 0.5 * sp.stiffness * axial ** 2
             k = int(np.argmax(e))
             if e[k] > best:
@@ -379,7 +384,8 @@ class Model:
         for g in self.groups:
             if g.part == part:
                 return g
-        raise KeyError(f"part '{part}' has no element group (rigid or unknown); groups: {[g.part for g in self.groups]}")
+        raise KeyError(f"part '{part}' has no element group (rigid or unknown); "
+                       f"groups: {[g.part for g in self.groups]}")
 
     def internal_force_terms(self, u) -> list[tuple[str, object]]:
         """The element-group and spring force launches into the slot array, in order, as

@@ -23,7 +23,8 @@ from scipy.spatial import cKDTree
 # 7-point degree-5 rule on the reference triangle (Dunavant 1985), barycentric points and weights
 _A, _B = 0.059715871789770, 0.470142064105115
 _C, _D = 0.797426985353087, 0.101286507323456
-_BARY = np.array([[1 / 3, 1 / 3, 1 / 3], [_A, _B, _B], [_B, _A, _B], [_B, _B, _A], [_C, _D, _D], [_D, _C, _D], [_D, _D, _C]])
+_BARY = np.array([[1 / 3, 1 / 3, 1 / 3], [_A, _B, _B], [_B, _A, _B], [_B, _B, _A],
+                  [_C, _D, _D], [_D, _C, _D], [_D, _D, _C]])
 _W = np.array([0.225, *[0.132394152788506] * 3, *[0.125939180544827] * 3])
 _QUAD_CORNERS = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]], float)
 

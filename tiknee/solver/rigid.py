@@ -168,8 +168,9 @@ class BodyData:
 @ti.kernel
 def _bodies_step(dt: float, lam_now: float, lam_next: float, glob: REAL, node_X: VEC3, node_u: VEC3, node_v: VEC3,
                  node_r: VEC3, node_minv: REAL, rb_X: VEC3, rb_u: VEC3, rb_R: MAT3, rb_v: VEC3, rb_w: VEC3,
-                 rb_m: REAL, rb_I0: MAT3, rb_free: VEC6, rb_start: INT, rb_end: INT, rb_res: VEC6, load_a: VEC6, load_b: VEC6, up_a: VEC6,
-                 up_b: VEC6, sl_node: INT, sl_r0: VEC3, sl_axis: VEC3, sl_s: REAL, sl_sv: REAL):
+                 rb_m: REAL, rb_I0: MAT3, rb_free: VEC6, rb_start: INT, rb_end: INT, rb_res: VEC6, load_a: VEC6,
+                 load_b: VEC6, up_a: VEC6, up_b: VEC6, sl_node: INT, sl_r0: VEC3, sl_axis: VEC3, sl_s: REAL,
+                 sl_sv: REAL):
     c = glob[G_C]
     reset = glob[G_RESET]
     h = 0.5 * c * dt

@@ -56,7 +56,8 @@ class TieData:
                     raise KeyError(f"Tie '{spec.name}': a mortar tie needs a slave surface; '{spec.slave}' is not one")
                 surf = mesh.surfaces[spec.slave]
                 _check_gap(spec, surf.nodes, tri, nodes)
-                s_nodes, s_rows = mortar_weights(nodes, np.asarray(surf.facets), np.asarray(mesh.surfaces[spec.master].facets))
+                s_nodes, s_rows = mortar_weights(nodes, np.asarray(surf.facets),
+                                                 np.asarray(mesh.surfaces[spec.master].facets))
                 keep = ~np.isin(s_nodes, m_nodes)  # nodes on both sides are already tied
                 s_nodes, s_rows = s_nodes[keep], [r for r, k in zip(s_rows, keep) if k]
             else:
@@ -94,7 +95,8 @@ class TieData:
                                                            real_array(self.row_w))
         self.d_slave = int_array(self.slave)
         self.tm_node = int_array(self.master_nodes)
-        self._serial = (serial_loop(len(self.master_nodes), NS_PER_TIE_NODE), serial_loop(len(self.slave), NS_PER_TIE_NODE))
+        self._serial = (serial_loop(len(self.master_nodes), NS_PER_TIE_NODE),
+                        serial_loop(len(self.slave), NS_PER_TIE_NODE))
         self.tm_start = int_array(start)
         self.tm_entry = int_array(order)
         self.tm_entry_slave = int_array(self.slave[entry_slave[order]])  # in the sorted entry order

@@ -30,7 +30,8 @@ class TimeStepReport:
     scaled_elements: dict[str, int] = field(default_factory=dict)
 
     def summary(self) -> str:
-        elem = f": length {self.length:.4g} mm, wave speed {self.wave_speed:.4g} mm/s" if np.isfinite(self.length) else ""
+        elem = (f": length {self.length:.4g} mm, wave speed {self.wave_speed:.4g} mm/s" if np.isfinite(self.length)
+                else "")
         lines = [f"time step {self.dt:.4g} s (stable {self.dt_stable:.4g} s at safety {self.safety}, "
                  f"set by {self.controlling}{elem})"]
         for part, m in self.mass.items():

@@ -105,11 +105,11 @@ def isotropic_voigt(E: float, nu: float) -> NDArray[np.float64]:
 def _tensor_from_voigt(C: NDArray[np.float64]) -> NDArray[np.float64]:
     """(6, 6) stiffness in Voigt form -> (3, 3, 3, 3) tensor (no factors: engineering shear)."""
     T = np.empty((3, 3, 3, 3))
-    for I, (i, j) in enumerate(VOIGT_PAIRS):
-        for J, (k, l) in enumerate(VOIGT_PAIRS):
+    for row, (i, j) in enumerate(VOIGT_PAIRS):
+        for col, (k, m) in enumerate(VOIGT_PAIRS):
             for a, b in {(i, j), (j, i)}:
-                for c, d in {(k, l), (l, k)}:
-                    T[a, b, c, d] = C[I, J]
+                for c, d in {(k, m), (m, k)}:
+                    T[a, b, c, d] = C[row, col]
     return T
 
 
@@ -643,5 +643,5 @@ def timoshenko_cantilever_tip_deflection(
     if kappa is None:
         kappa = 10.0 * (1.0 + nu) / (12.0 + 11.0 * nu)
     G = E / (2.0 * (1.0 + nu))
-    I = b * h**3 / 12.0
-    return P * L**3 / (3.0 * E * I) + P * L / (kappa * G * b * h)
+    inertia = b * h**3 / 12.0  # I, the second moment of area
+    return P * L**3 / (3.0 * E * inertia) + P * L / (kappa * G * b * h)
