@@ -107,33 +107,36 @@ def build(element_size: float = 2.0, angles=ANGLES, axial_n: float = 20.0, geome
 
 
 def run(knee, states, sc: PassiveFlexionScenario, writer, solver, stop_after: int | None = None) -> str | None:
-    """Solve the states the run file lacks, writing each as it converges; the failure message, or None.
+    """Solve the states the run file lacks (:func:`tiknee.runner.run_states`, each angle from the
+    one before it), writing each as it converges; the failure message, or None.
 
     ``stop_after`` ends the call after that many states (to test interruption and resume).
     """
-    from tiknee.knee.sweep import flatten_snapshot, state_record
+    from tiknee.knee.sweep import state_record
+    from tiknee.runner import StateSpec, run_states
     from tiknee.solver import LoadStep, NotConvergedError
 
-    first = writer.n_complete
-    for i in range(first, len(states)):
-        if stop_after is not None and i - first >= stop_after:
-            break
-        a, ctrl = states[i]
-        try:
-            res = solver.solve_step(LoadStep(f"flexion {a:g} deg", ctrl, ramp_steps=sc.ramp_steps,
-                                             max_steps=sc.max_steps, tol_force=sc.tol_force, tol_disp=sc.tol_disp))
-        except NotConvergedError as err:  # the angles already solved stay in the run file
-            print(f"{a:5.1f} deg: {err}", flush=True)
-            return str(err)
+    def load_step(a, ctrl):
+        return lambda: LoadStep(f"flexion {a:g} deg", ctrl, ramp_steps=sc.ramp_steps, max_steps=sc.max_steps,
+                                tol_force=sc.tol_force, tol_disp=sc.tol_disp)
+
+    specs = [StateSpec(f"flexion {a:g} deg", i - 1, load_step(a, ctrl),
+                       {"moment_Nm": 0.0, "axial_N": sc.axial_n, "prescribed_flexion_deg": a})
+             for i, (a, ctrl) in enumerate(states)]
+
+    def record(i, res, solver):
         out = knee.outputs(solver, res)
-        attrs, datasets = state_record(knee, res, out)
-        attrs.update({"moment_Nm": 0.0, "axial_N": sc.axial_n, "prescribed_flexion_deg": a})
-        writer.write_state(i, attrs, datasets, restart=flatten_snapshot(solver.snapshot()),
-                           keep_restarts=())  # each angle starts from the one before it
         kin = out["kinematics"]
-        print(f"{a:5.1f} deg: flexion {kin[0]:6.2f}, varus {kin[1]:+.2f}, internal {kin[2]:+.2f} deg; "
+        print(f"{states[i][0]:5.1f} deg: flexion {kin[0]:6.2f}, varus {kin[1]:+.2f}, internal {kin[2]:+.2f} deg; "
               f"medial {kin[3]:+.2f}, anterior {kin[4]:+.2f}, distraction {kin[5]:+.2f} mm; {res.n_steps} steps",
               flush=True)
+        return state_record(knee, res, out)
+
+    try:
+        run_states(solver, writer, specs, record, stop_after=stop_after)
+    except NotConvergedError as err:  # the angles already solved stay in the run file
+        print(f"{err}", flush=True)
+        return str(err)
     return None
 
 
@@ -144,18 +147,17 @@ def solve(sc: PassiveFlexionScenario, path: Path, resume: bool = False, metadata
     Returns the failure message (None if every angle converged) and the number of solved angles.
     """
     from tiknee.io import RunWriter
-    from tiknee.knee.sweep import DAMPING_SCHEMES, open_run_file, unflatten_snapshot
+    from tiknee.knee.runfile import KNEE_STATE_ATTRS
+    from tiknee.knee.sweep import DAMPING_SCHEMES, open_run_file
     from tiknee.solver import Solver
 
     path.parent.mkdir(parents=True, exist_ok=True)
     knee, states = build(sc.element_size, sc.angles_deg, sc.axial_n, sc.geometry, sc.materials)
     if resume and path.exists():
-        writer = RunWriter.resume(path, sc.as_dict(), metadata)
+        writer = RunWriter.resume(path, sc.as_dict(), metadata, required_state_attrs=KNEE_STATE_ATTRS)
     else:
-        writer = open_run_file(path, knee, sc.name, sc.as_dict(), metadata or {})
+        writer = open_run_file(path, knee, sc.name, sc.as_dict(), metadata or {}, planned_states=len(states))
     solver = Solver(knee.model, damping=DAMPING_SCHEMES[sc.damping]())
-    if writer.n_complete:
-        solver.restore(unflatten_snapshot(writer.restart(writer.n_complete - 1)))
     try:
         failed = run(knee, states, sc, writer, solver, stop_after)
         return failed, writer.n_complete

@@ -1,49 +1,43 @@
 """The run file: one HDF5 file per run, written state by state, readable without Taichi.
 
-Layout (schema ``tiknee-run/1``; all floating-point data float64, all ids int64 and 0-based)::
+Generic layout (schema ``tiknee-run/1``; any model writes it; all floating-point data float64,
+all ids int64 and 0-based)::
 
     /                        attrs: schema = "tiknee-run/1", tiknee_version, units (JSON:
                              {"length": "mm", "force": "N", "stress": "MPa", "moment": "N mm",
                              "time": "s", "mass": "tonne", "angle": "deg"}), scenario_name,
                              scenario (JSON of the scenario settings dict), created (ISO 8601, UTC),
-                             plus any extra metadata attrs (knee scenarios: backend, arch (the
-                             Taichi arch that ran), precision, build_s; a run resumes only with the
-                             precision and arch it was made with)
+                             plus any extra metadata attrs (backend, arch (the Taichi arch that
+                             ran), precision, build_s; a run resumes only with the precision,
+                             backend and arch it was made with)
     /mesh/nodes              (n, 3) reference node coordinates, mm
     /mesh/parts/<part>/cells (m, k) node ids per cell; attr cell_type (meshio name: "hexahedron", "tetra")
     /mesh/node_sets/<name>   (j,) node ids
     /mesh/surfaces/<name>    (f, 3) or (f, 4) node ids of the faces
-    /model                   attrs: knee_centre (3,), medial_axis (3,), anterior_axis (3,),
-                             proximal_axis (3,) (unit vectors; reference frame, mm), n_elements, n_nodes;
-                             knee scenarios add dt_stable, dt (s), dt_controlling (what sets the
-                             step) and n_soft_hexahedra
+    /model                   attrs: n_elements, n_nodes, and the model's own (dt_stable, dt (s),
+                             dt_controlling: what sets the time step)
     /model/landmarks/<name>  (3,) reference coordinates, mm
     /model/contact/<pass>/slave_nodes  (k,) node ids of the pass's slave nodes
     /model/contact/<pass>/slave_area   (k,) tributary area per slave node, mm^2
-                             attrs: slave_surface, master_surface (names in /mesh/surfaces),
-                             tibial (bool: the slave nodes are tibial-cartilage nodes and count
-                             toward the compartment forces)
-    /model/ligaments         attr names (list of str; row order of every state's ligament_force)
+                             attrs: slave_surface, master_surface (names in /mesh/surfaces), and
+                             an extension's flags
+    /model/ligaments         attr names (list of str; row order of every state's ligament_force;
+                             empty for a model without ligaments)
     /states/0000, /states/0001, ...   one group per converged state, 4-digit index, in order
-        attrs: name, moment_Nm (varus positive), axial_N, n_steps, time (s), residual,
-               disp_change, kinetic_energy, internal_energy (mJ), ke_ie_ratio, wall_s, dt (s),
-               any extra attrs (knee scenarios: damping_c (1/s), converged (False: stalled
-               below the acceptance limit), parent (the state it started from, -1: the
-               unloaded knee), tol_force; passive flexion: prescribed_flexion_deg), and
+        attrs: name, n_steps, time (s), residual, disp_change, kinetic_energy, internal_energy
+               (mJ), ke_ie_ratio, wall_s, dt (s) (:data:`STATE_ATTRS`); those the runner adds:
+               damping_c (1/s), converged (False: stalled below the acceptance limit), parent
+               (the state it started from, -1: the reference state); any extra attrs; and
                complete = True, written LAST
         u                    (n, 3) displacements, mm
         contact/<pass>/fn        (k,) normal force per slave node, N (>= 0)
         contact/<pass>/pressure  (k,) contact pressure per slave node, MPa
         contact/<pass>/gap       (k,) gap per slave node, mm
-        ligament_force       (n_lig, 3) force each ligament exerts on the tibia, N
-        kinematics           (6,) attr names = (flexion_deg, varus_deg, internal_rotation_deg,
-                             medial_mm, anterior_mm, distraction_mm)
-        attachment_force     (3,) meniscal horn + rim spring force on the tibia, N
-        ligament_modulus     (n_lig,) the ligaments' Young's moduli at this state, MPa (sweeps)
-        (knee scenarios also write tibial_contact_force (3,) N, tibia_rotation (3,) rad and
-        tibia_u (3,) mm of the tibia's reference node, and femur_load (6,): the force, N, and
-        the moment about the knee centre, N mm, that the tissues exert on the fixed femur)
         restart/<key>        arrays the solver needs to resume exactly (opaque here)
+
+The knee scenarios extend it (:mod:`tiknee.knee.runfile` documents and checks the extension):
+the knee's axes and centre on /model, a ``tibial`` flag on the contact passes, moment_Nm and
+axial_N on every state, and the ligament, attachment and kinematics datasets.
 
 Optional root attrs: ``planned_states`` (int, the states the run means to write; a reader of a
 shorter run knows it is incomplete) and ``failure`` (JSON: ``state``, ``name``, ``error``,
@@ -88,13 +82,13 @@ KINEMATICS_NAMES = ("flexion_deg", "varus_deg", "internal_rotation_deg", "medial
 """Order of the 6 entries of a state's ``kinematics`` dataset."""
 
 STATE_ATTRS = (
-    "name", "moment_Nm", "axial_N", "n_steps", "time", "residual", "disp_change",
-    "kinetic_energy", "internal_energy", "ke_ie_ratio", "wall_s", "dt",
+    "name", "n_steps", "time", "residual", "disp_change", "kinetic_energy", "internal_energy", "ke_ie_ratio",
+    "wall_s", "dt",
 )
-"""Attrs every state must carry (``complete`` is added by the writer)."""
+"""Attrs every state must carry (``complete`` is added by the writer); an extension may require more."""
 
 MODEL_AXES = ("knee_centre", "medial_axis", "anterior_axis", "proximal_axis")
-"""Model attrs every run must carry: (3,) vectors in the reference frame; the axes are unit vectors."""
+"""Model attrs checked as (3,) vectors in the reference frame where given; the axes must be unit vectors."""
 
 NODES_PER_CELL = {"tetra": 4, "hexahedron": 8, "wedge": 6, "pyramid": 5, "tetra10": 10, "hexahedron20": 20}
 """Cell types (meshio names) a part may have, with their node counts."""
@@ -118,7 +112,7 @@ RESTART_COMPRESSION = {"compression": "gzip", "compression_opts": 4, "shuffle": 
 """h5py dataset options of the restart arrays: lossless gzip (level 4) after a byte shuffle."""
 
 
-NUMERIC_METADATA = ("precision", "arch")
+NUMERIC_METADATA = ("precision", "backend", "arch")
 """Metadata attrs that change a run's numbers: a run resumes only with the values it was made with."""
 
 
@@ -339,6 +333,7 @@ class RunWriter:
         self._n_nodes = int(file["mesh/nodes"].shape[0])
         self._n_lig = len(_decode_attr(file["model/ligaments"].attrs.get("names", np.array([], dtype=object))))
         self._pass_sizes = {name: int(g["slave_nodes"].shape[0]) for name, g in file["model/contact"].items()}
+        self.required_state_attrs: tuple[str, ...] = STATE_ATTRS
 
     # ---- construction
 
@@ -360,6 +355,8 @@ class RunWriter:
         metadata: Mapping[str, Any] | None = None,
         overwrite: bool = False,
         planned_states: int | None = None,
+        required_model_attrs: Iterable[str] = (),
+        required_state_attrs: Iterable[str] = (),
     ) -> "RunWriter":
         """Create a run file and write the mesh and the model data.
 
@@ -372,9 +369,8 @@ class RunWriter:
         parts
             Part name -> (meshio cell type, (m, k) node ids).
         model_attrs
-            Must hold ``knee_centre``, ``medial_axis``, ``anterior_axis``, ``proximal_axis`` ((3,),
-            axes of unit length); ``n_elements`` and ``n_nodes`` default to the mesh's counts.
-            Extra attrs are stored as given.
+            Stored as given; ``n_elements`` and ``n_nodes`` default to the mesh's counts, and those
+            of :data:`MODEL_AXES` given are checked ((3,), axes of unit length).
         scenario_name, scenario
             Name and settings dict of the scenario (stored as JSON; :meth:`resume` compares it).
         node_sets, surfaces, landmarks
@@ -390,6 +386,10 @@ class RunWriter:
             Replace an existing file (the old one stays until the new one is complete on disk).
         planned_states
             How many states the run means to write (root attr ``planned_states``).
+        required_model_attrs, required_state_attrs
+            What an extension requires beyond the generic layout (the knee's:
+            :data:`tiknee.knee.runfile.KNEE_MODEL_ATTRS` and ``KNEE_STATE_ATTRS``); the writer
+            checks them at :meth:`create` and at each :meth:`write_state`.
 
         Returns
         -------
@@ -461,10 +461,10 @@ class RunWriter:
                 surfs.create_dataset(name, data=arr)
 
             model = f.create_group("model")
-            missing = [k for k in MODEL_AXES if k not in model_attrs]
+            missing = [k for k in required_model_attrs if k not in model_attrs]
             if missing:
                 raise RunFileError(f"model_attrs: missing {missing}")
-            for key in MODEL_AXES:
+            for key in (k for k in MODEL_AXES if k in model_attrs):
                 vec = np.asarray(model_attrs[key], dtype=np.float64)
                 if vec.shape != (3,):
                     raise RunFileError(f"model_attrs[{key!r}]: shape {vec.shape}, expected (3,)")
@@ -483,7 +483,7 @@ class RunWriter:
                 marks.create_dataset(name, data=point)
             contact = model.create_group("contact")
             for name, spec in (contact_passes or {}).items():
-                need = ("slave_nodes", "slave_area", "slave_surface", "master_surface", "tibial")
+                need = ("slave_nodes", "slave_area", "slave_surface", "master_surface")
                 lacking = [k for k in need if k not in spec]
                 if lacking:
                     raise RunFileError(f"contact pass {name!r}: missing {lacking}")
@@ -501,18 +501,22 @@ class RunWriter:
                 g.create_dataset("slave_area", data=area)
                 g.attrs["slave_surface"] = str(spec["slave_surface"])
                 g.attrs["master_surface"] = str(spec["master_surface"])
-                g.attrs["tibial"] = bool(spec["tibial"])
+                for key, value in spec.items():  # an extension's flags (the knee's "tibial")
+                    if key not in need:
+                        g.attrs[key] = _attr_value(value, f"contact pass {name!r} {key}")
             lig = model.create_group("ligaments")
             lig.attrs["names"] = np.array([str(s) for s in ligament_names], dtype=h5py.string_dtype())
             f.create_group("states")
 
         _part_path(path).unlink(missing_ok=True)
         _replace_atomically(path, fill)
-        return cls(h5py.File(path, "r"), path)
+        writer = cls(h5py.File(path, "r"), path)
+        writer.required_state_attrs = STATE_ATTRS + tuple(a for a in required_state_attrs if a not in STATE_ATTRS)
+        return writer
 
     @classmethod
     def resume(cls, path: str | Path, scenario: Mapping[str, Any],
-               metadata: Mapping[str, Any] | None = None) -> "RunWriter":
+               metadata: Mapping[str, Any] | None = None, required_state_attrs: Iterable[str] = ()) -> "RunWriter":
         """Open an existing run file to continue the run.
 
         Parameters
@@ -522,8 +526,10 @@ class RunWriter:
         scenario
             The settings of the run being resumed; must equal those stored in the file.
         metadata
-            The resuming run's metadata attrs; those of :data:`NUMERIC_METADATA` (precision and
-            arch, which change the numbers) must equal the stored ones where both are given.
+            The resuming run's metadata attrs; those of :data:`NUMERIC_METADATA` (precision,
+            backend and arch, which change the numbers) must equal the stored ones where both are given.
+        required_state_attrs
+            An extension's state attrs, as at :meth:`create`.
 
         Returns
         -------
@@ -556,7 +562,9 @@ class RunWriter:
             with h5py.File(path, "r") as old:
                 _replace_atomically(path, lambda dst: _copy_run(old, dst, None))
             f = h5py.File(path, "r")
-        return cls(f, path)
+        writer = cls(f, path)
+        writer.required_state_attrs = STATE_ATTRS + tuple(a for a in required_state_attrs if a not in STATE_ATTRS)
+        return writer
 
     # ---- state access
 
@@ -622,7 +630,7 @@ class RunWriter:
             raise RunFileError(f"{where} is complete; refusing to overwrite it")
         if index != done:
             raise RunFileError(f"{where}: states are written in order; the next index is {done}")
-        missing = [k for k in STATE_ATTRS if k not in attrs]
+        missing = [k for k in self.required_state_attrs if k not in attrs]
         if missing:
             raise RunFileError(f"{where}: missing attrs {missing}")
         if "complete" in attrs:

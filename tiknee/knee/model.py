@@ -163,7 +163,12 @@ class KneeModel:
             m = self.settings.materials.ligament(name, moment_nm, self.settings.tuned_ligaments)
             self._groups[name].set_material(m)
             out[name] = m.E
+        self._moduli = dict(out)
         return out
+
+    def ligament_moduli(self) -> dict[str, float]:
+        """The moduli (MPa) last set by :meth:`set_ligament_moduli` (empty before the first)."""
+        return dict(getattr(self, "_moduli", {}))
 
     # -- outputs ------------------------------------------------------------------------------
     def passes_info(self) -> dict:

@@ -21,23 +21,15 @@ import numpy as np
 from ..conventions import ANTERIOR_AXIS, MEDIAL_AXIS, PROXIMAL_AXIS
 from ..geometry.knee_mesh import build_knee_mesh
 from ..io import RunWriter
-from ..solver import AdaptiveDamping, KineticDamping, LoadStep, Solver, SolverError
+from ..runner import StateSpec, run_states
+from ..solver import AdaptiveDamping, KineticDamping, LoadStep, Solver
 from .model import LIGAMENTS, KneeModel
+from .runfile import KNEE_MODEL_ATTRS, KNEE_STATE_ATTRS
 from .scenario import SweepScenario
 
 
 DAMPING_SCHEMES = {"kinetic": KineticDamping, "adaptive": AdaptiveDamping}
 """The damping scheme classes of the names a knee scenario may give (:data:`~tiknee.knee.scenario.DAMPING_NAMES`)."""
-
-
-def flatten_snapshot(snap: dict) -> dict:
-    """A :meth:`Solver.snapshot` as the flat ``restart`` arrays of a run-file state."""
-    return {k.replace("/", "."): v for k, v in snap.items()}
-
-
-def unflatten_snapshot(snap: dict) -> dict:
-    """The inverse of :func:`flatten_snapshot`: a run-file state's ``restart`` arrays for :meth:`Solver.restore`."""
-    return {k.replace(".", "/"): v for k, v in snap.items()}
 
 
 def build(scenario: SweepScenario) -> KneeModel:
@@ -48,7 +40,9 @@ def build(scenario: SweepScenario) -> KneeModel:
 
 def open_run_file(path: Path, knee: KneeModel, name: str, settings: dict, metadata: dict,
                   planned_states: int | None = None) -> RunWriter:
-    """A new run file for a knee scenario: mesh, reported contact passes, axes, landmarks, ligaments."""
+    """A new run file for a knee scenario: the generic layout (:func:`tiknee.runner.open_run`)
+    with the knee's extension (:mod:`tiknee.knee.runfile`): the reported contact passes with
+    their tibial flags, the axes and centre, the landmarks, the ligaments."""
     mesh = knee.km.mesh
     surfaces = {k: s.facets for k, s in mesh.surfaces.items()}
     passes = {}
@@ -69,7 +63,8 @@ def open_run_file(path: Path, knee: KneeModel, name: str, settings: dict, metada
                             model_attrs=model_attrs, scenario_name=name, scenario=settings,
                             node_sets=dict(mesh.node_sets), surfaces=surfaces, landmarks=knee.km.landmarks,
                             contact_passes=passes, ligament_names=list(LIGAMENTS), metadata=metadata,
-                            overwrite=True, planned_states=planned_states)
+                            overwrite=True, planned_states=planned_states,
+                            required_model_attrs=KNEE_MODEL_ATTRS, required_state_attrs=KNEE_STATE_ATTRS)
 
 
 def state_record(knee: KneeModel, res, out: dict) -> tuple[dict, dict]:
@@ -88,6 +83,23 @@ def state_record(knee: KneeModel, res, out: dict) -> tuple[dict, dict]:
     return attrs, datasets
 
 
+def sweep_states(knee: KneeModel, scenario: SweepScenario) -> list[StateSpec]:
+    """The sweep's states for :func:`tiknee.runner.run_states`: the moments in order, each from
+    its parent (:meth:`SweepScenario.parents`), the ligament moduli set for its moment."""
+    def load_step(m: float):
+        def make() -> LoadStep:
+            knee.set_ligament_moduli(m)
+            return LoadStep(f"{m:+g} Nm", knee.control(scenario.axial_n, m), ramp_steps=scenario.ramp_steps,
+                            max_steps=scenario.max_steps, tol_force=scenario.tol_force, tol_disp=scenario.tol_disp,
+                            check_every=scenario.check_every, accept_force=scenario.accept_force,
+                            stall_steps=scenario.stall_steps)
+        return make
+
+    return [StateSpec(f"{m:+g} Nm", p, load_step(m), {"moment_Nm": m, "axial_N": scenario.axial_n,
+                                                      "tol_force": scenario.tol_force})
+            for m, p in zip(scenario.moments_nm, scenario.parents())]
+
+
 def run_sweep(scenario: SweepScenario, path: str | Path, *, resume: bool = False, progress: bool = True,
               stop_after: int | None = None, metadata: dict | None = None, knee: KneeModel | None = None,
               timer=None) -> Path:
@@ -96,7 +108,8 @@ def run_sweep(scenario: SweepScenario, path: str | Path, *, resume: bool = False
     ``stop_after`` ends the run after that many states have been written in this call (to test
     interruption); ``knee`` reuses an already built model of the same scenario; ``timer`` (a
     ``tiknee.solver.profile.PhaseTimer``) times the build, the solver's phases, the outputs and
-    the writes (``scenarios/profile_knee.py``).
+    the writes (``scenarios/profile_knee.py``). A state that fails raises its
+    :class:`~tiknee.solver.SolverError` after the file records it.
     """
     timed = (lambda name, fn: fn) if timer is None else timer.wrap
     path = Path(path)
@@ -106,64 +119,26 @@ def run_sweep(scenario: SweepScenario, path: str | Path, *, resume: bool = False
     build_s = time.perf_counter() - t_build
     meta = {"build_s": build_s, **(metadata or {})}
     if resume and path.exists():
-        writer = RunWriter.resume(path, scenario.as_dict(), metadata)
+        writer = RunWriter.resume(path, scenario.as_dict(), metadata, required_state_attrs=KNEE_STATE_ATTRS)
     else:
         writer = open_run_file(path, knee, scenario.name, scenario.as_dict(), meta,
                                planned_states=len(scenario.moments_nm))
     solver = Solver(knee.model, damping=DAMPING_SCHEMES[scenario.damping](), timer=timer)
-    parents = scenario.parents()
-    start = writer.n_complete
-    if start >= len(scenario.moments_nm):
-        writer.close()
-        return path
-    if start > 0:
-        solver.restore(unflatten_snapshot(writer.restart(parents[start])))
+    specs = sweep_states(knee, scenario)
     bar = None
-    if progress:
+    if progress and writer.n_complete < len(specs):
         from tqdm import tqdm
-        bar = tqdm(total=len(scenario.moments_nm), initial=start, unit="state", desc=scenario.name)
-    written = 0
-    branch = {}  # index -> snapshot of states that later states start from, kept in memory
+        bar = tqdm(total=len(specs), initial=writer.n_complete, unit="state", desc=scenario.name)
+
+    def record(i: int, res, solver) -> tuple[dict, dict]:
+        out = timed("step end: knee outputs (kinematics, loads)", knee.outputs)(solver, res)
+        attrs, datasets = state_record(knee, res, out)
+        moduli = knee.ligament_moduli()
+        datasets["ligament_modulus"] = np.array([moduli[n] for n in LIGAMENTS])
+        return attrs, datasets
+
     try:
-        for i in range(start, len(scenario.moments_nm)):
-            m = scenario.moments_nm[i]
-            parent = parents[i]
-            if i > start and parent != i - 1:
-                snap = branch.get(parent)
-                solver.restore(snap if snap is not None else unflatten_snapshot(writer.restart(parent)))
-            moduli = knee.set_ligament_moduli(m)
-            step = LoadStep(f"{m:+g} Nm", knee.control(scenario.axial_n, m), ramp_steps=scenario.ramp_steps,
-                            max_steps=scenario.max_steps, tol_force=scenario.tol_force, tol_disp=scenario.tol_disp,
-                            check_every=scenario.check_every, accept_force=scenario.accept_force,
-                            stall_steps=scenario.stall_steps)
-            if bar is not None:
-                bar.set_postfix_str(f"{m:+g} Nm")
-                monitor = lambda it, res: bar.set_postfix_str(f"{m:+g} Nm  step {it}  residual {res:.2e}")  # noqa: E731
-            else:
-                monitor = None
-            try:
-                res = solver.solve_step(step, monitor=monitor)
-            except SolverError as exc:  # the states before it stay; the file says which state failed and why
-                writer.record_failure(i, step.name, type(exc).__name__, str(exc))
-                raise
-            out = timed("step end: knee outputs (kinematics, loads)", knee.outputs)(solver, res)
-            snap = solver.snapshot()
-            if i in parents[i + 1:]:
-                branch[i] = snap
-            attrs, datasets = state_record(knee, res, out)
-            attrs.update({"moment_Nm": m, "axial_N": scenario.axial_n, "parent": parent,
-                          "tol_force": scenario.tol_force})
-            datasets["ligament_modulus"] = np.array([moduli[n] for n in LIGAMENTS])
-            # restart arrays only where a resume may start: the states that later states start from
-            resumable = {p for p in parents[i + 1:] if 0 <= p <= i}
-            timed("step end: run-file write", writer.write_state)(
-                i, attrs, datasets, restart=flatten_snapshot(snap) if i in resumable else None,
-                keep_restarts=resumable)
-            written += 1
-            if bar is not None:
-                bar.update(1)
-            if stop_after is not None and written >= stop_after:
-                break
+        run_states(solver, writer, specs, record, progress=bar, stop_after=stop_after, timed=timed)
     finally:
         if bar is not None:
             bar.close()

@@ -142,7 +142,7 @@ def tibial_nodes(run: RunFile) -> tuple[np.ndarray, np.ndarray]:
     ValueError
         If the run has no tibial contact pass.
     """
-    passes = {k: p for k, p in run.contact_passes.items() if p["tibial"]}
+    passes = {k: p for k, p in run.contact_passes.items() if p.get("tibial", False)}
     if not passes:
         raise ValueError(f"{run.path}: no contact pass is marked tibial in /model/contact "
                          f"({sorted(run.contact_passes)})")

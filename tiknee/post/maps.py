@@ -27,7 +27,7 @@ def moment_title(moment_Nm: float) -> str:
 
 def _tibial_faces(run: RunFile) -> tuple[np.ndarray, np.ndarray]:
     """Flat pyvista face array ([k, i0, .., ik-1] per face) and sorted node ids of the tibial slave surfaces."""
-    names = sorted({p["slave_surface"] for p in run.contact_passes.values() if p["tibial"]})
+    names = sorted({p["slave_surface"] for p in run.contact_passes.values() if p.get("tibial", False)})
     if not names:
         raise ValueError(f"{run.path}: no tibial contact pass, so no tibial surface to map")
     surfaces = run.surfaces

@@ -1,0 +1,177 @@
+"""One resumable state loop for every scenario: states, each from a parent state, written as they converge.
+
+A run is a list of :class:`StateSpec`: a name, the state it starts from (its parent: -1 for the
+model's reference state, else an earlier index) and a function that prepares the model for the
+state and returns its :class:`~tiknee.solver.LoadStep`. :func:`run_states` solves the states a
+run file lacks, in order. Before each state it restores the solver to its parent's end (kept in
+memory, or read from the file on a resume). It writes each converged state with
+:meth:`RunWriter.write_state <tiknee.io.RunWriter.write_state>` and keeps a state's restart
+arrays only while a later state still starts from it. A resumed run therefore equals the
+uninterrupted one bit for bit (the snapshot holds everything a later step depends on, and the
+kernels' sums run in a fixed order). A state that fails is recorded in the file
+(:meth:`~tiknee.io.RunWriter.record_failure`) and its error raised; the states before it stay.
+
+:func:`open_run` writes a run file for any model, e.g. a user's own mesh: the mesh, the contact
+passes and the scenario, with no knee data.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Mapping, Sequence
+
+import numpy as np
+
+from .io import RunWriter
+from .solver import LoadStep, Solver, SolverError, StepResult
+
+
+@dataclass(frozen=True)
+class StateSpec:
+    """One state of a run.
+
+    Attributes
+    ----------
+    name : the state's name (its load step's)
+    parent : index of the state it starts from; -1: the model's reference state (a fresh solver)
+    load_step : prepares the model for the state (e.g. sets moment-dependent moduli) and returns
+        the state's load step; called just before the state is solved
+    attrs : extra attrs stored with the state (numbers, strings)
+    """
+
+    name: str
+    parent: int
+    load_step: Callable[[], LoadStep]
+    attrs: Mapping[str, Any] = field(default_factory=dict)
+
+
+def flatten_snapshot(snap: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """A :meth:`Solver.snapshot` as the flat ``restart`` arrays of a run-file state."""
+    return {k.replace("/", "."): v for k, v in snap.items()}
+
+
+def unflatten_snapshot(snap: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """The inverse of :func:`flatten_snapshot`: a run-file state's ``restart`` arrays for :meth:`Solver.restore`."""
+    return {k.replace(".", "/"): v for k, v in snap.items()}
+
+
+def check_parents(specs: Sequence[StateSpec]) -> None:
+    """Each state starts from the reference (-1) or from an earlier state."""
+    for i, s in enumerate(specs):
+        if not -1 <= s.parent < i:
+            raise ValueError(f"state {i} ({s.name}): parent {s.parent}, expected -1 or an earlier state (0..{i - 1})")
+
+
+def run_states(solver: Solver, writer: RunWriter, specs: Sequence[StateSpec],
+               record: Callable[[int, StepResult, Solver], tuple[dict, dict]], *, progress=None,
+               stop_after: int | None = None, timed: Callable | None = None) -> int:
+    """Solve the states ``writer``'s file lacks; returns how many this call wrote.
+
+    Parameters
+    ----------
+    solver
+        The solver of the run's model; fresh or as the caller left it (it is restored from the
+        parent's snapshot wherever the previous state is not the parent).
+    writer
+        The open run file; its complete states are skipped.
+    specs
+        The run's states (:class:`StateSpec`), in order.
+    record
+        ``record(index, result, solver)`` -> (attrs, datasets) of a converged state for
+        :meth:`RunWriter.write_state`; the runner adds ``parent`` and the spec's attrs.
+    progress
+        An object with ``update(1)`` and ``set_postfix_str(text)`` (a tqdm bar), or None.
+    stop_after
+        End after writing that many states (to test interruption).
+    timed
+        ``timed(label, fn)`` returns ``fn`` wrapped in a timer (``PhaseTimer.wrap``), or None.
+
+    Raises
+    ------
+    SolverError
+        A state diverged or did not converge; it is recorded in the file first.
+    """
+    check_parents(specs)
+    timed = timed or (lambda label, fn: fn)
+    parents = [s.parent for s in specs]
+    start = writer.n_complete
+    kept: dict[int, dict] = {}  # snapshots of this call's states that later states start from
+    written = 0
+    for i in range(start, len(specs)):
+        spec = specs[i]
+        if i == start and spec.parent >= 0:
+            solver.restore(unflatten_snapshot(writer.restart(spec.parent)))
+        elif i > start and spec.parent != i - 1:
+            if spec.parent < 0:
+                raise ValueError(f"state {i} ({spec.name}) starts from the reference state, which a solver that "
+                                 "has already run cannot return to")
+            snap = kept.get(spec.parent)
+            solver.restore(snap if snap is not None else unflatten_snapshot(writer.restart(spec.parent)))
+        step = spec.load_step()
+        if progress is not None:
+            progress.set_postfix_str(spec.name)
+
+            def monitor(it, res, name=spec.name):
+                progress.set_postfix_str(f"{name}  step {it}  residual {res:.2e}")
+        else:
+            monitor = None
+        try:
+            res = solver.solve_step(step, monitor=monitor)
+        except SolverError as exc:
+            writer.record_failure(i, step.name, type(exc).__name__, str(exc))
+            raise
+        attrs, datasets = record(i, res, solver)
+        attrs = {**attrs, **dict(spec.attrs), "parent": spec.parent}
+        # restart arrays only where a resume may start: the states that later states start from
+        resumable = {p for p in parents[i + 1:] if 0 <= p <= i}
+        snap = solver.snapshot()  # taken at every state: it also marks the contact grids for a rebuild, as a
+        if i in resumable:        # restore does, so that a resumed run continues as the uninterrupted one
+            kept[i] = snap
+        timed("step end: run-file write", writer.write_state)(
+            i, attrs, datasets, restart=flatten_snapshot(snap) if i in resumable else None,
+            keep_restarts=resumable)
+        written += 1
+        if progress is not None:
+            progress.update(1)
+        if stop_after is not None and written >= stop_after:
+            break
+    return written
+
+
+def open_run(path: str | Path, model, *, scenario_name: str, scenario: Mapping[str, Any], planned_states: int,
+             metadata: Mapping[str, Any] | None = None, model_attrs: Mapping[str, Any] | None = None,
+             landmarks: Mapping[str, np.ndarray] | None = None, ligament_names: Sequence[str] = (),
+             overwrite: bool = True) -> RunWriter:
+    """A new run file for any solver model: its mesh, parts, node sets, surfaces and contact
+    passes (each pass' slave nodes and tributary areas), the scenario and ``model_attrs``."""
+    mesh = model.mesh
+    surfaces = {k: s.facets for k, s in mesh.surfaces.items()}
+    passes = {}
+    for p in model.contacts:
+        slave, master = (n if isinstance(n, str) else "+".join(n) for n in (p.spec.slave, p.spec.master))
+        for joined in (slave, master):
+            if joined not in surfaces:
+                surfaces[joined] = np.concatenate([mesh.surfaces[n].facets for n in joined.split("+")])
+        passes[p.name] = {"slave_nodes": p.slave_nodes, "slave_area": p.slave_area, "slave_surface": slave,
+                          "master_surface": master}
+    ts = model.time_step
+    attrs = {"dt_stable": ts.dt_stable, "dt": ts.dt, "dt_controlling": ts.controlling, **dict(model_attrs or {})}
+    parts = {p: (b.cell_type, b.conn) for p, b in mesh.blocks.items()}
+    return RunWriter.create(path, mesh_nodes=mesh.nodes, parts=parts, model_attrs=attrs,
+                            scenario_name=scenario_name, scenario=scenario,
+                            node_sets=dict(mesh.node_sets), surfaces=surfaces, landmarks=landmarks,
+                            contact_passes=passes, ligament_names=list(ligament_names), metadata=metadata,
+                            overwrite=overwrite, planned_states=planned_states)
+
+
+def state_datasets(res: StepResult) -> tuple[dict, dict]:
+    """The attrs and datasets every state carries: solver statistics, displacements, the contact
+    outputs of every pass (normal force, pressure, gap per slave node)."""
+    attrs = {"name": res.name, "n_steps": res.n_steps, "time": res.time, "residual": res.residual,
+             "disp_change": res.disp_change, "kinetic_energy": res.kinetic_energy,
+             "internal_energy": res.internal_energy, "ke_ie_ratio": res.ke_ie_ratio, "wall_s": res.wall_s,
+             "dt": res.dt, "damping_c": res.damping_c, "converged": bool(res.converged)}
+    contact = {name: {"fn": c["normal_force"], "pressure": c["pressure"], "gap": c["gap"]}
+               for name, c in res.contact.items()}
+    return attrs, {"u": res.u, "contact": contact}
