@@ -29,12 +29,12 @@ QUANTITIES = (("lateral_force", "N"), ("medial_force", "N"), ("lateral_peak_pres
               ("medial_peak_pressure", "MPa"))
 
 
-def build(element_size: float = 1.0, moments=None):
-    """The two scenarios of the study: {"rigid": SweepScenario, "deformable": SweepScenario}."""
-    from tiknee.knee.model import KneeModelSettings
-    from tiknee.knee.sweep import SweepScenario
+def build(element_size: float | None = None, moments=None):
+    """The two scenarios of the study: {"rigid": SweepScenario, "deformable": SweepScenario}
+    (element size None: the main job's)."""
+    from tiknee.knee.scenario import KneeModelSettings, SweepScenario
 
-    base = SweepScenario(name="bone_model", element_size=float(element_size))
+    base = SweepScenario(name="bone_model", element_size=float(element_size or SweepScenario.element_size))
     if moments is not None:
         base = dataclasses.replace(base, moments_nm=tuple(float(m) for m in moments))
     return {name: dataclasses.replace(base, model=KneeModelSettings(rigid_bones=(name == "rigid"), horns_slide=False))
@@ -134,7 +134,8 @@ def table(result: dict) -> str:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--out", default="output/bone_model")
-    p.add_argument("--element-size", type=float, default=1.0, help="cartilage and meniscus element size, mm")
+    p.add_argument("--element-size", type=float, default=None,
+                   help="cartilage and meniscus element size, mm (default: the main job's)")
     p.add_argument("--moments", default=None, help="comma-separated moments in N m (default: the 31-state sweep)")
     p.add_argument("--resume", action="store_true", help="continue interrupted runs from their last state")
     p.add_argument("--backend", choices=("cpu", "cuda"), default="cpu")
@@ -146,7 +147,9 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(args.out)
     moments = None if args.moments is None else [float(m) for m in args.moments.split(",")]
     runs = {}
-    for name, sc in build(args.element_size, moments).items():
+    scenarios = build(args.element_size, moments)
+    args.element_size = scenarios["rigid"].element_size
+    for name, sc in scenarios.items():
         t = time.perf_counter()
         path = run_sweep(sc, out / name / "run.h5", resume=args.resume, progress=False, metadata=meta)
         print(f"{name} bones: {time.perf_counter() - t:.0f} s", flush=True)

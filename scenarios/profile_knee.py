@@ -107,7 +107,7 @@ def markdown(res: dict) -> str:
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--out", type=Path, default=Path("output/profile_knee"))
-    p.add_argument("--element-size", type=float, default=1.0)
+    p.add_argument("--element-size", type=float, default=SweepScenario.element_size)
     p.add_argument("--moments", default=None, help="comma-separated N m (default: the main job's 31 states)")
     p.add_argument("--baseline", action="store_true", help="run the sweep untimed first (profiling overhead)")
     p.add_argument("--backend", choices=("cpu", "cuda"), default="cpu")

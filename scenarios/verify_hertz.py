@@ -29,13 +29,14 @@ import time
 
 import numpy as np
 
+from tiknee.verify.analytic import hertz_sphere_on_half_space
+
 R, FORCE, E, NU = 20.0, 100.0, 25.0, 0.3
 
 
 def hertz() -> dict:
-    Es = E / (1 - NU ** 2)
-    a = (3 * FORCE * R / (4 * Es)) ** (1 / 3)
-    return {"a": a, "p0": 3 * FORCE / (2 * np.pi * a ** 2), "delta": a * a / R}
+    """Hertz's contact radius, peak pressure and approach for this sphere and block."""
+    return hertz_sphere_on_half_space(FORCE, R, E, NU)
 
 
 def build(h_min: float = 0.25, size: float = 30.0, layer: float | None = None, growth: float = 1.2,

@@ -210,3 +210,17 @@ def test_a_complete_run_is_reported_and_an_incomplete_one_says_so(tmp_path):
         status = completeness(run)
     assert "it failed" in status[0]
     assert status[1] == "The run failed at state 1 (+4 Nm): DivergenceError: step '+4 Nm' diverged at increment 12"
+
+
+def test_an_unwritable_out_is_refused_before_the_build(tmp_path):
+    """A read-only file system (a tmpfs mounted read-only; root only): refused in one line."""
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    if subprocess.run(["mount", "-t", "tmpfs", "-o", "ro,size=64k", "tmpfs", str(ro)], capture_output=True).returncode:
+        pytest.skip("no read-only file system can be mounted here (needs root)")
+    try:
+        proc = tiknee(*BASE, "--out", str(ro / "run"))
+    finally:
+        subprocess.run(["umount", str(ro)], capture_output=True)
+    assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+    assert "cannot write in" in proc.stderr and "Starting on arch" not in proc.stdout

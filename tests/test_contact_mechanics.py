@@ -28,3 +28,12 @@ def test_sphere_on_bonded_thin_layer():
     assert out["indentation"] == pytest.approx(0.309, rel=0.05)
     assert out["total_force"] == pytest.approx(verify_hertz.FORCE, rel=0.005)
     assert 2.8 < out["contact_radius"] < 3.51  # reported; Winkler's 3.51 mm overestimates it
+
+
+def test_hertz_closed_form_gives_the_documented_figures():
+    """Johnson's Eq. 4.22 for the verification case: a = 3.79 mm, p0 = 3.32 MPa (the scenario's docstring)."""
+    from tiknee.verify.analytic import hertz_sphere_on_half_space
+
+    ref = hertz_sphere_on_half_space(100.0, 20.0, 25.0, 0.3)
+    assert ref["a"] == pytest.approx(3.79, abs=0.005) and ref["p0"] == pytest.approx(3.32, abs=0.005)
+    assert ref["p0"] * 2.0 / 3.0 * 3.141592653589793 * ref["a"] ** 2 == pytest.approx(100.0)  # F = 2/3 p0 pi a^2

@@ -144,7 +144,7 @@ class SweepScenario:
     name: str = "mootanah2014"
     axial_n: float = 374.0
     moments_nm: tuple[float, ...] = field(default_factory=default_moments)
-    element_size: float = 1.0
+    element_size: float = KneeMeshSettings.element_size
     tol_force: float = 2e-3
     tol_disp: float = 1e-2
     accept_force: float | None = 2e-2
@@ -155,10 +155,10 @@ class SweepScenario:
     damping: str = "kinetic"
     model: KneeModelSettings = field(default_factory=KneeModelSettings)
     geometry: KneeGeometry = field(default_factory=KneeGeometry)
-    cartilage_layers: int = 2
-    meniscus_layers: int = 2
-    ligament_size: float = 2.0
-    bone_size: float = 8.0
+    cartilage_layers: int = KneeMeshSettings.cartilage_layers
+    meniscus_layers: int = KneeMeshSettings.meniscus_layers
+    ligament_size: float = KneeMeshSettings.ligament_size
+    bone_size: float = KneeMeshSettings.bone_size
 
     def __post_init__(self) -> None:
         m = list(self.moments_nm)
