@@ -36,6 +36,7 @@ def test_a_diverging_state_ends_the_run_with_the_states_before_it_reported(tmp_p
     assert made.returncode == 0, made.stderr
     done = tiknee("run", "--scenario-file", str(tmp_path / "s.json"), "--out", str(out), "--quiet", "--overwrite")
     assert done.returncode == 0, done.stderr
+    assert "X server" not in done.stderr and "coincident" not in done.stderr  # quiet: VTK and the mesh check
     assert (out / "scenario.json").read_text() == (tmp_path / "s.json").read_text()  # the run's own copy
     with RunFile(out / "run.h5") as run:
         assert run.n_states == 2 and run.failure is None
@@ -64,3 +65,39 @@ def test_a_full_disk_fails_with_one_line_and_keeps_the_finished_states(tmp_path)
     assert len(result["stderr"]) == 1 and "No space left on device" in result["stderr"][0], result
     assert result["states_kept"] >= 1 and "state before it kept" in result["stderr"][0]
     assert not result["part_left"]
+
+
+def test_ctrl_c_keeps_the_finished_states_and_resume_finishes(tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from test_cli import ROOT
+    from tiknee.io import RunFile, RunFileError
+
+    out = tmp_path / "run"
+    args = ["run", "mootanah2014", "--element-size", "3", "--moments", "0,3,-3", "--out", str(out), "--quiet"]
+    proc = subprocess.Popen([sys.executable, "-m", "tiknee.cli", *args], cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 300
+    while time.time() < deadline and proc.poll() is None:  # wait for the first state in the file
+        try:
+            with RunFile(out / "run.h5") as run:
+                if run.n_states >= 1:
+                    break
+        except RunFileError:
+            pass
+        time.sleep(0.2)
+    os.kill(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 130, err
+    assert "interrupted" in err and "--resume" in err and "Traceback" not in err
+    with RunFile(out / "run.h5") as run:
+        kept = run.n_states
+    assert 1 <= kept <= 3
+    done = tiknee(*args, "--resume")
+    assert done.returncode == 0, done.stderr
+    with RunFile(out / "run.h5") as run:
+        assert run.n_states == 3
