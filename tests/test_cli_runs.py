@@ -101,3 +101,6 @@ def test_ctrl_c_keeps_the_finished_states_and_resume_finishes(tmp_path):
     assert done.returncode == 0, done.stderr
     with RunFile(out / "run.h5") as run:
         assert run.n_states == 3
+    again = tiknee(*args, "--resume")  # nothing left: reported again, no model built
+    assert again.returncode == 0 and "nothing to resume" in again.stderr
+    assert "Starting on arch" not in again.stdout and "states: 3" in again.stdout

@@ -91,3 +91,15 @@ def test_a_failing_state_is_recorded_and_the_states_before_it_stay(tmp_path):
 def test_a_state_must_start_from_an_earlier_one():
     with pytest.raises(ValueError, match=r"state 1 \(b\): parent 1, expected -1 or an earlier state"):
         check_parents([StateSpec("a", -1, lambda: None), StateSpec("b", 1, lambda: None)])
+
+
+def test_tiknee_report_reads_a_run_of_an_own_model(tmp_path):
+    """The report of a run without knee data: its states and each contact pass' totals."""
+    from tiknee.cli import main
+
+    model = _model()
+    _run(model, tmp_path / "run.h5", stop_after=2)
+    assert main(["report", str(tmp_path / "run.h5")]) == 0
+    text = (tmp_path / "report.md").read_text()
+    assert "Incomplete run: 2 of 3 planned states" in text
+    assert "| press force N |" in text and "| 1 | 8 N |" in text

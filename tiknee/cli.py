@@ -172,6 +172,15 @@ def run_scenario(args: argparse.Namespace) -> Path:
     scenario = scenario_from_args(args)
     h5, done = _check_out(args, scenario)
     planned = len(scenario.moments_nm)
+    if done >= planned:  # a finished run resumed: report it, without building the model
+        from .post.report import make_report, run_summary
+
+        print(f"{h5}: all {planned} states are already there; nothing to resume", file=sys.stderr)
+        report = make_report(h5, h5.parent)
+        for line in run_summary(h5):
+            print(line)
+        print(f"run file: {h5}\nreport:   {report}")
+        return h5
     try:
         arch = init_taichi(args.backend, args.precision)
     except BackendError as exc:
@@ -186,8 +195,6 @@ def run_scenario(args: argparse.Namespace) -> Path:
     from .post.report import make_report, run_summary
     from .solver import SolverError
 
-    if done >= planned:
-        print(f"{h5}: all {planned} states are already there; nothing to resume", file=sys.stderr)
     failure = None
     try:
         run_sweep(scenario, h5, resume=args.resume, progress=not args.quiet,

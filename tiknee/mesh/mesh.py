@@ -46,6 +46,9 @@ from pathlib import Path
 import meshio
 import numpy as np
 
+from .errors import MeshError
+from .validate import validate_mesh
+
 CELL_NODES: dict[str, int] = {"tetra": 4, "hexahedron": 8}
 """Nodes per volume cell, by meshio cell-type name."""
 
@@ -68,10 +71,6 @@ _VOLUME_PREFIXES = ("tetra", "hexahedron", "wedge", "pyramid", "polyhedron")
 _SURFACE_TAG = "surface"
 _PART_TAG = "part"
 _NSET_TAG = "nset"
-
-
-class MeshError(ValueError):
-    """A mesh, or a piece of one, is inconsistent or unsupported."""
 
 
 def _check_name(owner: str, field_name: str, value: object) -> None:
@@ -363,8 +362,6 @@ class Mesh:
 
     def validate(self, rel_tol: float = 1e-9, interface_nodes: np.ndarray | None = None) -> None:
         """Raise `MeshError` unless the mesh passes `tiknee.mesh.validate.validate_mesh`."""
-        from .validate import validate_mesh  # validate.py imports this module
-
         validate_mesh(self, rel_tol=rel_tol, interface_nodes=interface_nodes)
 
     def copy(self, nodes: np.ndarray | None = None) -> Mesh:

@@ -10,11 +10,15 @@ each with their count. Geometric tolerances are relative to the diagonal
 from __future__ import annotations
 
 import warnings
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .mesh import ElementBlock, Mesh, MeshError
+from .errors import MeshError
+
+if TYPE_CHECKING:  # the checks take a Mesh; mesh.py imports them
+    from .mesh import ElementBlock, Mesh
 
 HEX_NATURAL = np.array(
     [[-1, -1, -1], [1, -1, -1], [1, 1, -1], [-1, 1, -1], [-1, -1, 1], [1, -1, 1], [1, 1, 1], [-1, 1, 1]],

@@ -268,7 +268,8 @@ def run_summary(h5_path: str | Path) -> list[str]:
         stalled = sum(not bool(a.get("converged", True)) for a in attrs)
         lines.append(f"states: {n}" + (f" ({stalled} stalled below the acceptance limit)" if stalled else
                                        ", every one converged"))
-        if "prescribed_flexion_deg" in attrs[0]:
+        if "prescribed_flexion_deg" in attrs[0] or not any(p.get("tibial", False)
+                                                             for p in run.contact_passes.values()):
             return lines
         curves, _ = compartment_curves(run).unique_by_moment()
     try:
@@ -294,8 +295,43 @@ def run_summary(h5_path: str | Path) -> list[str]:
     return lines
 
 
+def _generic_report(run: RunFile, h5_path: Path, out: Path) -> Path:
+    """The report of a run of any model (no knee data): the run, and per state the solver's
+    statistics and each contact pass' total normal force, contact area and peak pressure."""
+    meta, model = run.meta, run.model_attrs
+    passes = run.contact_passes
+    parts = ", ".join(f"{name} {cells.shape[0]} {ct}" for name, (ct, cells) in run.parts.items())
+    lines = [f"# tiknee run report: {meta.get('scenario_name')}", ""]
+    lines += [f"**{s}**" for s in completeness(run)] + ([""] if completeness(run) else [])
+    lines += ["## Run", "", f"- file: `{h5_path.name}` (schema {meta.get('schema')}, created {meta.get('created')})",
+              f"- tiknee {meta.get('tiknee_version')}; mesh: {model.get('n_elements')} elements, "
+              f"{model.get('n_nodes')} nodes ({parts})", f"- states: {run.n_states}", "", "## States", ""]
+    header = ["#", "name", "steps", "residual", "converged"]
+    for name in passes:
+        header += [f"{name} force N", f"{name} area mm^2", f"{name} peak MPa"]
+    body = []
+    for i in range(run.n_states):
+        s = run.state(i)
+        row = [str(i), str(s.get("name", "")), str(int(s["n_steps"])), f"{float(s['residual']):.2e}",
+               "yes" if bool(s.get("converged", True)) else "stalled"]
+        for name, p in passes.items():
+            c = s.get("contact", {}).get(name)
+            if c is None:
+                row += ["-", "-", "-"]
+                continue
+            fn = np.asarray(c["fn"])
+            row += [_f(fn.sum(), 3), _f(np.asarray(p["slave_area"])[fn > 0].sum(), 2),
+                    _f(np.max(c["pressure"], initial=0.0), 3)]
+        body.append(row)
+    lines += _table(header, body)
+    report = out / "report.md"
+    report.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    return report
+
+
 def make_report(h5_path: str | Path, out_dir: str | Path) -> Path:
-    """Write ``report.md`` and figures 10-12 for one run.
+    """Write ``report.md`` and figures 10-12 for one knee run (a run of another model: its
+    states and contact totals, :func:`_generic_report`).
 
     Parameters
     ----------
@@ -319,6 +355,8 @@ def make_report(h5_path: str | Path, out_dir: str | Path) -> Path:
             raise ValueError(f"{h5_path}: a passive-flexion run ('{run.meta.get('scenario_name')}'); "
                              "this report compares a varus/valgus sweep with Table 5, and passive flexion "
                              "writes its own table (OUT/passive_flexion.md)")
+        if not any(p.get("tibial", False) for p in run.contact_passes.values()):
+            return _generic_report(run, h5_path, out)
         states = [run.state(i) for i in range(run.n_states)]  # read once for the sections below
         all_curves = compartment_curves(run)
         curves, dropped = all_curves.unique_by_moment()
