@@ -101,6 +101,21 @@ def _setup(kind: str, tmp: Path) -> Path:
     elif kind == "scenario file, bad value":
         out = tmp / "s.json"
         out.write_text('{"tiknee_scenario": "mootanah2014", "settings": {"model": {"tibia_density": -1}}}')
+    elif kind.startswith("scenario text:"):
+        out = tmp / "s.json"
+        out.write_text(kind.split(":", 1)[1])
+    elif kind == "run with a stray group":
+        import h5py
+
+        write_run(out / "run.h5")
+        with h5py.File(out / "run.h5", "r+") as f:
+            f.create_group("states/abc")
+    elif kind == "run with a gap":
+        import h5py
+
+        write_run(out / "run.h5", n_states=3)
+        with h5py.File(out / "run.h5", "r+") as f:
+            del f["states/0001"]
     elif kind == "folder to report":
         out = tmp / "adir"
         out.mkdir()
@@ -150,6 +165,22 @@ CASES = [
      ["run", "--scenario-file", "{out}", "--out", "{out}_run"], 2, "KneeModelSettings.tibia_density = -1.0"),
     ("scenario file, bad option over it", "scenario file, unknown field",
      ["run", "--scenario-file", "{out}", "--element-size", "0", "--out", "{out}_run"], 2, "element_sise"),
+    ("scenario file, ramp 0", 'scenario text:{"tiknee_scenario": "mootanah2014", "settings": {"ramp_steps": 0}}',
+     ["run", "--scenario-file", "{out}", "--out", "{out}_run"], 2, "SweepScenario.ramp_steps = 0"),
+    ("scenario file, name a list", 'scenario text:{"tiknee_scenario": ["mootanah2014"]}',
+     ["run", "--scenario-file", "{out}", "--out", "{out}_run"], 2, "tiknee_scenario = ['mootanah2014']"),
+    ("scenario file, huge number", 'scenario text:{"tiknee_scenario": "mootanah2014", "settings": {"element_size": 1'
+     + "0" * 400 + "}}", ["run", "--scenario-file", "{out}", "--out", "{out}_run"], 2, "expected a finite number"),
+    ("scenario file, a ligament missing", 'scenario text:{"tiknee_scenario": "mootanah2014", "settings": {"model": '
+     '{"materials": {"ligament_moduli": {"MCL": {"-15": 60, "0": 43, "15": 10}}}}}}',
+     ["run", "--scenario-file", "{out}", "--out", "{out}_run"], 2, "lacks ligaments ['acl', 'lcl', 'mcl', 'pcl']"),
+    ("scenario file, negative contact gain", 'scenario text:{"tiknee_scenario": "mootanah2014", "settings": {"model": '
+     '{"contact_penalty": -1}}}', ["run", "--scenario-file", "{out}", "--out", "{out}_run"], 2,
+     "KneeModelSettings.contact_penalty = -1.0"),
+    ("resume, a stray group in the run", "run with a stray group", BASE + ["--out", "{out}", "--resume"], 2,
+     "/states/abc is not a state group"),
+    ("resume, a gap in the states", "run with a gap", BASE + ["--out", "{out}", "--resume"], 2,
+     "complete states [0, 2] are not 0..1"),
     ("report, missing file", None, ["report", "{out}/run.h5"], 2, "no such run file"),
     ("report, a folder", "folder to report", ["report", "{out}"], 2, "is a folder"),
     ("report, empty file", "empty file", ["report", "{out}"], 2, "an empty file"),

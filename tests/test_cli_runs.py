@@ -78,7 +78,8 @@ def test_ctrl_c_keeps_the_finished_states_and_resume_finishes(tmp_path):
     from tiknee.io import RunFile, RunFileError
 
     out = tmp_path / "run"
-    args = ["run", "mootanah2014", "--element-size", "3", "--moments", "0,3,-3", "--out", str(out), "--quiet"]
+    # six states: after the first is written, the other five take far longer than the 0.2 s poll
+    args = ["run", "mootanah2014", "--element-size", "3", "--moments", "0,3,6,9,-3,-6", "--out", str(out), "--quiet"]
     proc = subprocess.Popen([sys.executable, "-m", "tiknee.cli", *args], cwd=ROOT, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 300
@@ -96,11 +97,11 @@ def test_ctrl_c_keeps_the_finished_states_and_resume_finishes(tmp_path):
     assert "interrupted" in err and "--resume" in err and "Traceback" not in err
     with RunFile(out / "run.h5") as run:
         kept = run.n_states
-    assert 1 <= kept <= 3
+    assert 1 <= kept < 6
     done = tiknee(*args, "--resume")
     assert done.returncode == 0, done.stderr
     with RunFile(out / "run.h5") as run:
-        assert run.n_states == 3
+        assert run.n_states == 6
     again = tiknee(*args, "--resume")  # nothing left: reported again, no model built
     assert again.returncode == 0 and "nothing to resume" in again.stderr
-    assert "Starting on arch" not in again.stdout and "states: 3" in again.stdout
+    assert "Starting on arch" not in again.stdout and "states: 6" in again.stdout

@@ -45,12 +45,15 @@ def _run(model, path, stop_after=None, resume=False):
         return run_states(Solver(model), writer, _specs(model), _record, stop_after=stop_after)
 
 
-def test_an_own_model_runs_branches_and_resumes_bit_for_bit(tmp_path):
+@pytest.mark.parametrize("stop", [1, 2], ids=["resumed inside the chain", "resumed at the branch"])
+def test_an_own_model_runs_branches_and_resumes_bit_for_bit(tmp_path, stop):
+    """Stopped after state 0, the resumed state 1 starts from state 0 read back from the file while
+    the uninterrupted run continues in memory; stopped after state 1, state 2 branches back to 0."""
     model = _model()
     full, part = tmp_path / "full.h5", tmp_path / "part.h5"
     assert _run(model, full) == 3
-    assert _run(model, part, stop_after=2) == 2
-    assert _run(model, part, resume=True) == 1
+    assert _run(model, part, stop_after=stop) == stop
+    assert _run(model, part, resume=True) == 3 - stop
     with RunFile(full) as a, RunFile(part) as b:
         assert a.n_states == b.n_states == 3 and a.planned_states == 3
         assert "knee_centre" not in a.model_attrs and a.ligament_names == []

@@ -186,14 +186,21 @@ def run_scenario(args: argparse.Namespace) -> Path:
     except BackendError as exc:
         raise UsageError(str(exc)) from None
     _prepare_out(h5.parent)
-    from .io import RunFileError, RunFileWriteError
+    from .io import RunFileWriteError, ScenarioMismatchError
     from .io.scenario_file import scenario_text
-
-    (h5.parent / "scenario.json").write_text(scenario_text(args.scenario or _registered_name(scenario), scenario),
-                                             encoding="utf-8")
     from .knee.sweep import run_sweep
     from .post.report import make_report, run_summary
     from .solver import SolverError
+
+    before = h5.stat().st_mtime_ns if h5.exists() else None
+
+    def settings_beside_the_run() -> None:
+        if h5.exists() and h5.stat().st_mtime_ns != before:  # this run wrote it: its settings beside it
+            try:
+                (h5.parent / "scenario.json").write_text(
+                    scenario_text(args.scenario or _registered_name(scenario), scenario), encoding="utf-8")
+            except OSError:  # a full disk: the run file holds the same settings
+                pass
 
     failure = None
     try:
@@ -205,22 +212,32 @@ def run_scenario(args: argparse.Namespace) -> Path:
         failure = f"{type(exc).__name__}: {first}"
     except RunFileWriteError as exc:
         failure = str(exc)
-    except RunFileError as exc:  # a resume refused once the model is built (e.g. another arch)
+    except ScenarioMismatchError as exc:  # a resume refused once Taichi has started (another arch)
         raise UsageError(str(exc)) from None
     except KeyboardInterrupt:
+        settings_beside_the_run()
         n = _count_states(h5)
-        print(f"\ntiknee run: interrupted; {n} of {planned} states kept in {h5}; "
+        print(f"{'' if args.quiet else chr(10)}tiknee run: interrupted; {n} of {planned} states kept in {h5}; "
               "the same command with --resume continues it", file=sys.stderr)
         raise
+    except Exception as exc:  # a fault of tiknee's while a state was prepared or recorded
+        if args.debug:
+            raise
+        lines = [ln.strip() for ln in str(exc).strip().splitlines() if ln.strip()]
+        failure = f"internal error: {type(exc).__name__}: {lines[-1][:300] if lines else ''}"
+    settings_beside_the_run()
     n = _count_states(h5)
     report, unreported = None, None
     if n:
         try:
-            report = make_report(h5, h5.parent)
+            report = make_report(h5, h5.parent, failure=failure)
         except OSError as exc:  # e.g. the disk that stopped the run is still full
             unreported = f"the report could not be written ({exc.strerror or exc})"
         for line in run_summary(h5):
             print(line)
+    elif args.overwrite:  # the new run has no state: the old run's report and figures do not describe it
+        for name in ("report.md", "fig10_pressure_maps.png", "fig11_normalised.png", "fig12_share.png"):
+            (h5.parent / name).unlink(missing_ok=True)
     print(f"run file: {h5}" + (f"\nreport:   {report}" if report else ""))
     if failure or unreported:
         kept = (f"{_states(n)} before it kept" + (" and reported" if report else "")) if n else \
@@ -330,6 +347,17 @@ def _registered_name(scenario) -> str:
     return next(name for name, cls in REGISTRY.items() if isinstance(scenario, cls))
 
 
+def _check_run_file(path: Path) -> None:
+    """Open the run file once before anything is written (a bad file: one line, nothing written)."""
+    from .io import RunFile, RunFileError
+
+    try:
+        with RunFile(path):
+            pass
+    except RunFileError as exc:
+        raise UsageError(str(exc)) from None
+
+
 def _report(args: argparse.Namespace) -> None:
     from .io import RunFileError
     from .post.report import make_report, run_summary
@@ -338,6 +366,8 @@ def _report(args: argparse.Namespace) -> None:
     out = Path(args.out) if args.out else path.parent
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {out}: is a file; expected a folder")
+    _check_run_file(path)
+    _prepare_out(out)
     try:
         report = make_report(path, out)
         lines = run_summary(path)

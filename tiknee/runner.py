@@ -24,7 +24,7 @@ from typing import Any, Callable, Mapping, Sequence
 import numpy as np
 
 from .io import RunWriter
-from .solver import LoadStep, Solver, SolverError, StepResult
+from .solver import LoadStep, Solver, StepResult
 
 
 @dataclass(frozen=True)
@@ -90,7 +90,8 @@ def run_states(solver: Solver, writer: RunWriter, specs: Sequence[StateSpec],
     Raises
     ------
     SolverError
-        A state diverged or did not converge; it is recorded in the file first.
+        A state diverged or did not converge; it is recorded in the file first (as is any other
+        error raised while a state is prepared, solved or recorded).
     """
     check_parents(specs)
     timed = timed or (lambda label, fn: fn)
@@ -108,7 +109,6 @@ def run_states(solver: Solver, writer: RunWriter, specs: Sequence[StateSpec],
                                  "has already run cannot return to")
             snap = kept.get(spec.parent)
             solver.restore(snap if snap is not None else unflatten_snapshot(writer.restart(spec.parent)))
-        step = spec.load_step()
         if progress is not None:
             progress.set_postfix_str(spec.name)
 
@@ -117,11 +117,14 @@ def run_states(solver: Solver, writer: RunWriter, specs: Sequence[StateSpec],
         else:
             monitor = None
         try:
-            res = solver.solve_step(step, monitor=monitor)
-        except SolverError as exc:
-            writer.record_failure(i, step.name, type(exc).__name__, str(exc))
+            res = solver.solve_step(spec.load_step(), monitor=monitor)
+            attrs, datasets = record(i, res, solver)
+        except Exception as exc:  # a failed state, or a fault in preparing or recording it
+            try:
+                writer.record_failure(i, spec.name, type(exc).__name__, str(exc))
+            except Exception:  # e.g. the disk is full: the states before it are in the file all the same
+                pass
             raise
-        attrs, datasets = record(i, res, solver)
         attrs = {**attrs, **dict(spec.attrs), "parent": spec.parent}
         # restart arrays only where a resume may start: the states that later states start from
         resumable = {p for p in parents[i + 1:] if 0 <= p <= i}

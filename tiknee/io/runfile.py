@@ -228,7 +228,16 @@ def _complete_indices(f: h5py.File) -> list[int]:
     states = f.get("states")
     if states is None:
         return []
-    return sorted(int(k) for k, g in states.items() if bool(g.attrs.get("complete", False)))
+    out = []
+    for key, g in states.items():
+        if not (key.isdigit() and isinstance(g, h5py.Group)):
+            raise RunFileError(f"{f.filename}: /states/{key} is not a state group (expected /states/0000, ...)")
+        flag = g.attrs.get("complete", False)
+        if not isinstance(flag, (bool, np.bool_)):
+            raise RunFileError(f"{f.filename}: /states/{key} has a 'complete' attr that is not a boolean")
+        if flag:
+            out.append(int(key))
+    return sorted(out)
 
 
 def _part_path(path: Path) -> Path:
@@ -784,8 +793,16 @@ def check_resume(path: str | Path, scenario: Mapping[str, Any], metadata: Mappin
     (:class:`ScenarioMismatchError` for other settings) naming the file."""
     path = Path(path)
     with _open_h5(path) as f:
-        check_resumable(f, path, scenario, metadata)
-        return len(_complete_indices(f))
+        try:
+            check_resumable(f, path, scenario, metadata)
+            done = _complete_indices(f)
+        except RunFileError:
+            raise
+        except (KeyError, ValueError, TypeError, OSError) as exc:
+            raise RunFileError(f"{path}: damaged run file ({type(exc).__name__}: {exc})") from exc
+        if done != list(range(len(done))):
+            raise RunFileError(f"{path}: complete states {done} are not 0..{len(done) - 1}; the file is damaged")
+        return len(done)
 
 
 # --------------------------------------------------------------------------------------------

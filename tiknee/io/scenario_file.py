@@ -62,9 +62,19 @@ def from_data(cls: type, data: Any, where: str) -> Any:
         raise ScenarioFileError(f"{where}: {exc}") from None
 
 
+def _finite(v: int | float) -> bool:
+    try:
+        return math.isfinite(float(v))
+    except OverflowError:  # an integer too large for a float
+        return False
+
+
 def _kind(v: Any) -> str:
+    if isinstance(v, (int, float)) and not isinstance(v, bool):
+        text = repr(v)
+        return f"the number {text if len(text) <= 24 else text[:20] + '...'}"
     return {dict: "an object", list: "a list", str: "a string", bool: "a boolean", type(None): "null"}.get(
-        type(v), f"the number {v!r}" if isinstance(v, (int, float)) else type(v).__name__)
+        type(v), type(v).__name__)
 
 
 def _value(tp: Any, v: Any, where: str) -> Any:
@@ -90,7 +100,7 @@ def _value(tp: Any, v: Any, where: str) -> Any:
             raise ScenarioFileError(f"{where}: expected a list of {len(args)}, got {len(v)}")
         return tuple(_value(a, x, f"{where}[{i}]") for i, (a, x) in enumerate(zip(args, v)))
     if tp is float:
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not _finite(v):
             raise ScenarioFileError(f"{where}: expected a finite number, got {_kind(v)}")
         return float(v)
     if tp is int:
@@ -118,6 +128,8 @@ def parse_scenario(text: str, registry: Mapping[str, type], source: str) -> tupl
         data = json.loads(text)
     except json.JSONDecodeError as exc:
         raise ScenarioFileError(f"{source}: not JSON ({exc.msg} at line {exc.lineno} column {exc.colno})") from None
+    except RecursionError:
+        raise ScenarioFileError(f"{source}: nested too deeply to be a scenario file") from None
     if not isinstance(data, dict) or FORMAT_KEY not in data:
         raise ScenarioFileError(f"{source}: expected an object with {FORMAT_KEY!r} (one of {', '.join(registry)}) "
                                 "and 'settings'")
@@ -126,9 +138,12 @@ def parse_scenario(text: str, registry: Mapping[str, type], source: str) -> tupl
         raise ScenarioFileError(f"{source}: unknown key {', '.join(map(repr, unknown))}; expected {FORMAT_KEY!r} "
                                 "and 'settings'")
     name = data[FORMAT_KEY]
-    if name not in registry:
+    if not isinstance(name, str) or name not in registry:
         raise ScenarioFileError(f"{source}: {FORMAT_KEY} = {name!r}; expected one of {', '.join(registry)}")
-    return name, from_data(registry[name], data.get("settings", {}), f"{source}: settings")
+    try:
+        return name, from_data(registry[name], data.get("settings", {}), f"{source}: settings")
+    except RecursionError:
+        raise ScenarioFileError(f"{source}: settings nested too deeply") from None
 
 
 def read_scenario(path: str | Path, registry: Mapping[str, type]) -> tuple[str, Any]:

@@ -38,10 +38,9 @@ from ..geometry.grood_suntay import FemurLandmarks, TibiaLandmarks, joint_kinema
 from ..geometry.knee_mesh import KneeMesh
 from ..solver import ContactPair, Model, RigidBody, Springs, Tie
 from . import materials as mats
-from .scenario import KneeModelSettings
+from .scenario import LIGAMENTS, KneeModelSettings
 
 TIBIA_PARTS = ("tibia", "fibula", "medial_meniscus_anchor", "lateral_meniscus_anchor")
-LIGAMENTS = ("mcl", "lcl", "acl", "pcl")
 
 
 TIBIAL_TOPS = ("medial_tibial_cartilage_top", "lateral_tibial_cartilage_top")

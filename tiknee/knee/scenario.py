@@ -33,6 +33,21 @@ def _positive(owner: str, name: str, v, expected: str) -> None:
         raise ValueError(f"{owner}.{name} = {v!r}: expected {expected}")
 
 
+LIGAMENTS = ("mcl", "lcl", "acl", "pcl")
+"""The knee's ligaments; the geometry and the materials must give each of them."""
+
+
+def check_ligaments(owner: str, geometry: KneeGeometry, model: "KneeModelSettings") -> None:
+    """The geometry has a bundle and the materials a Table-4 row for every ligament of :data:`LIGAMENTS`."""
+    names = [lig.name for lig in geometry.ligaments]
+    if sorted(names) != sorted(LIGAMENTS):
+        raise ValueError(f"{owner}.geometry.ligaments: names {names}; expected each of {list(LIGAMENTS)} once")
+    lacking = sorted(set(LIGAMENTS) - set(model.materials.ligament_moduli))
+    if lacking:
+        raise ValueError(f"{owner}.model.materials.ligament_moduli lacks ligaments {lacking} (it has "
+                         f"{sorted(model.materials.ligament_moduli)})")
+
+
 DAMPING_NAMES = ("kinetic", "adaptive")
 """The damping schemes a knee scenario may name (its ``damping`` field; the classes are in
 :data:`tiknee.knee.sweep.DAMPING_SCHEMES`)."""
@@ -95,6 +110,15 @@ class KneeModelSettings:
     soft_formulation: str = "h8r"
 
     def __post_init__(self) -> None:
+        for name in ("contact_kappa", "contact_penalty", "contact_damping"):
+            v = getattr(self, name)
+            if not (_is_real(v) and math.isfinite(v) and v >= 0) or (name == "contact_kappa" and v == 0):
+                raise ValueError(f"KneeModelSettings.{name} = {v!r}: expected a finite number "
+                                 f"{'> 0' if name == 'contact_kappa' else '>= 0'}")
+        for name in ("contact_extension", "dt_target_factor"):
+            v = getattr(self, name)
+            if v is not None and not (_is_real(v) and math.isfinite(v) and v > 0):
+                raise ValueError(f"KneeModelSettings.{name} = {v!r}: expected None or a finite number > 0")
         if not self.tibia_density > 0:
             raise ValueError(f"KneeModelSettings.tibia_density = {self.tibia_density}: expected > 0 tonne/mm^3")
         if self.soft_formulation not in ("h8", "h8r"):
@@ -181,7 +205,7 @@ class SweepScenario:
             if self.accept_force < self.tol_force:
                 raise ValueError(f"SweepScenario.accept_force = {self.accept_force!r}: expected None or at least "
                                  f"tol_force ({self.tol_force!r})")
-        for name, low in (("stall_steps", 1), ("ramp_steps", 0), ("max_steps", 1), ("check_every", 1)):
+        for name, low in (("stall_steps", 1), ("ramp_steps", 1), ("max_steps", 1), ("check_every", 1)):
             v = getattr(self, name)
             if not _is_int(v) or v < low:
                 raise ValueError(f"SweepScenario.{name} = {v!r}: expected an integer >= {low}")
@@ -196,6 +220,7 @@ class SweepScenario:
             self.mesh_settings()
         except ValueError as exc:  # name this scenario's field, not the mesh settings' copy of it
             raise ValueError(str(exc).replace("KneeMeshSettings.", "SweepScenario.")) from None
+        check_ligaments("SweepScenario", self.geometry, self.model)
 
     def parents(self) -> list[int]:
         """Index of the state each state starts from (-1: the unloaded reference)."""

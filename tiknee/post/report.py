@@ -240,19 +240,27 @@ def _state_section(curves: CompartmentCurves, states: list[dict]) -> list[str]:
     return _table(header, body)
 
 
-def completeness(run: RunFile) -> list[str]:
+def completeness(run: RunFile, failure: str | None = None) -> list[str]:
     """Sentences saying that a run is incomplete (states present of those planned) and how it
-    failed, if it did; empty for a finished run."""
+    failed, if it did: the failure the file records, or ``failure`` (what stopped the run when
+    it could not be recorded, e.g. a full disk); empty for a finished run."""
     out = []
-    planned, failure = run.planned_states, run.failure
+    planned, recorded = run.planned_states, run.failure
     if planned is not None and run.n_states < planned:
-        how = "it failed (below)" if failure else "it was interrupted or is still running"
-        out.append(f"Incomplete run: {run.n_states} of {planned} planned states; {how}. "
-                   "`tiknee run ... --resume` with the same options continues it.")
-    if failure:
-        first = str(failure.get("message", "")).strip().splitlines()
-        out.append(f"The run failed at state {failure.get('state')} ({failure.get('name')}): "
-                   f"{failure.get('error')}: {first[0] if first else ''}")
+        if recorded:
+            how = ("it failed (below). A failed state fails again with the same settings: change them "
+                   "(the tolerance, the moments, the mesh) and start a new run")
+        elif failure:
+            how = "it stopped (below); `tiknee run ... --resume` with the same options continues it"
+        else:
+            how = "it was interrupted or is still running; `tiknee run ... --resume` with the same options continues it"
+        out.append(f"Incomplete run: {run.n_states} of {planned} planned states; {how}.")
+    if recorded:
+        first = str(recorded.get("message", "")).strip().splitlines()
+        out.append(f"The run failed at state {recorded.get('state')} ({recorded.get('name')}): "
+                   f"{recorded.get('error')}: {first[0] if first else ''}")
+    elif failure:
+        out.append(f"The run stopped: {failure}")
     return out
 
 
@@ -329,7 +337,7 @@ def _generic_report(run: RunFile, h5_path: Path, out: Path) -> Path:
     return report
 
 
-def make_report(h5_path: str | Path, out_dir: str | Path) -> Path:
+def make_report(h5_path: str | Path, out_dir: str | Path, failure: str | None = None) -> Path:
     """Write ``report.md`` and figures 10-12 for one knee run (a run of another model: its
     states and contact totals, :func:`_generic_report`).
 
@@ -345,6 +353,8 @@ def make_report(h5_path: str | Path, out_dir: str | Path) -> Path:
     -------
     pathlib.Path
         The report file.
+
+    ``failure`` names what stopped the run where the run file could not record it (a full disk).
     """
     h5_path, out = Path(h5_path), Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -366,7 +376,7 @@ def make_report(h5_path: str | Path, out_dir: str | Path) -> Path:
         pressure_maps(run, maps_states, out / "fig10_pressure_maps.png")
         comparison, rows = _comparison_section(curves)
         lines = [f"# tiknee run report: {run.meta.get('scenario_name')}", ""]
-        status = completeness(run)
+        status = completeness(run, failure)
         if status:
             lines += [f"**{s}**" for s in status] + [""]
         lines += ["## Run", ""]
