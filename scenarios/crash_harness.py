@@ -32,13 +32,11 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
+from tiknee.post.runs import state_differences
 
 ROOT = Path(__file__).resolve().parents[1]
 ELEMENT_SIZE = 3.0
 MOMENTS = "0,3,6,-3,-6"
-TIMING_ATTRS = {"wall_s"}
-"""State attrs that measure time and so differ between runs."""
 
 
 def command(out: Path, resume: bool, element_size: float = ELEMENT_SIZE, moments: str = MOMENTS) -> list[str]:
@@ -55,25 +53,10 @@ def read_states(path: Path) -> list[dict]:
         return [run.state(i) for i in range(run.n_states)]
 
 
-def _flatten(tree: dict, prefix: str = "") -> dict:
-    out = {}
-    for k, v in tree.items():
-        key = f"{prefix}/{k}" if prefix else k
-        out.update(_flatten(v, key) if isinstance(v, dict) else {key: v})
-    return out
-
-
 def differences(a: dict, b: dict) -> list[str]:
     """Keys at which two states differ (bitwise for arrays), timing attrs left out."""
-    fa, fb = _flatten(a), _flatten(b)
-    out = sorted(set(fa) ^ set(fb))
-    for k in sorted(set(fa) & set(fb)):
-        if k in TIMING_ATTRS:
-            continue
-        x, y = np.asarray(fa[k]), np.asarray(fb[k])
-        if x.shape != y.shape or x.dtype != y.dtype or x.tobytes() != y.tobytes():
-            out.append(k)
-    return out
+    diffs, only, _ = state_differences(a, b)
+    return sorted(diffs + only)
 
 
 def _kill_when(proc: subprocess.Popen, part: Path, nth_write: int | None, delay: float) -> str:

@@ -31,6 +31,26 @@ def _flatten(tree: dict, prefix: str = "") -> dict:
     return out
 
 
+def state_differences(a: dict, b: dict, ignore: Sequence[str] = TIMING_ATTRS) -> tuple[list[str], list[str], int]:
+    """Items at which two states (``RunFile.state`` dicts) differ, arrays bitwise: (differing,
+    in one state only, numeric items compared); ``ignore``'d attrs are left out."""
+    fa, fb = _flatten(a), _flatten(b)
+    only = [k for k in sorted(set(fa) ^ set(fb)) if k not in ignore]
+    diffs, items = [], 0
+    for k in sorted(set(fa) & set(fb)):
+        if k in ignore:
+            continue
+        x, y = np.asarray(fa[k]), np.asarray(fb[k])
+        if x.dtype.kind not in "biuf" and y.dtype.kind not in "biuf":
+            if fa[k] != fb[k]:
+                diffs.append(k)
+            continue
+        items += 1
+        if x.shape != y.shape or x.dtype != y.dtype or x.tobytes() != y.tobytes():
+            diffs.append(k)
+    return diffs, only, items
+
+
 def compare_runs(a: str | Path, b: str | Path, ignore: Sequence[str] = TIMING_ATTRS) -> dict:
     """Compare the complete states of two run files item by item (arrays bitwise).
 
@@ -45,19 +65,10 @@ def compare_runs(a: str | Path, b: str | Path, ignore: Sequence[str] = TIMING_AT
     with RunFile(a) as ra, RunFile(b) as rb:
         n = min(ra.n_states, rb.n_states)
         for i in range(n):
-            fa, fb = _flatten(ra.state(i)), _flatten(rb.state(i))
-            only += [f"{i}/{k}" for k in sorted(set(fa) ^ set(fb)) if k not in ignore]
-            for k in sorted(set(fa) & set(fb)):
-                if k in ignore:
-                    continue
-                x, y = np.asarray(fa[k]), np.asarray(fb[k])
-                if x.dtype.kind not in "biuf" and y.dtype.kind not in "biuf":
-                    if fa[k] != fb[k]:
-                        diffs.append(f"{i}/{k}")
-                    continue
-                items += 1
-                if x.shape != y.shape or x.dtype != y.dtype or x.tobytes() != y.tobytes():
-                    diffs.append(f"{i}/{k}")
+            d, o, k = state_differences(ra.state(i), rb.state(i), ignore)
+            diffs += [f"{i}/{x}" for x in d]
+            only += [f"{i}/{x}" for x in o]
+            items += k
         return {"states": n, "n_states": (ra.n_states, rb.n_states), "items": items, "differences": diffs,
                 "only_in": only}
 
