@@ -360,7 +360,6 @@ def _check_run_file(path: Path) -> None:
 
 def _report(args: argparse.Namespace) -> None:
     from .io import RunFileError
-    from .post.report import make_report, run_summary
 
     path = Path(args.run)
     out = Path(args.out) if args.out else path.parent
@@ -368,6 +367,8 @@ def _report(args: argparse.Namespace) -> None:
         raise UsageError(f"--out {out}: is a file; expected a folder")
     _check_run_file(path)
     _prepare_out(out)
+    from .post.report import make_report, run_summary  # matplotlib and pyvista: after the checks
+
     try:
         report = make_report(path, out)
         lines = run_summary(path)
