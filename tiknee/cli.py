@@ -187,7 +187,6 @@ def run_scenario(args: argparse.Namespace) -> Path:
         raise UsageError(str(exc)) from None
     _prepare_out(h5.parent)
     from .io import RunFileWriteError, ScenarioMismatchError
-    from .io.scenario_file import scenario_text
     from .knee.sweep import run_sweep
     from .post.report import make_report, run_summary
     from .solver import SolverError
@@ -198,7 +197,7 @@ def run_scenario(args: argparse.Namespace) -> Path:
         if h5.exists() and h5.stat().st_mtime_ns != before:  # this run wrote it: its settings beside it
             try:
                 (h5.parent / "scenario.json").write_text(
-                    scenario_text(args.scenario or _registered_name(scenario), scenario), encoding="utf-8")
+                    _scenario_file_text(args, scenario), encoding="utf-8")
             except OSError:  # a full disk: the run file holds the same settings
                 pass
 
@@ -223,8 +222,7 @@ def run_scenario(args: argparse.Namespace) -> Path:
     except Exception as exc:  # a fault of tiknee's while a state was prepared or recorded
         if args.debug:
             raise
-        lines = [ln.strip() for ln in str(exc).strip().splitlines() if ln.strip()]
-        failure = f"internal error: {type(exc).__name__}: {lines[-1][:300] if lines else ''}"
+        failure = f"internal error: {type(exc).__name__}: {_last_line(exc)}"
     settings_beside_the_run()
     n = _count_states(h5)
     report, unreported = None, None
@@ -324,10 +322,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _scenario_file(args: argparse.Namespace) -> None:
-    from .io.scenario_file import scenario_text
-
     scenario = scenario_from_args(args)
-    text = scenario_text(args.scenario or _registered_name(scenario), scenario)
+    text = _scenario_file_text(args, scenario)
     if args.out is None:
         sys.stdout.write(text)
         return
@@ -339,6 +335,19 @@ def _scenario_file(args: argparse.Namespace) -> None:
     except OSError as exc:
         raise UsageError(f"--out {out}: cannot be written ({exc.strerror or exc})") from None
     print(out)
+
+
+def _last_line(exc: BaseException) -> str:
+    """An error's last non-empty line, at most 300 characters (Taichi's compile errors end with the cause)."""
+    lines = [ln.strip() for ln in str(exc).strip().splitlines() if ln.strip()]
+    return lines[-1][:300] if lines else ""
+
+
+def _scenario_file_text(args: argparse.Namespace, scenario) -> str:
+    """The scenario file of ``scenario`` under the name it was asked for (or is registered as)."""
+    from .io.scenario_file import scenario_text
+
+    return scenario_text(args.scenario or _registered_name(scenario), scenario)
 
 
 def _registered_name(scenario) -> str:
@@ -413,8 +422,7 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as exc:  # a fault of tiknee, not of the input: still one line
         if args.debug:
             raise
-        lines = [ln.strip() for ln in str(exc).strip().splitlines() if ln.strip()]
-        print(f"{prog}: internal error: {type(exc).__name__}: {lines[-1][:300] if lines else ''} (rerun with --debug "
+        print(f"{prog}: internal error: {type(exc).__name__}: {_last_line(exc)} (rerun with --debug "
               "for the traceback, and please report it)", file=sys.stderr)
         return 1
     return 0

@@ -14,9 +14,8 @@ import taichi as ti
 from .element_funcs import fibre_of, param_vector
 from .types import INT_2D, MAT3, REAL, VEC3
 
-# one thread's force-kernel time per element, float64 (tiknee.solver.launch): neo-Hookean, measured
-# 47 ns at 1e5 elements in a quiet hour (scenarios/bench_elements.py's box, one thread), before
-# ebefa7d took about a fifth off (scenarios/bench_kernel_ab.py); a round figure suffices there
+# one thread's force-kernel time per element, float64, for tiknee.solver.launch's choice between a
+# serial and a parallel loop: a round figure of the measured one (docs/benchmarks.md) suffices there
 NS_PER_ELEMENT = 50
 NODES = 4
 DEVICE_FIELDS = ("Dm_inv", "vol")
