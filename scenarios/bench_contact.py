@@ -71,18 +71,21 @@ def main(argv=None) -> dict:
     f = ti.Vector.ndarray(3, float, model.n_nodes)
     cp = model.contacts[0]
 
+    cs = s.contacts[0]
+
     def elements():
-        model.compute_internal_forces(s.node_u)
-        nodal_sum(model.slot_f, model.adj_start, model.adj, f)
+        model.compute_internal_forces(s.node_u, s)
+        nodal_sum(s.slot_f, model.adj_start, model.adj, f)
 
     def contact():
-        cp.update(model.node_X, model.nodes_np, s.node_u, s.node_v, model.node_mass, solver.dt, model.slot_f)
+        cp.update(cs, model.node_X, model.nodes_np, s.node_u, s.node_v, model.node_mass, solver.dt, s.slot_f,
+                  model.node_minv)
 
     t_el = _median_time(elements, args.reps)
     t_c = _median_time(contact, args.reps)
-    builds_before = cp.n_builds
+    builds_before = cs.n_builds
     out = {"elements": mesh.n_elements, "contact_nodes": cp.n_slave, "master_triangles": cp.n_tri,
-           "in_contact": int((cp.sl_fn.to_numpy() > 0).sum()), "element_update_s": t_el, "contact_update_s": t_c,
+           "in_contact": int((cs.fn.to_numpy() > 0).sum()), "element_update_s": t_el, "contact_update_s": t_c,
            "ratio": t_c / t_el, "target_ratio": 0.5, "met": t_c / t_el <= 0.5,
            "grid_builds_in_400_increments": builds_before, "arch": args.arch}
     print(json.dumps(out, indent=2))

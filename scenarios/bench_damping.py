@@ -55,7 +55,7 @@ import numpy as np  # noqa: E402
 import scipy.sparse.linalg as spla  # noqa: E402
 import taichi as ti  # noqa: E402
 
-from bench_env import OtherLoad, code_version  # noqa: E402
+from tiknee.bench.env import OtherLoad, code_version  # noqa: E402
 from tiknee.runtime import init_taichi  # noqa: E402
 from tiknee.materials import StVenantKirchhoff  # noqa: E402
 from tiknee.mesh import box_hex  # noqa: E402

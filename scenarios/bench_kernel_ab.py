@@ -9,10 +9,10 @@ timing in a fresh process (``ti.init`` cannot be repeated in one), and keeps eac
 *fastest* repetition, which other load can only slow down. Cases that the change leaves
 untouched serve as the control: if their times differ between checkouts, so does the machine.
 
-Cases are built by each checkout's own ``scenarios/bench_elements.build`` (same box, same random
-displacement field, renumbered by ``locality_order``), so a checkout must have that function.
-Timing: ``bench_elements.timed`` (one warm-up call to compile, then ``--reps`` calls, at least
-its ``MIN_REPS``, ``ti.sync()`` around each).
+Cases are built by each checkout's own ``tiknee.bench.elements.build`` (same box, same random
+displacement field, renumbered by ``locality_order``; checkouts older than that module: their
+``scenarios/bench_elements.build``). Timing: that module's ``timed`` (one warm-up call to
+compile, then ``--reps`` calls, at least its ``MIN_REPS``, ``ti.sync()`` around each).
 
     git worktree add /tmp/base <commit>
     python scenarios/bench_kernel_ab.py /tmp/base . --rounds 4 --threads 1
@@ -20,7 +20,7 @@ its ``MIN_REPS``, ``ti.sync()`` around each).
 Prints per case and checkout the best and the median over rounds of the per-round best (ns per
 element) and the ratio to the first checkout; writes JSON under ``--out`` with every round's
 figures, each checkout's commit and whether its tiknee had uncommitted edits, and the CPU time
-other processes used during each timing (``bench_env.OtherLoad``).
+other processes used during each timing (``tiknee.bench.env.OtherLoad``).
 """
 
 import argparse
@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench_env import OtherLoad, code_version
+from tiknee.bench.env import OtherLoad, code_version
 
 # cell, material, elements: the T4 neo-Hookean target case, a hexahedron, and a control
 DEFAULT_CASES = ("T4:neo_hookean:100000", "H8:neo_hookean:10000", "T4:st_venant:100000")
@@ -53,7 +53,10 @@ def child(root: Path, threads: int, cases: list[str], reps: int) -> None:
     from tiknee.runtime import init_taichi
 
     init_taichi("cpu", "f64", cpu_max_num_threads=threads)
-    import bench_elements
+    try:
+        from tiknee.bench import elements as bench_elements
+    except ImportError:  # a checkout from before tiknee.bench: its script held the cases
+        import bench_elements
 
     out = {}
     for text in cases:

@@ -29,7 +29,7 @@ import json
 import time
 from pathlib import Path
 
-from bench_env import OtherLoad, code_version
+from tiknee.bench.env import OtherLoad, code_version
 from tiknee.runtime import init_taichi
 from tiknee.knee.sweep import SweepScenario, run_sweep
 

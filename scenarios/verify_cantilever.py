@@ -3,7 +3,7 @@
 Physics: a straight beam, length L = 10 mm, square section b = h = 1 mm, St Venant-Kirchhoff
 (E = 1000 MPa, nu = 0.3), tip shear P = 0.01 N (small strain: deflection about 0.04 mm, so
 geometric nonlinearity is below 1e-5). Reference: Timoshenko's deflection
-P L^3 / (3 E I) + P L / (kappa G A) with Cowper's (1966) kappa = 10(1+nu)/(12+11nu).
+P L^3 / (3 E I) + P L / (k_s G A) with Cowper's (1966) k_s = 10(1+nu)/(12+11nu).
 
 Boundary conditions: the beam is half of a simply supported beam of span 2L under a central load
 2P. The root face is the symmetry plane (u_x = 0) carrying the parabolic shear reaction -P, the

@@ -43,7 +43,7 @@ def build(h_min: float = 0.25, size: float = 30.0, layer: float | None = None, g
           tol: float = 1e-4):
     """Mesh, model and the load step of the quarter model (layer: thickness in mm, or None)."""
     from tiknee.materials import LinearElastic
-    from tiknee.mesh import ElementBlock, Mesh, Surface, graded_axis, grid_hex
+    from tiknee.mesh import Mesh, graded_axis, grid_hex, join_meshes
     from tiknee.solver import ContactPair, FixedDofs, LoadStep, Model, RigidBody
 
     fine = 1.6 * hertz()["a"]
@@ -59,20 +59,13 @@ def build(h_min: float = 0.25, size: float = 30.0, layer: float | None = None, g
     cx = cap.nodes
     r2 = cx[:, 0] ** 2 + cx[:, 1] ** 2
     z = 1e-3 + R - np.sqrt(R * R - r2) + cx[:, 2]  # sphere surface just above the block
-    cap_nodes = np.column_stack([cx[:, 0], cx[:, 1], z])
-    n0 = block.n_nodes
-    nodes = np.vstack([block.nodes, cap_nodes])
-    blocks = {"block": block.blocks["block"],
-              "sphere": ElementBlock("sphere", "hexahedron", cap.blocks["sphere"].conn + n0)}
-    sets = {f"block_{k}": v for k, v in block.node_sets.items()}
-    surfaces = {"block_top": Surface("block_top", "block", "quad", block.surfaces["zmax"].facets),
-                "sphere_face": Surface("sphere_face", "sphere", "quad", cap.surfaces["zmin"].facets + n0)}
-    mesh = Mesh(nodes, blocks, sets, surfaces)
+    cap = Mesh(np.column_stack([cx[:, 0], cx[:, 1], z]), cap.blocks, cap.node_sets, cap.surfaces)
+    mesh = join_meshes({"block": block, "sphere": cap})  # parts block and sphere, sets block_xmin, ...
     mat = LinearElastic(E, NU, 1e-9)  # Hertz is linear theory; see tiknee.materials.linear_elastic
     bottom = (0, 1, 2) if layer is not None else (2,)
     fixed = [FixedDofs("block_xmin", (0,)), FixedDofs("block_ymin", (1,)), FixedDofs("block_zmin", bottom)]
     body = RigidBody("sphere", part="sphere", ref_point=(0.0, 0.0, R + 1e-3), fixed_dofs=(0, 1, 3, 4, 5))
-    contact = ContactPair("indent", slave="block_top", master="sphere_face")
+    contact = ContactPair("indent", slave="block_zmax", master="sphere_zmin")
     model = Model.from_mesh(mesh, {"block": mat, "sphere": mat}, fixed=fixed, bodies=[body], contacts=[contact],
                             dt_target_factor=6.0)
     ctrl = model.control().set_body_load("sphere", force=(0.0, 0.0, -FORCE / 4.0))

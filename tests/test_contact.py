@@ -44,16 +44,17 @@ def test_closest_point_matches_numpy_twin():
         assert d <= np.linalg.norm(samples - p, axis=1).min() + 1e-12
 
 
-@pytest.mark.parametrize("generator,kappa", [(box_hex, 0.05), (box_tet, 0.05), (box_hex, 0.07)],
-                         ids=["hex", "tet", "hex-large-kappa"])
-def test_flat_punch_gives_uniform_pressure_and_balance(generator, kappa):
+@pytest.mark.parametrize("generator,step", [(box_hex, 0.05), (box_tet, 0.05), (box_hex, 0.07)],
+                         ids=["hex", "tet", "hex-large-step"])
+def test_flat_punch_gives_uniform_pressure_and_balance(generator, step):
     """Also a stability check: a multiplier step near the largest stable one (0.075 with the
     default penalty and damping) runs at the model's time step."""
     mesh = combine(block=(generator((4, 4, 2), (4.0, 4.0, 2.0)), (0, 0, 0)),
                    plate=(box_hex((3, 3, 1), (6.0, 6.0, 1.0)), (-1, -1, 2.05)))
     model = Model.from_mesh(mesh, {"block": MAT, "plate": MAT}, fixed=SYMMETRY,
                             bodies=[RigidBody("plate", part="plate", fixed_dofs=(0, 1, 2, 3, 4, 5))],
-                            contacts=[ContactPair("top", slave="block_zmax", master="plate_zmin", kappa=kappa)])
+                            contacts=[ContactPair("top", slave="block_zmax", master="plate_zmin",
+                                                  multiplier_step=step)])
     ctrl = model.control().prescribe_body("plate", 2, -0.15)
     res = Solver(model).solve_step(LoadStep("press", ctrl, ramp_steps=300, tol_force=1e-8, tol_disp=1e-8))
     c = res.contact["top"]
@@ -80,14 +81,14 @@ def test_plain_multiplier_update_is_unstable_and_the_default_law_is_not():
     rho, _ = worst_contact_step_radius(0.05, 0.25, 0.2)
     assert rho < 0.99
     # the check against a direct simulation of the same linear recurrence
-    kappa, pen, zeta, a = 0.05, 0.25, 0.2, 0.01
+    step, pen, zeta, a = 0.05, 0.25, 0.2, 0.01
     g, vdt, lam = 1e-3, 0.0, 0.0
     for _ in range(2000):
-        lam = lam - kappa * g
-        f = lam - pen * g - 2 * zeta * np.sqrt(kappa + pen) * vdt
+        lam = lam - step * g
+        f = lam - pen * g - 2 * zeta * np.sqrt(step + pen) * vdt
         vdt = vdt + (-a * g + f)
         g = g + vdt
-    assert abs(g) < 1e-3 * contact_step_radius(a, kappa, pen, zeta) ** 2000 * 50
+    assert abs(g) < 1e-3 * contact_step_radius(a, step, pen, zeta) ** 2000 * 50
     assert A_MAX == pytest.approx(3.24)
 
 
@@ -118,7 +119,7 @@ def test_weakly_held_contact_nodes_converge():
     assert np.mean(p) == pytest.approx(lam * MAT.E * (1 - lam ** 2) / 2, rel=0.005)
     assert res.n_steps < 2000  # 700 measured
     plain = ContactPair("top", slave="block_zmax", master="plate_zmin")
-    object.__setattr__(plain, "kappa", 0.1)  # the former law, which validation now refuses
+    object.__setattr__(plain, "multiplier_step", 0.1)  # the former law, which validation now refuses
     object.__setattr__(plain, "penalty", 0.0)
     model, step = _soft_block_under_a_plate(plain)
     with pytest.raises(NotConvergedError):
@@ -143,10 +144,11 @@ def _slide_one_node(master, block_origin, node_at, dxs, **pair) -> dict[str, np.
         u = np.zeros((model.n_nodes, 3))
         u[block, 0] = dx
         solver.set_initial_state(u)
-        cp.sl_lambda.fill(0.0)
-        cp.update(model.node_X, model.nodes_np, solver.state.node_u, solver.state.node_v, model.node_mass, solver.dt,
-                  model.slot_f, model.node_minv)
-        for k, arr in (("gap", cp.sl_gap), ("facet", cp.sl_facet), ("fn", cp.sl_fn)):
+        cs = solver.state.contacts[0]
+        cs.mult.fill(0.0)
+        cp.update(cs, model.node_X, model.nodes_np, solver.state.node_u, solver.state.node_v, model.node_mass,
+                  solver.dt, solver.state.slot_f, model.node_minv)
+        for k, arr in (("gap", cs.gap), ("facet", cs.facet), ("fn", cs.fn)):
             out[k].append(arr.to_numpy()[s])
     return {k: np.array(v) for k, v in out.items()}
 
@@ -220,12 +222,12 @@ def test_contact_input_errors():
     with pytest.raises(KeyError, match="surface 'nope' is not in the mesh"):
         Model.from_mesh(mesh, {"block": MAT, "plate": MAT},
                         contacts=[ContactPair("c", slave="nope", master="plate_zmin")])
-    with pytest.raises(ValueError, match="kappa"):
-        ContactPair("c", slave="a", master="b", kappa=1.0)
+    with pytest.raises(ValueError, match="multiplier_step"):
+        ContactPair("c", slave="a", master="b", multiplier_step=1.0)
     with pytest.raises(ValueError, match="penalty"):
         ContactPair("c", slave="a", master="b", penalty=-0.1)
     with pytest.raises(ValueError, match="unstable"):
-        ContactPair("c", slave="a", master="b", kappa=0.1, penalty=0.0)
+        ContactPair("c", slave="a", master="b", multiplier_step=0.1, penalty=0.0)
 
 
 def _punch_edge_penetration(two_pass) -> float:

@@ -60,8 +60,9 @@ def test_linear_field_gives_zero_interior_force(name):
         assert np.abs(f.sum(axis=0)).max() <= 1e-10 * f_scale
         # F = I + A in every element: the (centre) Jacobian is det(I + A) everywhere
         g = model.group("block")
-        g.energies(vec3_array(u))
-        assert np.allclose(g.elem_J.to_numpy(), np.linalg.det(np.eye(3) + scale * A), rtol=1e-12, atol=0)
+        scratch = g.new_scratch()
+        g.energies(vec3_array(u), scratch)
+        assert np.allclose(scratch[1].to_numpy(), np.linalg.det(np.eye(3) + scale * A), rtol=1e-12, atol=0)
 
 
 def test_relaxed_patch_reproduces_the_field_with_hourglass_control():
@@ -110,14 +111,14 @@ def test_hourglass_modes_are_resisted_and_rigid_motions_are_free():
     assert np.abs(f_rot - f0 @ R.T).max() < 1e-3 * np.abs(f0).max()  # to O(eps) of the law's nonlinearity
 
 
-@pytest.mark.parametrize("kappa,rank", [(0.0, 6), (None, 18)])
-def test_stiffness_has_only_rigid_zero_modes_with_hourglass_control(kappa, rank):
+@pytest.mark.parametrize("eta,rank", [(0.0, 6), (None, 18)])
+def test_stiffness_has_only_rigid_zero_modes_with_hourglass_control(eta, rank):
     # the one-point element alone has rank 6 (24 DOFs - 6 rigid - 12 hourglass modes); with the
     # hourglass stiffness it has rank 18, the 6 rigid motions being the only zero-energy modes
     mesh = _one_element(seed=2)
     mat = LinearElastic(100.0, 0.3, 1e-9)
     g = ElementGroup("block", "hexahedron", mesh.blocks["block"].conn, mesh.nodes, mat, 0,
-                     formulation="h8r", hourglass_kappa=kappa)
+                     formulation="h8r", hourglass_coefficient=eta)
     model = Model.from_mesh(mesh, {"block": mat}, formulations=H8R)
     model.groups[0] = g
     K = _stiffness(model, 24)
@@ -139,7 +140,7 @@ def test_kernel_matches_numpy_formula():
     gamma = hex8r.hourglass_vectors(mesh.nodes[conn], B)[0]  # (4, 8)
     H = u.T @ B[0]
     sigma = mat.pk1_np(np.eye(3) + H)
-    k = hex8r.HOURGLASS_KAPPA * mat.p_wave_modulus() * V[0] * np.sum(B[0] ** 2) / 8.0
+    k = hex8r.HOURGLASS_COEFFICIENT * mat.p_wave_modulus() * V[0] * np.sum(B[0] ** 2) / 8.0
     f = V[0] * B[0] @ sigma.T + k * gamma.T @ (gamma @ u)
     u_mesh = np.empty_like(u)
     u_mesh[conn[0]] = u
@@ -161,8 +162,8 @@ def test_mean_gradients_and_lumped_mass():
     para.nodes[:] = para.nodes @ np.array([[1.0, 0.3, 0.1], [0.0, 1.0, 0.2], [0.0, 0.0, 1.0]]).T
     r = hex8r.reference_data(para.nodes, para.blocks["block"].conn)
     assert np.allclose(r["node_volume"], r["vol"][0] / 8.0, rtol=1e-13)
-    with pytest.raises(ValueError, match="kappa"):
-        hex8r.reference_data(para.nodes, para.blocks["block"].conn, kappa=-1.0)
+    with pytest.raises(ValueError, match="hourglass coefficient"):
+        hex8r.reference_data(para.nodes, para.blocks["block"].conn, coefficient=-1.0)
 
 
 def test_time_step_is_conservative():
@@ -179,15 +180,15 @@ def test_time_step_is_conservative():
     assert "part 'block'" in model.time_step.controlling
 
 
-def _confined_compression(nu, formulations, kappa=None):
+def _confined_compression(nu, formulations, eta=None):
     """Top displacement of the bulging block below, and its B-bar reference, mm."""
     # A block on a fixed base (all DOFs) under a uniform pressure on its top: the lateral faces
     # bulge, so the strain is not uniform and a locking element would be far too stiff. Reference:
     # the independent B-bar H8 solution (tiknee.verify.linear_reference) on an 8^3 mesh (within
     # 0.4 % of 16^3). Measured top displacement vs reference, distorted 4^3 H8R mesh:
-    # nu 0.45: -1.9 % (kappa 0.05); nu 0.49: -7.9 % (kappa 0.05), -2.2 % (kappa 0.01); B-bar H8 on
+    # nu 0.45: -1.9 % (eta 0.05); nu 0.49: -7.9 % (eta 0.05), -2.2 % (eta 0.01); B-bar H8 on
     # the same 4^3 mesh: -0.8 % / -1.0 %. The hourglass stiffness scales with the P-wave modulus,
-    # which grows like 1 / (1 - 2 nu): at nu = 0.49 kappa = 0.05 stiffens the bulging block.
+    # which grows like 1 / (1 - 2 nu): at nu = 0.49 eta = 0.05 stiffens the bulging block.
     E, p = 10.0, 1e-3  # MPa; strains ~1e-4
     size = (4.0, 4.0, 4.0)
 
@@ -205,18 +206,18 @@ def _confined_compression(nu, formulations, kappa=None):
     mesh = box("hexahedron", (4, 4, 4), size, distort_amplitude=0.2, seed=7)
     mat = LinearElastic(E, nu, 1e-9)
     model = Model.from_mesh(mesh, {"block": mat}, fixed=[FixedDofs("zmin")], formulations=formulations)
-    if kappa is not None:  # a softer hourglass control: the default's time step stays stable
+    if eta is not None:  # a softer hourglass control: the default's time step stays stable
         model.groups[0] = ElementGroup("block", "hexahedron", mesh.blocks["block"].conn, mesh.nodes, mat, 0,
-                                       formulation="h8r", hourglass_kappa=kappa)
+                                       formulation="h8r", hourglass_coefficient=eta)
     ctrl = model.control().add_traction(mesh.surfaces["zmax"], mesh.nodes, np.array([0.0, 0.0, -p]))
     res = Solver(model).solve_step(LoadStep("press", ctrl, ramp_steps=200, tol_force=1e-10, tol_disp=1e-10,
                                             max_steps=400_000))
     return top_mean_uz(mesh, res.u), ref
 
 
-@pytest.mark.parametrize("nu,kappa,tol", [(0.45, None, 0.03), (0.49, None, 0.10), (0.49, 0.01, 0.03)])
-def test_no_volumetric_locking_in_confined_compression(nu, kappa, tol):
-    got, ref = _confined_compression(nu, H8R, kappa)
+@pytest.mark.parametrize("nu,eta,tol", [(0.45, None, 0.03), (0.49, None, 0.10), (0.49, 0.01, 0.03)])
+def test_no_volumetric_locking_in_confined_compression(nu, eta, tol):
+    got, ref = _confined_compression(nu, H8R, eta)
     assert got == pytest.approx(ref, rel=tol), f"H8R {got:.5e} mm vs reference {ref:.5e} mm"
 
 
@@ -244,7 +245,7 @@ def _h8r_cantilever(m, L):
 
 @pytest.mark.slow
 def test_cantilever_converges_to_timoshenko():
-    # measured (kappa 0.05): m = 4, 6, 8 -> +2.09 %, +0.93 %, +0.53 % (too flexible, rate ~2);
+    # measured (eta 0.05): m = 4, 6, 8 -> +2.09 %, +0.93 %, +0.53 % (too flexible, rate ~2);
     # m = 2 is +9.2 %. Bounds: finest error < 1 %, fitted rate >= 1.5.
     L = 5.0
     exact = lr.timoshenko_cantilever_tip_deflection(0.01, L, 1000.0, 0.3, 1.0, 1.0)

@@ -126,7 +126,7 @@ def test_every_tissue_parameter_and_dimension_reaches_the_model():
     groups = {g.part: g for g in knee.model.groups}
     assert groups["femoral_cartilage"].material.E == 30.0 and groups["medial_meniscus"].material.E1 == 100.0
     assert groups["acl"].material.nu == 0.4
-    assert knee.set_ligament_moduli(15.0)["mcl"] == 12.0 and knee.set_ligament_moduli(7.5)["mcl"] == 0.5 * (43 + 12)
+    assert knee.ligament_materials(15.0)["mcl"].E == 12.0 and knee.ligament_materials(7.5)["mcl"].E == 0.5 * (43 + 12)
     sp = knee.model.springs
     for name, (a, b) in sp.ranges.items():
         assert np.isclose(sp.stiffness[a:b].sum(), 50.0), name
@@ -217,10 +217,10 @@ def test_deformable_bones_converge_and_balance(tmp_path):
 @pytest.mark.slow
 def test_bone_model_summary_reads_run_files(coarse_run, tmp_path):
     """The Table-2-style comparison on real run files: one run against itself differs by nothing."""
-    import bone_model
+    from tiknee.studies import bone_model
 
     full, _, _, knee = coarse_run
-    result = bone_model.summarise({"rigid": full, "deformable": full})
+    result = bone_model.summarise_runs({"rigid": full, "deformable": full})
     assert result["moments_Nm"] == list(MOMENTS)
     assert all(row["rmse"] == 0.0 and row["fse_pct"] == 0.0 for row in result["rows"])
     assert result["runs"]["rigid"]["converged"] == [True] * len(MOMENTS)
@@ -230,6 +230,6 @@ def test_bone_model_summary_reads_run_files(coarse_run, tmp_path):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         one = run_sweep(scenario, tmp_path / "one.h5", progress=False, stop_after=1, knee=knee)
-    result = bone_model.summarise({"rigid": full, "deformable": one})
+    result = bone_model.summarise_runs({"rigid": full, "deformable": one})
     assert result["moments_Nm"] == [MOMENTS[0]] and result["not_compared_Nm"]["rigid"] == list(MOMENTS[1:])
     assert "Not compared" in bone_model.table(result)

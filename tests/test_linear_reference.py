@@ -223,8 +223,8 @@ def _cantilever_deflection(cell: str, m: int, nu: float, L=10.0, b=1.0, h=1.0, E
     """Tip deflection of a cantilever with m elements through b and h and 10 m along L.
 
     The root is modelled as the mid-plane of a simply supported beam of length 2 L under a
-    central load 2 P, whose centre deflection 2P (2L)^3 / (48 E I) + 2P (2L) / (4 kappa G A)
-    equals the cantilever's P L^3 / (3 E I) + P L / (kappa G A): on x = 0 the symmetry
+    central load 2 P, whose centre deflection 2P (2L)^3 / (48 E I) + 2P (2L) / (4 k_s G A)
+    equals the cantilever's P L^3 / (3 E I) + P L / (k_s G A): on x = 0 the symmetry
     condition u_x = 0 with a parabolic shear traction -P, at x = L a parabolic traction +P.
     The load is self-equilibrated (u_x = 0 carries the moment), so the three DOFs that remove
     the remaining rigid motions carry no force. Unlike a full clamp this has no clamped-free
@@ -368,11 +368,11 @@ def test_transversely_isotropic_rejects_inconsistent_G23():
 
 def test_timoshenko_formula_terms():
     P, L, E, nu, b, h = 2.0, 10.0, 1000.0, 0.3, 1.0, 2.0
-    inertia, G, kappa = b * h**3 / 12, E / 2.6, 10 * 1.3 / (12 + 11 * 0.3)
-    expected = P * L**3 / (3 * E * inertia) + P * L / (kappa * G * b * h)
+    inertia, G, k_s = b * h**3 / 12, E / 2.6, 10 * 1.3 / (12 + 11 * 0.3)
+    expected = P * L**3 / (3 * E * inertia) + P * L / (k_s * G * b * h)
     assert np.isclose(timoshenko_cantilever_tip_deflection(P, L, E, nu, b, h), expected, rtol=1e-14)
     # Euler-Bernoulli limit when shear stiffness is infinite
-    eb = timoshenko_cantilever_tip_deflection(P, L, E, nu, b, h, kappa=1e30)
+    eb = timoshenko_cantilever_tip_deflection(P, L, E, nu, b, h, shear_coefficient=1e30)
     assert np.isclose(eb, P * L**3 / (3 * E * inertia), rtol=1e-14)
 
 

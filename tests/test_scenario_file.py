@@ -11,7 +11,10 @@ import pytest
 from tiknee.geometry.knee import KneeGeometry
 from tiknee.io.scenario_file import ScenarioFileError, from_data, parse_scenario, read_scenario, scenario_text
 from tiknee.knee.materials import KneeMaterials
-from tiknee.knee.scenario import SCENARIOS, KneeModelSettings, SweepScenario
+from tiknee.knee.scenario import KneeModelSettings, SweepScenario
+from tiknee.registry import classes
+
+SCENARIOS = classes()
 
 
 def _changed() -> SweepScenario:
@@ -89,6 +92,8 @@ def test_an_unreadable_file_is_one_error(tmp_path):
 
 
 def test_the_command_line_names_every_registered_scenario():
-    from tiknee.cli import SCENARIOS as NAMES
+    from tiknee.cli import build_parser
 
-    assert NAMES == tuple(SCENARIOS)
+    parser = build_parser()
+    run = next(a for a in parser._actions if a.dest == "command").choices["run"]
+    assert tuple(next(a for a in run._actions if a.dest == "scenario").choices) == tuple(SCENARIOS)

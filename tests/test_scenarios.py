@@ -34,7 +34,7 @@ def test_mootanah2014_build_states_and_parents():
 
 
 def test_mesh_sensitivity_build_and_table():
-    import mesh_sensitivity
+    from tiknee.studies import mesh_sensitivity
 
     scs = mesh_sensitivity.build()
     assert [s.element_size for s in scs] == [2.0, 1.5, 1.0, 0.75]
@@ -45,49 +45,62 @@ def test_mesh_sensitivity_build_and_table():
     assert "+20.00" in text and text.index("| 2 |") < text.index("| 1 |")
 
 
+@pytest.fixture(scope="module")
+def flexion():
+    """A passive-flexion scenario of two angles on a coarse knee, built once for the tests below
+    (its femoral cartilage extended as for 30 degrees, so that the build test can check it)."""
+    from tiknee.studies import passive_flexion
+
+    sc = passive_flexion.PassiveFlexionScenario(angles_deg=(0.0, 5.0), element_size=2.5,
+                                                geometry=passive_flexion.default_geometry((0.0, 30.0)))
+    return sc, passive_flexion.build(sc.element_size, sc.angles_deg, sc.axial_n, sc.geometry, sc.materials)
+
+
 @pytest.mark.slow
-def test_passive_flexion_build_prescribes_flexion_and_follows_the_tibia():
+def test_passive_flexion_build_prescribes_flexion_and_follows_the_tibia(flexion):
     import numpy as np
 
-    import passive_flexion
-
-    knee, states = passive_flexion.build(element_size=2.5, angles=(0.0, 30.0), axial_n=20.0)
+    _, (knee, states) = flexion
     (a0, c0), (a1, c1) = states
     b = knee.tibia
-    assert c0.body_u[b, 3] == 0.0 and np.isclose(c1.body_u[b, 3], -np.radians(30.0))
-    assert np.allclose(c1.body_load[b, :3], 20.0 * np.array([0.0, 0.5, np.sqrt(3) / 2]))
-    # the femoral cartilage reaches back far enough for the contact at 65 degrees
+    t = np.radians(5.0)
+    assert c0.body_u[b, 3] == 0.0 and np.isclose(c1.body_u[b, 3], -t)
+    assert np.allclose(c1.body_load[b, :3], 20.0 * np.array([0.0, np.sin(t), np.cos(t)]))
+    # the femoral cartilage reaches back past the largest angle (built as for 30 degrees)
     x = knee.km.mesh.nodes[knee.km.mesh.part_nodes("femoral_cartilage")]
     assert x[:, 1].min() < -25.0
+    # the ligaments keep their 0 N m moduli at every angle, through each state's Control
+    assert all(c.materials["mcl"].E == knee.ligament_materials(0.0)["mcl"].E for _, c in states)
 
 
 @pytest.mark.slow
-def test_passive_flexion_run_file_resumes_to_the_uninterrupted_result(tmp_path):
+def test_passive_flexion_run_file_resumes_to_the_uninterrupted_result(tmp_path, flexion):
     """Each solved angle is written to the run file; a run stopped after one angle and resumed
-    gives the same displacements and kinematics, bit for bit, as one uninterrupted run."""
+    gives the same displacements and kinematics, bit for bit, as one uninterrupted run (all three
+    on one built model, each with a solver of its own)."""
     import numpy as np
 
-    import passive_flexion
     from tiknee.io import RunFile
+    from tiknee.studies import passive_flexion
 
-    sc = passive_flexion.PassiveFlexionScenario(angles_deg=(0.0, 5.0), element_size=2.5)
+    sc, built = flexion
     whole, part = tmp_path / "whole" / "run.h5", tmp_path / "part" / "run.h5"
-    assert passive_flexion.solve(sc, whole) == (None, 2)
-    assert passive_flexion.solve(sc, part, stop_after=1) == (None, 1)
-    assert passive_flexion.solve(sc, part, resume=True) == (None, 2)
+    assert passive_flexion.solve(sc, whole, built=built) == (None, 2)
+    assert passive_flexion.solve(sc, part, stop_after=1, built=built) == (None, 1)
+    assert passive_flexion.solve(sc, part, resume=True, built=built) == (None, 2)
     with RunFile(whole) as a, RunFile(part) as b:
         assert a.n_states == b.n_states == 2 and a.meta["scenario_name"] == "passive_flexion"
         for key in ("u", "kinematics", "ligament_force"):
             assert np.array_equal(a.state(1)[key], b.state(1)[key]), key
-    import pytest
-
     from tiknee.post.report import make_report
 
-    with pytest.raises(ValueError, match="passive-flexion run"):
-        make_report(part, tmp_path / "report")
+    report = make_report(part, tmp_path / "report")  # tiknee report reads every run the runner writes
+    assert "flexion 5 deg" in report.read_text() and not (tmp_path / "report" / "fig11_normalised.png").exists()
     rows = passive_flexion.rows_from(part)
     assert [r["prescribed_flexion_deg"] for r in rows] == [0.0, 5.0]
     assert abs(rows[1]["flexion_deg"] - 5.0) < 0.05 and rows[1]["medial_force_N"] > 0
+    written = passive_flexion.summarise(sc, part.parent)  # what ``tiknee run passive_flexion`` writes
+    assert all(p.exists() for p in written) and "| 5 |" in (part.parent / "passive_flexion.md").read_text()
 
 
 def test_bone_model_builds_both_scenarios_and_compares_like_table2():
@@ -96,7 +109,7 @@ def test_bone_model_builds_both_scenarios_and_compares_like_table2():
     import numpy as np
     import pytest
 
-    import bone_model
+    from tiknee.studies import bone_model
 
     scs = bone_model.build(element_size=2.0, moments=(0, 5, -5))
     assert scs["rigid"].model.rigid_bones and not scs["deformable"].model.rigid_bones

@@ -109,14 +109,14 @@ def test_a_residual_couple_is_caught_by_the_net_moment_test():
     moment = np.linalg.norm(np.cross(xc, r[own]).sum(axis=0))
     assert np.allclose(r[own].sum(axis=0), 0.0, atol=1e-15) and moment > 0
     # the moment scale: the applied force norm (no reactions in r, no bodies) times the model's diagonal
-    assert m_res == pytest.approx(moment / (np.linalg.norm(ctrl.node_force) * solver._diag), rel=1e-12)
+    assert m_res == pytest.approx(moment / (np.linalg.norm(ctrl.node_force) * solver.balance.diag), rel=1e-12)
     assert m_res > residual  # the couple, not the residual norm, keeps this state from passing
 
 
 def test_stall_test_compares_the_last_window_with_the_one_before():
     """A step is judged stalled only when its residual stopped falling, not when it is still
     falling back toward a low value it passed right after the ramp."""
-    from tiknee.solver.solver import _stalled
+    from tiknee.solver.convergence import stalled as _stalled
 
     w = 1000
     checks = range(0, 5001, 50)

@@ -1,9 +1,12 @@
-"""Command line: ``tiknee run SCENARIO [options]`` and ``tiknee report RUN.h5 [--out DIR]``.
+"""Command line: ``tiknee run [SCENARIO] [options]``, ``tiknee report RUN.h5 [--out DIR]`` and
+``tiknee scenario [SCENARIO] [options]``.
 
 ``run`` checks every option and the output folder first (a mistake is refused in a fraction of
-a second, before anything is built or written), starts Taichi, runs the scenario into
-``OUT/run.h5`` state by state with a progress bar, writes the report next to it and prints a
-short summary. ``report`` reads a run file only (no Taichi).
+a second, before anything is built or written), starts Taichi, runs the scenario (any of
+:mod:`tiknee.registry`; its options are made from its settings' fields) into its run files
+(``OUT/run.h5``, or one per sub-run of a study) state by state with a progress bar, writes each
+run's report next to it and the scenario's own summary, and prints a short summary. ``report``
+reads a run file only (no Taichi).
 
 Exit status: 0 done; 1 the run failed (a state diverged or did not converge, a write failed; the
 states finished before it are kept and reported); 2 a usage error (a bad option, a run file that
@@ -22,13 +25,6 @@ from pathlib import Path
 
 from .runtime import BACKENDS, PRECISIONS, BackendError, init_taichi
 
-SCENARIOS = ("mootanah2014",)
-
-OPTION_OF_FIELD = {"element_size": "--element-size", "moments_nm": "--moments", "tol_force": "--tol-force",
-                   "damping": "--damping"}
-"""The ``tiknee run`` option that sets each scenario field it can set (errors name the option)."""
-
-
 class UsageError(Exception):
     """A mistake in the command: exit status 2, one line, nothing built or written."""
 
@@ -44,96 +40,59 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: {message} (see {self.prog} --help)\n")
 
 
-def _scenario_defaults():
-    from .knee.scenario import KneeModelSettings, SweepScenario
-
-    return SweepScenario(), KneeModelSettings()
-
-
-def parse_moments(text: str) -> tuple[float, ...]:
-    """``--moments``: comma-separated numbers, N m (argparse type; each must be finite)."""
-    items = [t.strip() for t in text.split(",")]
-    if not text.strip() or any(not t for t in items):
-        raise argparse.ArgumentTypeError(f"{text!r}: expected comma-separated moments in N m, e.g. 0,5,10,-5,-10")
-    out = []
-    for t in items:
-        try:
-            out.append(float(t))
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{text!r}: {t!r} is not a number; expected comma-separated moments in "
-                                             "N m, e.g. 0,5,10,-5,-10") from None
-    return tuple(out)
-
-
 def scenario_from_args(args: argparse.Namespace):
     """The scenario of ``tiknee run``'s options: the scenario file's (``--scenario-file``) or the
     named scenario's defaults, with the options given on the command line put over them. A value
     the scenario refuses raises :class:`UsageError` naming the option or the file's field."""
-    import dataclasses
-
+    from . import registry
     from .io.scenario_file import ScenarioFileError, read_scenario
-    from .knee.scenario import SCENARIOS as REGISTRY
 
     path = getattr(args, "scenario_file", None)
     if path is not None:
         try:
-            name, base = read_scenario(path, REGISTRY)
+            name, base = read_scenario(path, registry.classes())
         except ScenarioFileError as exc:
             raise UsageError(str(exc)) from None
         if args.scenario not in (None, name):
             raise UsageError(f"--scenario-file {path}: holds scenario {name!r}, but {args.scenario!r} was named")
     else:
-        base = REGISTRY[args.scenario or "mootanah2014"]()
-    moments = args.moments if isinstance(args.moments, tuple) or args.moments is None else parse_moments(args.moments)
-    kw = {}
-    if getattr(args, "element_size", None) is not None:
-        kw["element_size"] = args.element_size
-    if moments is not None:
-        kw["moments_nm"] = moments
-    if getattr(args, "tol_force", None) is not None:
-        kw["tol_force"] = args.tol_force
-    if getattr(args, "damping", None) is not None:
-        kw["damping"] = args.damping
-    model = {}
-    if getattr(args, "bones", None) is not None:
-        model["rigid_bones"] = args.bones == "rigid"
-    if getattr(args, "untuned_ligaments", False):
-        model["tuned_ligaments"] = False
-    if getattr(args, "horns", None) is not None:
-        model["horns_slide"] = args.horns == "slide"
+        name = args.scenario or registry.DEFAULT
+        base = registry.SCENARIOS[name].cls()
     try:
-        if model:
-            kw["model"] = dataclasses.replace(base.model, **model)
-        return dataclasses.replace(base, **kw) if kw else base
+        return registry.apply_options(args, registry.SCENARIOS[name], base)
     except ValueError as exc:
-        message = str(exc)
-        for name, option in OPTION_OF_FIELD.items():
-            message = message.replace(f"SweepScenario.{name} = ", f"{option} ")
-        raise UsageError(message) from None
+        raise UsageError(str(exc)) from None
 
 
-def _check_out(args: argparse.Namespace, scenario) -> tuple[Path, int]:
+def _check_targets(args: argparse.Namespace, targets) -> list[int]:
     """Check ``--out``, ``--resume`` and ``--overwrite`` against what is on disk (nothing is
-    written); returns the run file and its number of complete states (0 for a new run)."""
+    written); returns each run file's number of complete states (0 for a new one)."""
     from .io import RunFileError, check_resume
 
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {out}: is a file; expected a folder (for run.h5, report.md and the figures)")
-    h5 = out / "run.h5"
+    present = [t for t in targets if t.path.exists()]
+    for t in targets:
+        if t.path.is_dir():
+            raise UsageError(f"{t.path}: is a folder; expected a run file or nothing there")
+    done = []
     if args.resume:
-        if not h5.exists():
-            raise UsageError(f"--resume: nothing to resume, {h5} does not exist; run without --resume to start")
-        try:
-            done = check_resume(h5, scenario.as_dict(), {"precision": args.precision, "backend": args.backend})
-        except RunFileError as exc:
-            raise UsageError(str(exc)) from None
-        return h5, done
-    if h5.exists() and not args.overwrite:
-        raise UsageError(f"{h5}: a run is already there; --resume continues it, --overwrite replaces it, "
+        if not present:
+            raise UsageError(f"--resume: nothing to resume, {targets[0].path} does not exist; run without --resume "
+                             "to start")
+        for t in targets:
+            if not t.path.exists():
+                done.append(0)
+                continue
+            try:
+                done.append(check_resume(t.path, t.settings, {"precision": args.precision, "backend": args.backend}))
+            except RunFileError as exc:
+                raise UsageError(str(exc)) from None
+        return done
+    if present and not args.overwrite:
+        raise UsageError(f"{present[0]}: a run is already there; --resume continues it, --overwrite replaces it, "
                          "or choose another --out")
-    if h5.is_dir():
-        raise UsageError(f"{h5}: is a folder; expected a run file or nothing there")
     base = out
     while not base.exists() and base != base.parent:
         base = base.parent
@@ -141,7 +100,7 @@ def _check_out(args: argparse.Namespace, scenario) -> tuple[Path, int]:
         raise UsageError(f"--out {out}: {base} is a file, so no folder can be made there")
     if not os.access(base, os.W_OK | os.X_OK):
         raise UsageError(f"--out {out}: cannot write in {base} (permission denied)")
-    return h5, 0
+    return [0] * len(targets)
 
 
 def _prepare_out(out: Path) -> None:
@@ -164,47 +123,46 @@ def _count_states(h5: Path) -> int:
         return 0
 
 
-def run_scenario(args: argparse.Namespace) -> Path:
-    """``tiknee run``: check, start Taichi, run (or resume) the sweep, report, summarise.
+def run_scenario(args: argparse.Namespace) -> list[Path]:
+    """``tiknee run``: check, start Taichi, run (or resume) the scenario's run files, report each,
+    write the scenario's own summary, print a short summary.
 
     Raises :class:`UsageError` (before anything is built or written) or :class:`RunFailed`
     (after the states finished before the failure are written and reported)."""
-    scenario = scenario_from_args(args)
-    h5, done = _check_out(args, scenario)
-    planned = len(scenario.moments_nm)
-    if done >= planned:  # a finished run resumed: report it, without building the model
-        from .post.report import make_report, run_summary
+    from . import registry
 
-        print(f"{h5}: all {planned} states are already there; nothing to resume", file=sys.stderr)
-        report = make_report(h5, h5.parent)
-        for line in run_summary(h5):
-            print(line)
-        print(f"run file: {h5}\nreport:   {report}")
-        return h5
+    scenario = scenario_from_args(args)
+    entry = registry.SCENARIOS[args.scenario or registry.name_of(scenario)]
+    out = Path(args.out)
+    targets = entry.functions.run_files(scenario, out)
+    done = _check_targets(args, targets)
+    planned = sum(t.planned_states for t in targets)
+    if all(d >= t.planned_states for d, t in zip(done, targets)):  # a finished run resumed: report it only
+        print(f"{out}: all {planned} states are already there; nothing to resume", file=sys.stderr)
+        _report_all(entry, scenario, targets, out, failure=None)
+        return [t.path for t in targets]
     try:
         arch = init_taichi(args.backend, args.precision)
     except BackendError as exc:
         raise UsageError(str(exc)) from None
-    _prepare_out(h5.parent)
+    for t in targets:
+        _prepare_out(t.path.parent)
     from .io import RunFileWriteError, ScenarioMismatchError
-    from .knee.sweep import run_sweep
-    from .post.report import make_report, run_summary
     from .solver import SolverError
 
-    before = h5.stat().st_mtime_ns if h5.exists() else None
+    before = {t.path: t.path.stat().st_mtime_ns if t.path.exists() else None for t in targets}
 
     def settings_beside_the_run() -> None:
-        if h5.exists() and h5.stat().st_mtime_ns != before:  # this run wrote it: its settings beside it
-            try:
-                (h5.parent / "scenario.json").write_text(
-                    _scenario_file_text(args, scenario), encoding="utf-8")
-            except OSError:  # a full disk: the run file holds the same settings
+        if any(t.path.exists() and t.path.stat().st_mtime_ns != before[t.path] for t in targets):
+            try:  # this run wrote: its settings beside it
+                (out / "scenario.json").write_text(_scenario_file_text(args, scenario), encoding="utf-8")
+            except OSError:  # a full disk: the run files hold the same settings
                 pass
 
     failure = None
     try:
-        run_sweep(scenario, h5, resume=args.resume, progress=not args.quiet,
-                  metadata={"backend": args.backend, "arch": arch, "precision": args.precision})
+        entry.functions.run_scenario(scenario, out, resume=args.resume, progress=not args.quiet,
+                                     metadata={"backend": args.backend, "arch": arch, "precision": args.precision})
     except SolverError as exc:
         first = str(exc).strip().splitlines()[0]
         first = re.sub(r"\s*\d+ converged steps? (are|is) kept\.?$", "", first)  # the states kept are said below
@@ -215,8 +173,8 @@ def run_scenario(args: argparse.Namespace) -> Path:
         raise UsageError(str(exc)) from None
     except KeyboardInterrupt:
         settings_beside_the_run()
-        n = _count_states(h5)
-        print(f"{'' if args.quiet else chr(10)}tiknee run: interrupted; {n} of {planned} states kept in {h5}; "
+        n = sum(_count_states(t.path) for t in targets)
+        print(f"{'' if args.quiet else chr(10)}tiknee run: interrupted; {n} of {planned} states kept under {out}; "
               "the same command with --resume continues it", file=sys.stderr)
         raise
     except Exception as exc:  # a fault of tiknee's while a state was prepared or recorded
@@ -224,74 +182,107 @@ def run_scenario(args: argparse.Namespace) -> Path:
             raise
         failure = f"internal error: {type(exc).__name__}: {_last_line(exc)}"
     settings_beside_the_run()
-    n = _count_states(h5)
-    report, unreported = None, None
-    if n:
-        try:
-            report = make_report(h5, h5.parent, failure=failure)
-        except OSError as exc:  # e.g. the disk that stopped the run is still full
-            unreported = f"the report could not be written ({exc.strerror or exc})"
-        for line in run_summary(h5):
-            print(line)
-    elif args.overwrite:  # the new run has no state: the old run's report and figures do not describe it
-        for name in ("report.md", "fig10_pressure_maps.png", "fig11_normalised.png", "fig12_share.png"):
-            (h5.parent / name).unlink(missing_ok=True)
-    print(f"run file: {h5}" + (f"\nreport:   {report}" if report else ""))
+    n, reports, unreported = _report_all(entry, scenario, targets, out, failure)
+    if not n and args.overwrite:  # the new run has no state: the old run's report and figures do not describe it
+        for t in targets:
+            for name in ("report.md", "fig10_pressure_maps.png", "fig11_normalised.png", "fig12_share.png"):
+                (t.path.parent / name).unlink(missing_ok=True)
     if failure or unreported:
-        kept = (f"{_states(n)} before it kept" + (" and reported" if report else "")) if n else \
+        kept = (f"{_states(n)} before it kept" + (" and reported" if reports else "")) if n else \
             "no state was finished"
         text = "; ".join(x for x in (failure, kept if failure else None, unreported) if x)
-        raise RunFailed(text if str(h5) in text else f"{text} ({h5})")
-    return h5
+        where = targets[0].path if len(targets) == 1 else out
+        raise RunFailed(text if str(where) in text else f"{text} ({where})")
+    return [t.path for t in targets]
+
+
+def _report_all(entry, scenario, targets, out: Path, failure: str | None):
+    """Report every run file that has states, write the scenario's summary, print the summaries;
+    returns (states in all, the reports written, why a report could not be written or None)."""
+    from .post.report import make_report, run_summary
+
+    n, reports, unreported = 0, [], None
+    for t in targets:
+        k = _count_states(t.path)
+        n += k
+        if not k:
+            continue
+        try:
+            reports.append(make_report(t.path, t.path.parent, failure=failure))
+        except OSError as exc:  # e.g. the disk that stopped the run is still full
+            unreported = f"the report could not be written ({exc.strerror or exc})"
+        if len(targets) > 1:
+            print(f"{t.path}:")
+        for line in run_summary(t.path):
+            print(line)
+    if n and unreported is None:
+        try:
+            reports += entry.functions.summarise(scenario, out)
+        except OSError as exc:
+            unreported = f"the summary could not be written ({exc.strerror or exc})"
+    for t in targets:
+        print(f"run file: {t.path}")
+    for r in reports:
+        print(f"report:   {r}")
+    return n, reports, unreported
 
 
 def _states(n: int) -> str:
     return f"{n} state" if n == 1 else f"{n} states"
 
 
-def _choices(values) -> str:
-    return ", ".join(values)
+def _add_scenario_options(r: argparse.ArgumentParser, name: str) -> None:
+    """The scenario name, ``--scenario-file`` and the options made from the scenario's fields
+    (:func:`tiknee.registry.add_options`), for ``tiknee run`` and ``tiknee scenario``."""
+    from . import registry
 
-
-def _add_scenario_options(r: argparse.ArgumentParser) -> None:
-    """The options that set scenario fields (``tiknee run`` and ``tiknee scenario``)."""
-    sc, model = _scenario_defaults()
-    r.add_argument("scenario", nargs="?", choices=SCENARIOS,
-                   help=f"the scenario: {_choices(SCENARIOS)} (default: the scenario file's, or mootanah2014)")
+    listing = "; ".join(f"{e.name}: {e.summary}" for e in registry.ENTRIES)
+    r.add_argument("scenario", nargs="?", choices=tuple(registry.SCENARIOS), metavar="SCENARIO",
+                   help=f"the scenario, first after the command ({listing}) (default: the scenario file's, or "
+                        f"{registry.DEFAULT})")
     r.add_argument("--scenario-file", metavar="FILE", default=None,
                    help="a scenario file (JSON, as `tiknee scenario` writes it); the options below, where given, "
                         "are put over its settings")
-    r.add_argument("--element-size", type=float, default=None, metavar="MM",
-                   help=f"cartilage and meniscus element size, mm, 0.2 to 20 (default: {sc.element_size:g})")
-    r.add_argument("--moments", type=parse_moments, default=None, metavar="LIST",
-                   help="the states' frontal moments, N m, varus positive, comma-separated: 0 first, then "
-                        "increasing varus, then decreasing valgus, e.g. 0,5,10,-5,-10 (default: 0 to 15, then "
-                        "-1 to -15, in 1 N m steps)")
-    r.add_argument("--tol-force", type=float, default=None, metavar="REL",
-                   help=f"equilibrium tolerance: residual force relative to the load, > 0 (default: {sc.tol_force:g})")
-    r.add_argument("--damping", choices=("kinetic", "adaptive"), default=None,
-                   help=f"dynamic-relaxation damping: kinetic (velocity reset at kinetic-energy peaks) or adaptive "
-                        f"(mass-proportional, from the lowest mode) (default: {sc.damping})")
-    r.add_argument("--bones", choices=("rigid", "deformable"), default=None,
-                   help="tibia and fibula as rigid bodies or as deformable T4 bone (default: "
-                        f"{'rigid' if model.rigid_bones else 'deformable'})")
-    r.add_argument("--untuned-ligaments", action="store_true",
-                   help="keep Table 4's 0 N m ligament moduli at every moment (default: moduli tuned per moment, "
-                        "as in the paper)")
-    r.add_argument("--horns", choices=("slide", "fixed"), default=None,
-                   help="meniscal horns slide along the tibial axis or are fully fixed to the tibia (default: "
-                        f"{'slide' if model.horns_slide else 'fixed'})")
+    registry.add_options(r, registry.SCENARIOS[name])
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The ``tiknee`` command line: ``run``, ``report RUN.h5`` and ``scenario``."""
+def _scenario_name(argv: list[str]) -> str:
+    """The scenario whose options ``tiknee run|scenario`` takes: the name right after the command,
+    else the scenario file's (``--scenario-file``), else the default. An unreadable file gives the
+    default's options here and its error later, in :func:`scenario_from_args`."""
+    import json
+
+    from . import registry
+
+    if len(argv) > 1 and argv[1] in registry.SCENARIOS:
+        return argv[1]
+    for i, a in enumerate(argv):
+        path = argv[i + 1] if a == "--scenario-file" and i + 1 < len(argv) else \
+            a.split("=", 1)[1] if a.startswith("--scenario-file=") else None
+        if path:
+            try:
+                name = json.loads(Path(path).read_text(encoding="utf-8")).get("tiknee_scenario")
+            except (OSError, ValueError, AttributeError):
+                break
+            if isinstance(name, str) and name in registry.SCENARIOS:
+                return name
+            break
+    return registry.DEFAULT
+
+
+def build_parser(scenario: str | None = None) -> argparse.ArgumentParser:
+    """The ``tiknee`` command line: ``run``, ``report RUN.h5`` and ``scenario``, with the options
+    of ``scenario`` (default: the registry's default)."""
+    from . import registry
+
+    scenario = scenario or registry.DEFAULT
     parser = _Parser(prog="tiknee", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     r = sub.add_parser("run", help="run a scenario into OUT/run.h5 and report it",
                        description="Run a scenario into OUT/run.h5 (each state written as it converges), then write "
                                    "OUT/report.md with the figures and print a summary.")
-    _add_scenario_options(r)
-    r.add_argument("--out", default="output/mootanah2014",
+    _add_scenario_options(r, scenario)
+    r.add_argument("--out", default=f"output/{scenario}",
                    help="output folder for run.h5, scenario.json, report.md and the figures (default: %(default)s)")
     excl = r.add_mutually_exclusive_group()
     excl.add_argument("--resume", action="store_true",
@@ -315,7 +306,7 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("scenario", help="write a scenario file (JSON) of a scenario and options",
                        description="Print (or write with --out) the scenario file of a scenario with the options "
                                    "given: every setting, for `tiknee run --scenario-file`.")
-    _add_scenario_options(s)
+    _add_scenario_options(s, scenario)
     s.add_argument("--out", default=None, metavar="FILE", help="write the file here (default: print it)")
     s.add_argument("--debug", action="store_true", help="show the Python traceback of an error")
     return parser
@@ -351,9 +342,9 @@ def _scenario_file_text(args: argparse.Namespace, scenario) -> str:
 
 
 def _registered_name(scenario) -> str:
-    from .knee.scenario import SCENARIOS as REGISTRY
+    from . import registry
 
-    return next(name for name, cls in REGISTRY.items() if isinstance(scenario, cls))
+    return registry.name_of(scenario)
 
 
 def _check_run_file(path: Path) -> None:
@@ -395,7 +386,8 @@ def _report(args: argparse.Namespace) -> None:
 def main(argv: list[str] | None = None) -> int:
     # no Taichi banner on import (the run file records the version)
     os.environ.setdefault("ENABLE_TAICHI_HEADER_PRINT", "False")
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    args = build_parser(_scenario_name(argv)).parse_args(argv)
     prog = f"tiknee {args.command}"
     try:
         if args.command == "run":

@@ -145,27 +145,39 @@ def run_states(solver: Solver, writer: RunWriter, specs: Sequence[StateSpec],
 def open_run(path: str | Path, model, *, scenario_name: str, scenario: Mapping[str, Any], planned_states: int,
              metadata: Mapping[str, Any] | None = None, model_attrs: Mapping[str, Any] | None = None,
              landmarks: Mapping[str, np.ndarray] | None = None, ligament_names: Sequence[str] = (),
-             overwrite: bool = True) -> RunWriter:
+             overwrite: bool = True, passes: Mapping[str, Mapping[str, Any]] | None = None,
+             required_model_attrs: Sequence[str] = (), required_state_attrs: Sequence[str] = ()) -> RunWriter:
     """A new run file for any solver model: its mesh, parts, node sets, surfaces and contact
-    passes (each pass' slave nodes and tributary areas), the scenario and ``model_attrs``."""
+    passes, the scenario and ``model_attrs`` (with the time step's).
+
+    ``passes``: the contact passes to report, name -> slave_nodes, slave_area, slave_surface and
+    master_surface (surface names, joined ones as "a+b"), and any attributes of the caller's
+    (the knee's ``tibial``); default: every solver pass as it is. ``required_*``: the attributes
+    an extension of the schema requires (:mod:`tiknee.knee.runfile`)."""
     mesh = model.mesh
     surfaces = {k: s.facets for k, s in mesh.surfaces.items()}
-    passes = {}
-    for p in model.contacts:
-        slave, master = (n if isinstance(n, str) else "+".join(n) for n in (p.spec.slave, p.spec.master))
-        for joined in (slave, master):
-            if joined not in surfaces:
+    if passes is None:
+        passes = {p.name: {"slave_nodes": p.slave_nodes, "slave_area": p.slave_area,
+                           "slave_surface": _joined_name(p.spec.slave), "master_surface": _joined_name(p.spec.master)}
+                  for p in model.contacts}
+    for info in passes.values():
+        for joined in (info["slave_surface"], info["master_surface"]):
+            if joined not in surfaces:  # a pass over several surfaces: their facets as one
                 surfaces[joined] = np.concatenate([mesh.surfaces[n].facets for n in joined.split("+")])
-        passes[p.name] = {"slave_nodes": p.slave_nodes, "slave_area": p.slave_area, "slave_surface": slave,
-                          "master_surface": master}
     ts = model.time_step
     attrs = {"dt_stable": ts.dt_stable, "dt": ts.dt, "dt_controlling": ts.controlling, **dict(model_attrs or {})}
     parts = {p: (b.cell_type, b.conn) for p, b in mesh.blocks.items()}
     return RunWriter.create(path, mesh_nodes=mesh.nodes, parts=parts, model_attrs=attrs,
                             scenario_name=scenario_name, scenario=scenario,
                             node_sets=dict(mesh.node_sets), surfaces=surfaces, landmarks=landmarks,
-                            contact_passes=passes, ligament_names=list(ligament_names), metadata=metadata,
-                            overwrite=overwrite, planned_states=planned_states)
+                            contact_passes={k: dict(v) for k, v in passes.items()},
+                            ligament_names=list(ligament_names), metadata=metadata, overwrite=overwrite,
+                            planned_states=planned_states, required_model_attrs=required_model_attrs,
+                            required_state_attrs=required_state_attrs)
+
+
+def _joined_name(names) -> str:
+    return names if isinstance(names, str) else "+".join(names)
 
 
 def state_datasets(res: StepResult) -> tuple[dict, dict]:

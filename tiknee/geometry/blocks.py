@@ -1,4 +1,5 @@
-"""Structured mapped blocks and a part assembler: the building blocks of the parametric knee.
+"""Structured mapped blocks: the building blocks of the parametric knee (joined into one mesh by
+:class:`tiknee.mesh.Assembly`).
 
 A block is the image of the unit cube [0, 1]^3 under a smooth map x(s, t, r), meshed with a
 tensor grid of (ns, nt, nr) hexahedra (or six tetrahedra per cell). Its six logical sides
@@ -8,12 +9,12 @@ tensor grid of (ns, nt, nr) hexahedra (or six tetrahedra per cell). Its six logi
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
 
-from ..mesh import ElementBlock, Mesh, MeshError, Surface
+from ..mesh import MeshError
 from ..mesh.generate import _CUBE, _kuhn_tets
 from ..mesh.validate import HEX_NATURAL, hex_jacobian_dets, tet_signed_volumes
 
@@ -84,43 +85,3 @@ def split_tets(cells: np.ndarray, nodes: np.ndarray) -> np.ndarray:
     flip = vol < 0
     tets[flip] = tets[flip][:, [0, 2, 1, 3]]
     return tets
-
-
-@dataclass
-class Assembly:
-    """Collects parts (each with its own nodes) into one :class:`~tiknee.mesh.Mesh`."""
-
-    nodes: list[np.ndarray] = field(default_factory=list)
-    blocks: dict[str, ElementBlock] = field(default_factory=dict)
-    surfaces: dict[str, Surface] = field(default_factory=dict)
-    node_sets: dict[str, np.ndarray] = field(default_factory=dict)
-    n: int = 0
-
-    def add_part(self, part: str, nodes: np.ndarray, cells: np.ndarray, cell_type: str = "hexahedron") -> int:
-        """Add a part; returns the id offset of its nodes."""
-        if part in self.blocks:
-            raise MeshError(f"Assembly: part '{part}' added twice")
-        off = self.n
-        self.nodes.append(np.asarray(nodes, float))
-        self.blocks[part] = ElementBlock(part, cell_type, np.asarray(cells) + off)
-        self.n += len(nodes)
-        return off
-
-    def add_surface(self, name: str, part: str, facets: np.ndarray, offset: int) -> None:
-        facets = np.asarray(facets) + offset
-        kind = "quad" if facets.shape[1] == 4 else "triangle"
-        if name in self.surfaces:  # extend
-            old = self.surfaces[name]
-            if old.part != part or old.cell_type != kind:
-                raise MeshError(f"Assembly: surface '{name}' mixes parts or facet types")
-            facets = np.concatenate([old.facets, facets])
-        self.surfaces[name] = Surface(name, part, kind, facets)
-
-    def add_node_set(self, name: str, ids: np.ndarray, offset: int = 0) -> None:
-        ids = np.asarray(ids, np.int64).ravel() + offset
-        if name in self.node_sets:
-            ids = np.concatenate([self.node_sets[name], ids])
-        self.node_sets[name] = np.unique(ids)
-
-    def mesh(self) -> Mesh:
-        return Mesh(np.concatenate(self.nodes), dict(self.blocks), dict(self.node_sets), dict(self.surfaces))

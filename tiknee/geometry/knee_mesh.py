@@ -23,8 +23,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..mesh import Mesh
-from .blocks import Assembly, mapped_block, split_tets
+from ..mesh import Assembly, Mesh
+from .blocks import mapped_block, split_tets
 from .knee import Compartment, KneeGeometry
 from .mesh_settings import KneeMeshSettings
 

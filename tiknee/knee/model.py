@@ -124,7 +124,8 @@ class KneeModel:
         k_total = km.geometry.meniscus_rim_spring
         springs = [Springs(name, nodes_a=a, nodes_b=b, stiffness=k_total / len(a), tension_only=True)
                    for name, (a, b) in km.springs.items()]
-        contacts = [ContactPair(name, slave, master, kappa=st.contact_kappa, penalty=st.contact_penalty,
+        contacts = [ContactPair(name, slave, master, multiplier_step=st.contact_multiplier_step,
+                                 penalty=st.contact_penalty,
                                  damping=st.contact_damping, extension=st.contact_extension,
                                  two_pass="boundary" if st.meniscus_two_pass and name == "tibia_meniscus" else False)
                     for name, slave, master in CONTACTS]
@@ -135,7 +136,6 @@ class KneeModel:
         self.tibia = self.model.body_names.index("tibia")
         self.femur = self.model.body_names.index("femur")
         self._femur_ref = np.asarray(self.model.bodies.rb_X.to_numpy()[self.femur], float)  # fixed: it stays there
-        self._groups = {g.part: g for g in self.model.groups}
         self._lig_nodes = {name: sets[f"{name}_tibial_insertion"] for name in LIGAMENTS}
         self._horns = sets["meniscal_horns"]
         lm = km.landmarks
@@ -147,27 +147,22 @@ class KneeModel:
 
     # -- loads --------------------------------------------------------------------------------
     def control(self, axial_n: float, moment_nm: float):
-        """The Control of a state: axial load (N, compressive) and frontal moment (N m, varus > 0)."""
+        """The Control of a state: axial load (N, compressive) and frontal moment (N m, varus > 0),
+        with the ligaments' Table 4 moduli at that moment (:meth:`ligament_materials`)."""
         for name, v in (("axial_n", axial_n), ("moment_nm", moment_nm)):
             if not np.isfinite(v):
                 raise ValueError(f"KneeModel.control: {name} = {v!r} is not finite")
         force = axial_n * PROXIMAL_AXIS
         moment = varus_moment_vector(moment_nm * NM_TO_NMM)
-        return self.model.control().set_body_load("tibia", force=force, moment=moment)
+        ctrl = self.model.control().set_body_load("tibia", force=force, moment=moment)
+        ctrl.materials.update(self.ligament_materials(moment_nm))
+        return ctrl
 
-    def set_ligament_moduli(self, moment_nm: float) -> dict[str, float]:
-        """Set the Table 4 moduli for a moment; returns them (MPa)."""
-        out = {}
-        for name in LIGAMENTS:
-            m = self.settings.materials.ligament(name, moment_nm, self.settings.tuned_ligaments)
-            self._groups[name].set_material(m)
-            out[name] = m.E
-        self._moduli = dict(out)
-        return out
-
-    def ligament_moduli(self) -> dict[str, float]:
-        """The moduli (MPa) last set by :meth:`set_ligament_moduli` (empty before the first)."""
-        return dict(getattr(self, "_moduli", {}))
+    def ligament_materials(self, moment_nm: float) -> dict:
+        """The ligaments' materials at a moment (ligament part -> material): Table 4's moment-dependent
+        moduli, or the untuned ones (``KneeModelSettings.tuned_ligaments``)."""
+        return {name: self.settings.materials.ligament(name, moment_nm, self.settings.tuned_ligaments)
+                for name in LIGAMENTS}
 
     # -- outputs ------------------------------------------------------------------------------
     def passes_info(self) -> dict:

@@ -78,7 +78,7 @@ class KneeModelSettings:
         it; it only places the tibia's rigid-body frequencies among the tissue's, which sets how
         fast the relaxation converges (a physical bone density, 1.9e-9, makes the tibia the
         slowest mode by far)
-    contact_kappa, contact_penalty, contact_damping : contact multiplier step, penalty step and
+    contact_multiplier_step, contact_penalty, contact_damping : contact multiplier step, penalty step and
         damping (:class:`~tiknee.solver.ContactPair`)
     meniscus_two_pass : the tibial cartilage / meniscus contact also in reverse for the edges of
         the meniscus' inferior surface (its free-boundary nodes as slaves against the tibial
@@ -100,7 +100,7 @@ class KneeModelSettings:
     tuned_ligaments: bool = True
     rigid_bones: bool = True
     tibia_density: float = 2.0e-12
-    contact_kappa: float = 0.05
+    contact_multiplier_step: float = 0.05
     contact_penalty: float = 0.25
     contact_damping: float = 0.2
     meniscus_two_pass: bool = True
@@ -110,11 +110,11 @@ class KneeModelSettings:
     soft_formulation: str = "h8r"
 
     def __post_init__(self) -> None:
-        for name in ("contact_kappa", "contact_penalty", "contact_damping"):
+        for name in ("contact_multiplier_step", "contact_penalty", "contact_damping"):
             v = getattr(self, name)
-            if not (_is_real(v) and math.isfinite(v) and v >= 0) or (name == "contact_kappa" and v == 0):
+            if not (_is_real(v) and math.isfinite(v) and v >= 0) or (name == "contact_multiplier_step" and v == 0):
                 raise ValueError(f"KneeModelSettings.{name} = {v!r}: expected a finite number "
-                                 f"{'> 0' if name == 'contact_kappa' else '>= 0'}")
+                                 f"{'> 0' if name == 'contact_multiplier_step' else '>= 0'}")
         for name in ("contact_extension", "dt_target_factor"):
             v = getattr(self, name)
             if v is not None and not (_is_real(v) and math.isfinite(v) and v > 0):
@@ -241,7 +241,3 @@ class SweepScenario:
         return KneeMeshSettings(element_size=self.element_size, cartilage_layers=self.cartilage_layers,
                                 meniscus_layers=self.meniscus_layers, ligament_size=self.ligament_size,
                                 bone_size=self.bone_size)
-
-
-SCENARIOS = {"mootanah2014": SweepScenario}
-"""The scenarios ``tiknee run NAME`` and scenario files (``tiknee_scenario``) can name, with their dataclass."""

@@ -21,7 +21,7 @@ import numpy as np
 from ..conventions import ANTERIOR_AXIS, MEDIAL_AXIS, PROXIMAL_AXIS
 from ..geometry.knee_mesh import build_knee_mesh
 from ..io import RunWriter
-from ..runner import StateSpec, run_states
+from ..runner import StateSpec, open_run, run_states, state_datasets
 from ..solver import AdaptiveDamping, KineticDamping, LoadStep, Solver
 from .model import LIGAMENTS, KneeModel
 from .runfile import KNEE_MODEL_ATTRS, KNEE_STATE_ATTRS
@@ -44,37 +44,25 @@ def open_run_file(path: Path, knee: KneeModel, name: str, settings: dict, metada
     with the knee's extension (:mod:`tiknee.knee.runfile`): the reported contact passes with
     their tibial flags, the axes and centre, the landmarks, the ligaments."""
     mesh = knee.km.mesh
-    surfaces = {k: s.facets for k, s in mesh.surfaces.items()}
-    passes = {}
-    for pass_name, info in knee.passes_info().items():
-        slave, master = "+".join(info["slave_surfaces"]), "+".join(info["master_surfaces"])
-        for joined in (slave, master):
-            if joined not in surfaces:
-                surfaces[joined] = np.concatenate([mesh.surfaces[n].facets for n in joined.split("+")])
-        passes[pass_name] = {"slave_nodes": info["slave_nodes"], "slave_area": info["slave_area"],
-                             "slave_surface": slave, "master_surface": master, "tibial": info["tibial"]}
-    ts = knee.model.time_step
+    passes = {pass_name: {"slave_nodes": info["slave_nodes"], "slave_area": info["slave_area"],
+                          "slave_surface": "+".join(info["slave_surfaces"]),
+                          "master_surface": "+".join(info["master_surfaces"]), "tibial": info["tibial"]}
+              for pass_name, info in knee.passes_info().items()}
     model_attrs = {"knee_centre": knee.knee_centre, "medial_axis": MEDIAL_AXIS, "anterior_axis": ANTERIOR_AXIS,
-                   "proximal_axis": PROXIMAL_AXIS, "dt_stable": ts.dt_stable, "dt": ts.dt,
-                   "dt_controlling": ts.controlling, "n_soft_hexahedra": int(sum(
+                   "proximal_axis": PROXIMAL_AXIS, "n_soft_hexahedra": int(sum(
                        b.n_elements for b in mesh.blocks.values() if b.cell_type == "hexahedron"))}
-    return RunWriter.create(path, mesh_nodes=mesh.nodes,
-                            parts={p: (b.cell_type, b.conn) for p, b in mesh.blocks.items()},
-                            model_attrs=model_attrs, scenario_name=name, scenario=settings,
-                            node_sets=dict(mesh.node_sets), surfaces=surfaces, landmarks=knee.km.landmarks,
-                            contact_passes=passes, ligament_names=list(LIGAMENTS), metadata=metadata,
-                            overwrite=True, planned_states=planned_states,
-                            required_model_attrs=KNEE_MODEL_ATTRS, required_state_attrs=KNEE_STATE_ATTRS)
+    return open_run(path, knee.model, scenario_name=name, scenario=settings, planned_states=planned_states,
+                    metadata=metadata, model_attrs=model_attrs, landmarks=knee.km.landmarks,
+                    ligament_names=list(LIGAMENTS), passes=passes, required_model_attrs=KNEE_MODEL_ATTRS,
+                    required_state_attrs=KNEE_STATE_ATTRS)
 
 
 def state_record(knee: KneeModel, res, out: dict) -> tuple[dict, dict]:
     """The attrs and datasets every knee scenario writes for a converged state (the caller adds
-    ``moment_Nm``, ``axial_N`` and its own): solver statistics, displacements, contact, ligament
-    and attachment forces, kinematics, the tibia's motion."""
-    attrs = {"name": res.name, "n_steps": res.n_steps, "time": res.time, "residual": res.residual,
-             "disp_change": res.disp_change, "kinetic_energy": res.kinetic_energy,
-             "internal_energy": res.internal_energy, "ke_ie_ratio": res.ke_ie_ratio, "wall_s": res.wall_s, "dt": res.dt,
-             "damping_c": res.damping_c, "converged": bool(res.converged)}
+    ``moment_Nm``, ``axial_N`` and its own): the solver statistics every run carries
+    (:func:`tiknee.runner.state_datasets`), displacements, contact, ligament and attachment
+    forces, kinematics, the tibia's motion."""
+    attrs, _ = state_datasets(res)
     datasets = {"u": res.u, "contact": out["contact"], "ligament_force": out["ligament_force"],
                 "kinematics": out["kinematics"], "attachment_force": out["attachment_force"],
                 "tibial_contact_force": out["tibial_contact_force"],
@@ -85,10 +73,9 @@ def state_record(knee: KneeModel, res, out: dict) -> tuple[dict, dict]:
 
 def sweep_states(knee: KneeModel, scenario: SweepScenario) -> list[StateSpec]:
     """The sweep's states for :func:`tiknee.runner.run_states`: the moments in order, each from
-    its parent (:meth:`SweepScenario.parents`), the ligament moduli set for its moment."""
+    its parent (:meth:`SweepScenario.parents`), the ligament moduli of its moment in its Control."""
     def load_step(m: float):
         def make() -> LoadStep:
-            knee.set_ligament_moduli(m)
             return LoadStep(f"{m:+g} Nm", knee.control(scenario.axial_n, m), ramp_steps=scenario.ramp_steps,
                             max_steps=scenario.max_steps, tol_force=scenario.tol_force, tol_disp=scenario.tol_disp,
                             check_every=scenario.check_every, accept_force=scenario.accept_force,
@@ -133,8 +120,8 @@ def run_sweep(scenario: SweepScenario, path: str | Path, *, resume: bool = False
     def record(i: int, res, solver) -> tuple[dict, dict]:
         out = timed("step end: knee outputs (kinematics, loads)", knee.outputs)(solver, res)
         attrs, datasets = state_record(knee, res, out)
-        moduli = knee.ligament_moduli()
-        datasets["ligament_modulus"] = np.array([moduli[n] for n in LIGAMENTS])
+        moduli = solver.control.materials  # the step's, in force while it was solved
+        datasets["ligament_modulus"] = np.array([moduli[n].E for n in LIGAMENTS])
         return attrs, datasets
 
     try:
@@ -144,3 +131,21 @@ def run_sweep(scenario: SweepScenario, path: str | Path, *, resume: bool = False
             bar.close()
         writer.close()
     return path
+
+
+def run_files(scenario: SweepScenario, out: Path) -> list:
+    """The sweep's one run file, OUT/run.h5 (:class:`tiknee.registry.RunTarget`)."""
+    from ..registry import RunTarget
+
+    return [RunTarget(Path(out) / "run.h5", scenario.as_dict(), len(scenario.moments_nm))]
+
+
+def run_scenario(scenario: SweepScenario, out: Path, *, resume: bool = False, progress: bool = True,
+                 metadata: dict | None = None) -> None:
+    """``tiknee run mootanah2014``: :func:`run_sweep` into OUT/run.h5."""
+    run_sweep(scenario, Path(out) / "run.h5", resume=resume, progress=progress, metadata=metadata)
+
+
+def summarise(scenario: SweepScenario, out: Path) -> list[Path]:
+    """The sweep has no summary beyond its run file's report (``tiknee report``)."""
+    return []

@@ -2,7 +2,7 @@
 
 from .generate import FACE_NAMES, box_hex, box_tet, distort, graded_axis, grid_hex
 from .mesh import CELL_FACES, CELL_NODES, FACET_NODES, ElementBlock, Mesh, MeshError, Surface, merge_coincident_nodes
-from .join import join_meshes
+from .join import Assembly, join_meshes
 from .reorder import Renumbering, locality_order, median_node_span, morton_codes
 from .validate import element_volumes, validate_mesh
 
@@ -21,6 +21,7 @@ __all__ = [
     "distort",
     "graded_axis",
     "grid_hex",
+    "Assembly",
     "join_meshes",
     "locality_order",
     "median_node_span",

@@ -338,8 +338,8 @@ def _generic_report(run: RunFile, h5_path: Path, out: Path) -> Path:
 
 
 def make_report(h5_path: str | Path, out_dir: str | Path, failure: str | None = None) -> Path:
-    """Write ``report.md`` and figures 10-12 for one knee run (a run of another model: its
-    states and contact totals, :func:`_generic_report`).
+    """Write ``report.md`` and figures 10-12 for one varus/valgus knee run (any other run, passive
+    flexion or a model of the user's: its states and contact totals, :func:`_generic_report`).
 
     Parameters
     ----------
@@ -361,11 +361,10 @@ def make_report(h5_path: str | Path, out_dir: str | Path, failure: str | None = 
     with RunFile(h5_path) as run:
         if run.n_states == 0:
             raise ValueError(f"{h5_path}: no complete state to report")
-        if "prescribed_flexion_deg" in run.state_attrs(0):
-            raise ValueError(f"{h5_path}: a passive-flexion run ('{run.meta.get('scenario_name')}'); "
-                             "this report compares a varus/valgus sweep with Table 5, and passive flexion "
-                             "writes its own table (OUT/passive_flexion.md)")
-        if not any(p.get("tibial", False) for p in run.contact_passes.values()):
+        if "prescribed_flexion_deg" in run.state_attrs(0) or not any(
+                p.get("tibial", False) for p in run.contact_passes.values()):
+            # not a varus/valgus sweep (passive flexion, a model of the user's): no Table 5
+            # comparison; passive flexion's kinematics table is its own (OUT/passive_flexion.md)
             return _generic_report(run, h5_path, out)
         states = [run.state(i) for i in range(run.n_states)]  # read once for the sections below
         all_curves = compartment_curves(run)

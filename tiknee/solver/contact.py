@@ -9,17 +9,17 @@ are split along their 0-2 diagonal). Every increment, in parallel over slave nod
    edges; ``smooth_normals=False`` takes the facet normal), and the gap g = (x - x_master) . n,
    < 0 when penetrating;
 2. the contact force: a Lagrange multiplier per slave node plus a penalty term,
-   lambda <- max(0, lambda - k_i g), f = max(0, lambda - k_p g), with k_i = kappa m / dt^2 and
+   mult <- max(0, mult - k_i g), f = max(0, mult - k_p g), with k_i = multiplier_step m / dt^2 and
    k_p = penalty m / dt^2 (m the constraint's effective mass, see the kernel; halved in each
    pass of a two-pass pair, whose passes enforce the same constraint twice). The multiplier is
    the augmented-Lagrangian (Uzawa) update, one iteration per increment: at equilibrium g = 0 on
    every node in contact, so the converged answer has no penetration and depends on neither k.
    The multiplier alone is an integral control of the gap, and an integral control of a mass is
    unstable: on a node whose own stiffness normal to the surface is small ((omega dt)^2 below
-   about 0.6) the update grows any perturbation (spectral radius 1.19 at kappa = 0.1 with no
-   penalty), and the clip at lambda = 0 turns that into a contact open-close limit cycle that no
+   about 0.6) the update grows any perturbation (spectral radius 1.19 at a multiplier step 0.1 with
+   no penalty), and the clip at mult = 0 turns that into a contact open-close limit cycle that no
    mass damping removes (it stalled the knee's relaxation at a residual of 0.3-1 % of its load).
-   The penalty term adds the proportional part; with the defaults (kappa 0.05, penalty 0.25,
+   The penalty term adds the proportional part; with the defaults (multiplier step 0.05, penalty 0.25,
    damping 0.2) the linearised update of one node has spectral radius below 0.99 for every
    (omega dt)^2 from 0 to 3.24, the most the default time step allows
    (:func:`contact_step_radius`, tested). Contact damping, c = zeta 2 sqrt((k_i + k_p) m) on the
@@ -60,7 +60,7 @@ class ContactPair:
         symmetric) or "boundary" (only the nodes on the master's free boundary: its edges, the
         only master nodes a one-pass pair leaves free to sink into the slave surface, without
         the redundant interior constraints of a full second pass, which relax slowly)
-    kappa : the multiplier step k_i = kappa m / dt^2 (dimensionless, 0 < kappa <= 0.25)
+    multiplier_step : the multiplier step k_i = multiplier_step m / dt^2 (dimensionless, at most 0.25)
     penalty : the penalty (proportional) step k_p = penalty m / dt^2 (dimensionless,
         0 <= penalty <= 0.5); 0 is the plain multiplier update, unstable on weakly held nodes
     damping : zeta, the fraction of critical damping of the contact spring k_i + k_p (0 <= zeta <= 1);
@@ -86,7 +86,7 @@ class ContactPair:
     slave: str | tuple[str, ...]
     master: str | tuple[str, ...]
     two_pass: bool | str = False
-    kappa: float = 0.05
+    multiplier_step: float = 0.05
     penalty: float = 0.25
     damping: float = 0.2
     search: float | None = None
@@ -95,19 +95,21 @@ class ContactPair:
     sub_surfaces: tuple[str, ...] = field(default_factory=tuple)
 
     def __post_init__(self) -> None:
-        if not 0.0 < self.kappa <= 0.25:
-            raise ValueError(f"ContactPair '{self.name}'.kappa = {self.kappa}: expected 0 < kappa <= 0.25 "
+        if not 0.0 < self.multiplier_step <= 0.25:
+            raise ValueError(f"ContactPair '{self.name}'.multiplier_step = {self.multiplier_step}: expected 0 < "
+                             "multiplier_step <= 0.25 "
                              "(larger steps make the increment unstable)")
         if not 0.0 <= self.penalty <= 0.5:
             raise ValueError(f"ContactPair '{self.name}'.penalty = {self.penalty}: expected 0 <= penalty <= 0.5 "
                              "(a stiffer penalty spring makes the increment unstable)")
         if not 0.0 <= self.damping <= 1.0:
             raise ValueError(f"ContactPair '{self.name}'.damping = {self.damping}: expected 0 <= damping <= 1")
-        rho, a = worst_contact_step_radius(self.kappa, self.penalty, self.damping)
+        rho, a = worst_contact_step_radius(self.multiplier_step, self.penalty, self.damping)
         if rho >= 1.0:
-            raise ValueError(f"ContactPair '{self.name}': kappa = {self.kappa}, penalty = {self.penalty}, damping = "
-                             f"{self.damping} make the contact update unstable (spectral radius {rho:.4f} on a node "
-                             f"with (omega dt)^2 = {a:.3g}); the defaults are kappa 0.05, penalty 0.25, damping 0.2")
+            raise ValueError(f"ContactPair '{self.name}': multiplier_step = {self.multiplier_step}, penalty = "
+                             f"{self.penalty}, damping = {self.damping} make the contact update unstable (spectral "
+                             f"radius {rho:.4f} on a node with (omega dt)^2 = {a:.3g}); the defaults are "
+                             "multiplier_step 0.05, penalty 0.25, damping 0.2")
         if self.slave == self.master:
             raise ValueError(f"ContactPair '{self.name}': slave and master are both '{self.slave}'")
         if self.two_pass not in (False, True, "boundary"):
@@ -117,20 +119,21 @@ class ContactPair:
             raise ValueError(f"ContactPair '{self.name}'.extension = {self.extension}: expected >= 0 (or None)")
 
 
-def contact_step_radius(a: float, kappa: float, penalty: float, damping: float, mass_damping: float = 0.0) -> float:
+def contact_step_radius(a: float, multiplier_step: float, penalty: float, damping: float,
+                        mass_damping: float = 0.0) -> float:
     """Spectral radius of one increment of a slave node in contact, linearised (NumPy).
 
     The node (mass m, own stiffness normal to the surface K, a = K dt^2 / m) against a fixed
     master, integrated by the solver's damped central difference (``mass_damping`` = c dt) with
     the contact law of :func:`_narrow_phase` while the node stays in contact. State
-    (g, v dt, lambda dt^2 / m); below 1 every perturbation decays, above 1 it grows.
+    (g, v dt, mult dt^2 / m); below 1 every perturbation decays, above 1 it grows.
     """
     h = 0.5 * mass_damping
-    cc = 2.0 * damping * np.sqrt(kappa + penalty)  # contact damping c dt / m
-    lam_row = np.array([-kappa, 0.0, 1.0])
-    f_row = lam_row + np.array([-penalty, -cc, 0.0])
+    cc = 2.0 * damping * np.sqrt(multiplier_step + penalty)  # contact damping c dt / m
+    mult_row = np.array([-multiplier_step, 0.0, 1.0])
+    f_row = mult_row + np.array([-penalty, -cc, 0.0])
     v_row = (np.array([-a, 1.0 - h, 0.0]) + f_row) / (1.0 + h)
-    A = np.array([np.array([1.0, 0.0, 0.0]) + v_row, v_row, lam_row])
+    A = np.array([np.array([1.0, 0.0, 0.0]) + v_row, v_row, mult_row])
     return float(np.max(np.abs(np.linalg.eigvals(A))))
 
 
@@ -144,16 +147,17 @@ NS_PER_BUCKET_ITEM = 10  # _bucket, _sort_lists (slaves plus facets)
 A_MAX = 0.9 ** 2 * 4.0  # (omega dt)^2 of the stiffest mode at the default time-step safety 0.9
 
 
-def worst_contact_step_radius(kappa: float, penalty: float, damping: float) -> tuple[float, float]:
+def worst_contact_step_radius(multiplier_step: float, penalty: float, damping: float) -> tuple[float, float]:
     """Largest :func:`contact_step_radius` over node stiffnesses (omega dt)^2 in [0, A_MAX], and where."""
     a_s = np.linspace(0.0, A_MAX, 163)
-    r = [contact_step_radius(a, kappa, penalty, damping) for a in a_s]
+    r = [contact_step_radius(a, multiplier_step, penalty, damping) for a in a_s]
     k = int(np.argmax(r))
     return float(r[k]), float(a_s[k])
 
 
 class ContactPass:
-    """Device data and kernels of one pass (slave nodes against one master surface)."""
+    """Constant device data and the kernels of one pass (slave nodes against one master surface);
+    what an increment changes is in a :class:`ContactState`."""
 
     CHECK_EVERY = 8
 
@@ -192,37 +196,13 @@ class ContactPass:
         self.tri = ti.Vector.ndarray(3, ti.i32, self.n_tri)
         self.tri.from_numpy(tris.astype(np.int32))
         self.sl_node = int_array(self.slave_nodes)
-        zeros = np.zeros(self.n_slave)
-        self.sl_lambda, self.sl_fn, self.sl_gap = real_array(zeros), real_array(zeros), real_array(zeros)
-        self.sl_facet = int_array(-np.ones(self.n_slave, np.int64))
-        self.sl_w, self.sl_n = vec3_array(np.zeros((self.n_slave, 3))), vec3_array(np.zeros((self.n_slave, 3)))
-        self.tri_x = ti.Vector.ndarray(3, float, 3 * self.n_tri)  # current vertices, 3 per triangle
-        self.tri_sphere = ti.Vector.ndarray(4, float, self.n_tri)  # bounding sphere: centre, radius
-        self.tri_cn = ti.Vector.ndarray(3, float, 3 * self.n_tri)  # nodal normal at each corner
-        self.tri_count = int_array(np.zeros(self.n_tri, np.int64))
-        self.tri_start = int_array(np.zeros(self.n_tri + 1, np.int64))
-        self.bucket = int_array(np.zeros(max(self.n_slave, 1), np.int64))
         self.contact_nodes = np.unique(np.concatenate([self.slave_nodes, self.master_nodes]))
         self.cn = int_array(self.contact_nodes)
-        self.u_build = vec3_array(np.zeros((len(self.contact_nodes), 3)))
-        self.moved = real_array(np.zeros(1))
-        self.n_builds = 0
         # per-increment loops on one thread where small (tiknee.solver.launch)
         self._serial = {"tri": serial_loop(self.n_tri, NS_PER_TRIANGLE),
                         "master": serial_loop(self.n_master, NS_PER_MASTER_NODE),
                         "slave": serial_loop(self.n_slave, NS_PER_SLAVE),
                         "bucket": serial_loop(self.n_slave + self.n_tri, NS_PER_BUCKET_ITEM)}
-        self.invalidate_grid()
-
-    def invalidate_grid(self) -> None:
-        """Rebuild the broad-phase grid at the next increment (a new run, or a restored state)."""
-        self._grid_ready = False
-        self._since_check = 0
-
-    def _zero_minv(self, mass):
-        if getattr(self, "_minv0", None) is None:
-            self._minv0 = real_array(np.zeros(mass.shape[0]))
-        return self._minv0
 
     @property
     def n_slots(self) -> int:
@@ -231,8 +211,11 @@ class ContactPass:
     def slot_nodes(self) -> np.ndarray:
         return np.concatenate([self.slave_nodes, self.master_nodes])
 
+    def new_state(self) -> "ContactState":
+        return ContactState(self)
+
     # -- broad phase ---------------------------------------------------------------------------
-    def _build_grid(self, X, X_np: np.ndarray, u) -> None:
+    def _build_grid(self, cs: "ContactState", X, X_np: np.ndarray, u) -> None:
         x = X_np[self.master_nodes] + u.to_numpy()[self.master_nodes]
         pad = self.search + self.margin + self.cell
         lo, hi = x.min(axis=0) - pad, x.max(axis=0) + pad
@@ -241,65 +224,65 @@ class ContactPass:
         while np.prod(dims) > 4_000_000:  # cap the grid's memory on sprawling surfaces
             h *= 1.5
             dims = np.maximum(np.ceil((hi - lo) / h).astype(int), 1)
-        self.grid_origin, self.grid_h, self.grid_dims = lo, h, dims
+        cs.grid_origin, cs.grid_h, cs.grid_dims = lo, h, dims
         n_cells = int(np.prod(dims))
-        self.cell_count = int_array(np.zeros(n_cells, np.int64))
-        self.cell_start = int_array(np.zeros(n_cells + 1, np.int64))
-        total = _grid_count(self.tri, X, u, self.cell_count, self.cell_start, *lo, h, *dims,
-                            self.search + self.margin)
-        self.cell_items = int_array(np.zeros(max(int(total), 1), np.int64))
-        _grid_fill(self.tri, X, u, self.cell_count, self.cell_start, self.cell_items, *lo, h, *dims,
+        cs.cell_count = int_array(np.zeros(n_cells, np.int64))
+        cs.cell_start = int_array(np.zeros(n_cells + 1, np.int64))
+        total = _grid_count(self.tri, X, u, cs.cell_count, cs.cell_start, *lo, h, *dims, self.search + self.margin)
+        cs.cell_items = int_array(np.zeros(max(int(total), 1), np.int64))
+        _grid_fill(self.tri, X, u, cs.cell_count, cs.cell_start, cs.cell_items, *lo, h, *dims,
                    self.search + self.margin)
-        _sort_lists(self.cell_start, self.cell_items, False)
-        _copy_nodes(self.cn, u, self.u_build)
-        self.n_builds += 1
-        self._grid_ready = True
+        _sort_lists(cs.cell_start, cs.cell_items, False)
+        _copy_nodes(self.cn, u, cs.u_build)
+        cs.n_builds += 1
+        cs.grid_ready = True
 
-    def update(self, X, X_np, u, v, mass, dt: float, slot, minv=None) -> None:
-        """Detection and contact forces for the current displacements, into the slot array."""
+    def update(self, cs: "ContactState", X, X_np, u, v, mass, dt: float, slot, minv) -> None:
+        """Detection and contact forces for the current displacements, into the slot array;
+        ``minv`` the nodes' inverse masses (0 on nodes that follow a body or a tie)."""
         # The staleness check runs every CHECK_EVERY increments: quasi-static motion per increment
         # (v dt, about 1e-3 mm) is far below the margin (a quarter of an edge), and a check costs
         # as much as the narrow phase of a small surface.
-        self._since_check += 1
-        if self._grid_ready and self._since_check >= self.CHECK_EVERY:
-            self._since_check = 0
-            _max_moved(self.cn, u, self.u_build, self.moved)
-            if float(self.moved[0]) > 0.5 * self.margin:
-                self._grid_ready = False
-        if not self._grid_ready:
-            self._build_grid(X, X_np, u)
-        lo, h, d = self.grid_origin, self.grid_h, self.grid_dims
+        cs.since_check += 1
+        if cs.grid_ready and cs.since_check >= self.CHECK_EVERY:
+            cs.since_check = 0
+            _max_moved(self.cn, u, cs.u_build, cs.moved)
+            if float(cs.moved[0]) > 0.5 * self.margin:
+                cs.grid_ready = False
+        if not cs.grid_ready:
+            self._build_grid(cs, X, X_np, u)
+        lo, h, d = cs.grid_origin, cs.grid_h, cs.grid_dims
         ser = self._serial
-        _triangle_geometry(self.tri, X, u, self.tri_x, self.tri_sphere, ser["tri"])
-        _corner_normals(self.mn_start, self.mn_adj, self.tri_x, self.tri_cn, 1 if self.spec.smooth_normals else 0,
+        _triangle_geometry(self.tri, X, u, cs.tri_x, cs.tri_sphere, ser["tri"])
+        _corner_normals(self.mn_start, self.mn_adj, cs.tri_x, cs.tri_cn, 1 if self.spec.smooth_normals else 0,
                         ser["master"])
-        _narrow_phase(self.sl_node, X, u, v, mass, minv if minv is not None else self._zero_minv(mass), self.tri,
-                      self.tri_x, self.tri_cn, self.tri_sphere, self.cell_start, self.cell_items, *lo, h, *d,
-                      self.search, self.extension, self.tri_edge, self.gain * self.spec.kappa / (dt * dt),
-                      self.gain * self.spec.penalty / (dt * dt), self.spec.damping, self.sl_lambda, self.sl_fn,
-                      self.sl_gap, self.sl_facet, self.sl_w, self.sl_n, slot, self.slot_offset, ser["slave"])
-        _bucket(self.sl_facet, self.tri_count, self.tri_start, self.bucket, ser["bucket"])
-        _sort_lists(self.tri_start, self.bucket, ser["bucket"])
-        _master_reactions(self.mn_start, self.mn_adj, self.tri_start, self.bucket, self.sl_fn, self.sl_w, self.sl_n,
-                          slot, self.slot_offset + self.n_slave, ser["master"])
+        _narrow_phase(self.sl_node, X, u, v, mass, minv, self.tri, cs.tri_x, cs.tri_cn, cs.tri_sphere, cs.cell_start,
+                      cs.cell_items, *lo, h, *d, self.search, self.extension, self.tri_edge,
+                      self.gain * self.spec.multiplier_step / (dt * dt), self.gain * self.spec.penalty / (dt * dt),
+                      self.spec.damping, cs.mult, cs.fn, cs.gap, cs.facet, cs.w, cs.n, slot, self.slot_offset,
+                      ser["slave"])
+        _bucket(cs.facet, cs.tri_count, cs.tri_start, cs.bucket, ser["bucket"])
+        _sort_lists(cs.tri_start, cs.bucket, ser["bucket"])
+        _master_reactions(self.mn_start, self.mn_adj, cs.tri_start, cs.bucket, cs.fn, cs.w, cs.n, slot,
+                          self.slot_offset + self.n_slave, ser["master"])
 
     # -- outputs -------------------------------------------------------------------------------
-    def result(self, X_np: np.ndarray, u_np: np.ndarray, slot_np: np.ndarray) -> dict:
-        """Per-slave and total contact outputs (N, MPa, mm^2) of the current state.
+    def result(self, cs: "ContactState", X_np: np.ndarray, u_np: np.ndarray, slot_np: np.ndarray) -> dict:
+        """Per-slave and total contact outputs (N, MPa, mm^2) of a state.
 
         ``master_force`` (n_master, 3) is the reaction on the master nodes (``master_nodes``).
         """
-        fn = self.sl_fn.to_numpy()
-        n = self.sl_n.to_numpy()
+        fn = cs.fn.to_numpy()
+        n = cs.n.to_numpy()
         status = fn > 0.0
         pressure = fn / self.slave_area
         k = int(np.argmax(pressure)) if self.n_slave else 0
         out = {"slave_nodes": self.slave_nodes, "normal_force": fn, "force": fn[:, None] * n, "pressure": pressure,
-               "status": status, "gap": self.sl_gap.to_numpy(), "area": float(self.slave_area[status].sum()),
+               "status": status, "gap": cs.gap.to_numpy(), "area": float(self.slave_area[status].sum()),
                "total_normal_force": float(fn.sum()), "total_force": (fn[:, None] * n).sum(axis=0),
                "peak_pressure": float(pressure[k]) if self.n_slave else 0.0,
                "peak_location": X_np[self.slave_nodes[k]] + u_np[self.slave_nodes[k]],
-               "peak_node": int(self.slave_nodes[k]), "grid_builds": self.n_builds,
+               "peak_node": int(self.slave_nodes[k]), "grid_builds": cs.n_builds,
                "master_nodes": self.master_nodes,
                "master_force": -slot_np[self.slot_offset + self.n_slave: self.slot_offset + self.n_slots]}
         for name, mask in self.sub_surfaces.items():
@@ -307,6 +290,41 @@ class ContactPass:
             out[f"area:{name}"] = float(self.slave_area[mask & status].sum())
             out[f"peak_pressure:{name}"] = float(pressure[mask].max(initial=0.0))
         return out
+
+
+class ContactState:
+    """What an increment changes in one contact pass.
+
+    Per slave: mult (N), the augmented-Lagrangian multiplier, the only part a later increment
+    depends on; fn (N), gap (mm), facet (closest master triangle, -1 for none), w (barycentric
+    weights), n (contact normal) of the last increment. Per master triangle: tri_x (its current
+    vertices), tri_sphere (bounding sphere), tri_cn (corner normals), tri_count / tri_start /
+    bucket (its slaves, sorted). The broad-phase grid (cell_count, cell_start, cell_items over
+    grid_dims cells of grid_h mm from grid_origin), u_build (the contact nodes' displacements
+    when it was built), moved (scratch), grid_ready, since_check and n_builds.
+    """
+
+    def __init__(self, cp: ContactPass):
+        n_slave, n_tri = cp.n_slave, cp.n_tri
+        zeros = np.zeros(n_slave)
+        self.mult, self.fn, self.gap = real_array(zeros), real_array(zeros), real_array(zeros)
+        self.facet = int_array(-np.ones(n_slave, np.int64))
+        self.w, self.n = vec3_array(np.zeros((n_slave, 3))), vec3_array(np.zeros((n_slave, 3)))
+        self.tri_x = ti.Vector.ndarray(3, float, 3 * n_tri)  # current vertices, 3 per triangle
+        self.tri_sphere = ti.Vector.ndarray(4, float, n_tri)  # bounding sphere: centre, radius
+        self.tri_cn = ti.Vector.ndarray(3, float, 3 * n_tri)  # nodal normal at each corner
+        self.tri_count = int_array(np.zeros(n_tri, np.int64))
+        self.tri_start = int_array(np.zeros(n_tri + 1, np.int64))
+        self.bucket = int_array(np.zeros(max(n_slave, 1), np.int64))
+        self.u_build = vec3_array(np.zeros((len(cp.contact_nodes), 3)))
+        self.moved = real_array(np.zeros(1))
+        self.n_builds = 0
+        self.invalidate_grid()
+
+    def invalidate_grid(self) -> None:
+        """Rebuild the broad-phase grid at the next increment (a new run, or a restored state)."""
+        self.grid_ready = False
+        self.since_check = 0
 
 
 def _names(s) -> tuple[str, ...]:
@@ -463,8 +481,8 @@ def _corner_normals(mn_start: INT, mn_adj: INT, tri_x: VEC3, tri_cn: VEC3, smoot
 def _narrow_phase(sl_node: INT, X: VEC3, u: VEC3, v: VEC3, mass: REAL, minv: REAL, tri: ti.types.ndarray(ndim=1),
                   tri_x: VEC3, tri_cn: VEC3, sphere: ti.types.ndarray(ndim=1), start: INT,
                   items: INT, ox: float, oy: float, oz: float, h: float, nx: ti.i32, ny: ti.i32, nz: ti.i32,
-                  search: float, extension: float, tri_edge: ti.types.ndarray(ndim=1), kappa_dt2: float,
-                  penalty_dt2: float, zeta: float, lam: REAL, fn: REAL, gap: REAL, facet: INT,
+                  search: float, extension: float, tri_edge: ti.types.ndarray(ndim=1), mult_step_dt2: float,
+                  penalty_dt2: float, zeta: float, mult: REAL, fn: REAL, gap: REAL, facet: INT,
                   w_out: VEC3, n_out: VEC3, slot: VEC3, off: ti.i32, serial: ti.template()):
     ti.loop_config(serialize=serial)
     for s in range(sl_node.shape[0]):
@@ -528,15 +546,15 @@ def _narrow_phase(sl_node: INT, X: VEC3, u: VEC3, v: VEC3, mass: REAL, minv: REA
             inv = minv[i] + best_w[0] ** 2 * minv[ia] + best_w[1] ** 2 * minv[ib] + best_w[2] ** 2 * minv[ic]
             if inv > 0.0:
                 m_eff = 1.0 / inv
-            k_i = taper * kappa_dt2 * m_eff
+            k_i = taper * mult_step_dt2 * m_eff
             k_p = taper * penalty_dt2 * m_eff
-            lam[s] = ti.max(0.0, lam[s] - k_i * g)
-            f = taper * ti.max(0.0, lam[s] - k_p * g)
+            mult[s] = ti.max(0.0, mult[s] - k_i * g)
+            f = taper * ti.max(0.0, mult[s] - k_p * g)
             if f > 0.0:
                 vrel = (v[i] - (best_w[0] * v[ia] + best_w[1] * v[ib] + best_w[2] * v[ic])).dot(n)
                 f = ti.max(0.0, f - zeta * 2.0 * ti.sqrt((k_i + k_p) * m_eff) * vrel)
         else:
-            lam[s] = 0.0
+            mult[s] = 0.0
         fn[s] = f
         gap[s] = g
         facet[s] = best_t

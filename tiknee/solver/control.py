@@ -17,6 +17,8 @@ class Control:
     node_u : (n_nodes, 3) mm, values of the fixed DOFs (ignored on free DOFs)
     body_load : (n_bodies, 6) force (N) and moment (N mm) on each reference node
     body_u : (n_bodies, 6) values of fixed reference-node DOFs (mm, rad)
+    materials : part name -> material put in force at the step's start (not ramped): new moduli of
+        the part's law, e.g. moment-dependent ligament moduli; parts not named keep theirs
     """
 
     node_force: np.ndarray
@@ -25,6 +27,7 @@ class Control:
     body_u: np.ndarray
     node_sets: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
     body_names: list[str] = field(default_factory=list, repr=False)
+    materials: dict = field(default_factory=dict)
 
     @classmethod
     def zeros(cls, n_nodes: int, body_names: list[str], node_sets: dict[str, np.ndarray]) -> "Control":
@@ -34,7 +37,7 @@ class Control:
 
     def copy(self) -> "Control":
         return Control(self.node_force.copy(), self.node_u.copy(), self.body_load.copy(), self.body_u.copy(),
-                       self.node_sets, self.body_names)
+                       self.node_sets, self.body_names, dict(self.materials))
 
     def _ids(self, nodes: str | np.ndarray) -> np.ndarray:
         if isinstance(nodes, str):

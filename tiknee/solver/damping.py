@@ -3,7 +3,7 @@
 Every scheme has ``dt_fraction``, the fraction of the model's stable step it runs at, and sets, once
 per step, the mass-proportional damping coefficient c (1/s) used by the central-difference update
 v+ = ((1 - c dt/2) v- + dt M^-1 r) / (1 + c dt/2), and may ask for the velocities to be reset.
-``glob`` holds per-step sums (see :mod:`tiknee.solver.kernels`).
+``sums`` holds per-step sums (see :mod:`tiknee.solver.kernels`).
 """
 
 
@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import taichi as ti
 
-from .kernels import G_C, G_KE, G_KE_PREV, G_MV2, G_RESET, G_VDF
+from .kernels import Sum
 from .types import REAL
 
 
@@ -24,8 +24,8 @@ class FixedDamping:
     name = "fixed"
     dt_fraction = 1.0
 
-    def update(self, glob, dt: float) -> None:
-        _fixed(glob, self.c)
+    def update(self, sums, dt: float) -> None:
+        _fixed(sums, self.c)
 
 
 @dataclass(frozen=True)
@@ -43,8 +43,8 @@ class AdaptiveDamping:
     name = "adaptive"
     dt_fraction = 1.0
 
-    def update(self, glob, dt: float) -> None:
-        _adaptive(glob, dt)
+    def update(self, sums, dt: float) -> None:
+        _adaptive(sums, dt)
 
 
 @dataclass(frozen=True)
@@ -61,32 +61,32 @@ class KineticDamping:
     name = "kinetic"
     dt_fraction = 1.0
 
-    def update(self, glob, dt: float) -> None:
-        _kinetic(glob)
+    def update(self, sums, dt: float) -> None:
+        _kinetic(sums)
 
 
 @ti.kernel
-def _fixed(glob: REAL, c: float):
-    glob[G_C] = c
-    glob[G_RESET] = 0.0
+def _fixed(sums: REAL, c: float):
+    sums[Sum.C] = c
+    sums[Sum.RESET] = 0.0
 
 
 @ti.kernel
-def _adaptive(glob: REAL, dt: float):
-    mv2 = glob[G_MV2]
-    vdf = glob[G_VDF]
+def _adaptive(sums: REAL, dt: float):
+    mv2 = sums[Sum.MV2]
+    vdf = sums[Sum.VDF]
     if mv2 > 0.0 and vdf > 0.0:
-        glob[G_C] = ti.min(2.0 * ti.sqrt(vdf / (dt * mv2)), 2.0 / dt)
-    glob[G_RESET] = 0.0
+        sums[Sum.C] = ti.min(2.0 * ti.sqrt(vdf / (dt * mv2)), 2.0 / dt)
+    sums[Sum.RESET] = 0.0
 
 
 @ti.kernel
-def _kinetic(glob: REAL):
-    glob[G_C] = 0.0
-    ke = glob[G_KE]
-    glob[G_RESET] = 0.0
-    if ke < glob[G_KE_PREV]:
-        glob[G_RESET] = 1.0
-        glob[G_KE_PREV] = 0.0
+def _kinetic(sums: REAL):
+    sums[Sum.C] = 0.0
+    ke = sums[Sum.KE]
+    sums[Sum.RESET] = 0.0
+    if ke < sums[Sum.KE_PREV]:
+        sums[Sum.RESET] = 1.0
+        sums[Sum.KE_PREV] = 0.0
     else:
-        glob[G_KE_PREV] = ke
+        sums[Sum.KE_PREV] = ke

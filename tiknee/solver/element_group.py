@@ -43,23 +43,23 @@ class ElementGroup:
         mm^3; hex: Jinv (n_elem, 8, 3x3), wdet (n_elem, 8) mm^3, J0inv (n_elem, 3x3), dn (64, vec3);
         h8r: B (n_elem, 24) 1/mm, hx (n_elem, 12) mm, vol (n_elem,) mm^3, hg (n_elem,) mm)
     slot_offset : int, first slot of this group in the model's slot-force array
-    params : ndarray (n_params,), material parameters, settable between steps (h8r: then the
-        P-wave modulus, MPa, of the hourglass stiffness)
+    params : ndarray (n_params,), the reference material's kernel parameters (h8r: then the
+        P-wave modulus, MPa, of the hourglass stiffness); a solve's own copy, which a step's
+        Control may change (moment-dependent moduli), is in the State
     fibre : ndarray vec3 (n_elem,) unit fibre axes ((1,) placeholder for isotropic laws)
-    elem_energy (mJ), elem_J : ndarray (n_elem,), filled on demand by :meth:`energies`
     ref : dict of the NumPy reference data the host still needs (volumes, lengths, lumped node
         volumes); the per-Gauss-point data live only on the device
     """
 
     def __init__(self, part: str, cell_type: str, conn: np.ndarray, nodes: np.ndarray, material,
                  slot_offset: int, fibre: np.ndarray | None = None, formulation: str | None = None,
-                 hourglass_kappa: float | None = None):
+                 hourglass_coefficient: float | None = None):
         # formulation: None (the cell type's default: "t4", "h8" F-bar) or a name of FORMULATIONS;
-        # hourglass_kappa: H8R only, the hourglass coefficient (None: hex8r.HOURGLASS_KAPPA)
+        # hourglass_coefficient: H8R only (None: hex8r.HOURGLASS_COEFFICIENT)
         module = element_module(part, cell_type, formulation)
-        if hourglass_kappa is not None and module is not hex8r:
-            raise ValueError(f"part '{part}': hourglass_kappa applies to formulation 'h8r' only")
-        options = {} if hourglass_kappa is None else {"kappa": hourglass_kappa}
+        if hourglass_coefficient is not None and module is not hex8r:
+            raise ValueError(f"part '{part}': hourglass_coefficient applies to formulation 'h8r' only")
+        options = {} if hourglass_coefficient is None else {"coefficient": hourglass_coefficient}
         self._kernel_params = getattr(module, "kernel_params", lambda m: np.asarray(m.params(), dtype=float))
         self.part, self.cell_type, self.material = part, cell_type, material
         self.formulation = formulation or next(iter(FORMULATIONS[cell_type]))
@@ -76,8 +76,6 @@ class ElementGroup:
                 del self.ref[k]
         self.params = real_array(self._kernel_params(material))
         self.fibre = vec3_array(self._checked_fibre(fibre) if material.needs_fibre else np.array([[1.0, 0.0, 0.0]]))
-        self.elem_energy = ti.ndarray(float, self.n_elem)
-        self.elem_J = ti.ndarray(float, self.n_elem)
         self._forces, self._energies = module.kernels_for(type(material))
         self._serial = serial_loop(self.n_elem, module.NS_PER_ELEMENT)  # one thread for a small group
 
@@ -99,19 +97,27 @@ class ElementGroup:
     def n_slots(self) -> int:
         return self.n_elem * self.nodes_per_elem
 
-    def compute_forces(self, u, slot) -> None:
-        """Internal nodal forces (N) of every element into ``slot`` (from ``slot_offset``)."""
-        self._forces(self.conn, *self.data, self.params, self.fibre, u, slot, self.slot_offset, self._serial)
+    def compute_forces(self, u, slot, params=None) -> None:
+        """Internal nodal forces (N) of every element into ``slot`` (from ``slot_offset``), with the
+        kernel parameters ``params`` (a State's; None: the reference material's)."""
+        self._forces(self.conn, *self.data, self.params if params is None else params, self.fibre, u, slot,
+                     self.slot_offset, self._serial)
 
-    def set_material(self, material) -> None:
-        """Replace the material parameters (same law) between steps, e.g. moment-dependent moduli."""
+    def kernel_params(self, material) -> np.ndarray:
+        """The kernel parameters of ``material``, which must be of the group's law (a change of
+        moduli between steps, not of law: the kernels are compiled for one)."""
         if type(material) is not type(self.material):
             raise TypeError(f"part '{self.part}': cannot change the law from {type(self.material).__name__} "
                             f"to {type(material).__name__} after the model is built")
-        self.material = material
-        self.params.from_numpy(self._kernel_params(material))
+        return self._kernel_params(material)
 
-    def energies(self, u) -> np.ndarray:
-        """Strain energy per element (n_elem,) in mJ; also refreshes ``elem_J`` (J at the centre)."""
-        self._energies(self.conn, *self.data, self.params, self.fibre, u, self.elem_energy, self.elem_J)
-        return self.elem_energy.to_numpy()
+    def new_scratch(self) -> tuple:
+        """Device arrays (energy mJ, centre J) per element for :meth:`energies`."""
+        return ti.ndarray(float, self.n_elem), ti.ndarray(float, self.n_elem)
+
+    def energies(self, u, scratch=None, params=None) -> np.ndarray:
+        """Strain energy per element (n_elem,) in mJ; ``scratch`` (:meth:`new_scratch`, a new one if
+        None) also receives J at each element's centre."""
+        energy, J = scratch if scratch is not None else self.new_scratch()
+        self._energies(self.conn, *self.data, self.params if params is None else params, self.fibre, u, energy, J)
+        return energy.to_numpy()

@@ -18,14 +18,14 @@ reference configuration:
   are orthogonal to every linear field, so the patch test and rigid motions are unaffected.
   Hourglass generalised displacements q_alpha = sum_a gamma_alpha,a u_a = h_alpha . u - H (h_alpha . X),
   energy 0.5 k sum_alpha |q_alpha|^2 and forces f_a += k sum_alpha gamma_alpha,a q_alpha, with
-  k = kappa M V (B:B) / 8 (the stiffness form suggested by Flanagan & Belytschko, M the
-  material's P-wave modulus, ``material.p_wave_modulus()``; kappa = ``HOURGLASS_KAPPA`` unless
+  k = eta M V (B:B) / 8 (the stiffness form suggested by Flanagan & Belytschko, M the
+  material's P-wave modulus, ``material.p_wave_modulus()``; eta = ``HOURGLASS_COEFFICIENT`` unless
   given). Because gamma annihilates linear fields, q of a rigidly rotated hourglass pattern is the
   rotated q, so the hourglass forces follow the body's rotation (the TL point of Joldes et al.).
   Only (h_alpha . X) (4 x 3) is stored per element: gamma is rebuilt from it and B in the kernel.
 
-The hourglass modulus kappa M is appended to the material's parameter vector
-(:func:`kernel_params`), so ``ElementGroup.set_material`` updates it with the law's moduli.
+The hourglass modulus eta M is appended to the material's parameter vector
+(:func:`kernel_params`), so a change of moduli between steps updates it with them.
 """
 
 import functools
@@ -42,7 +42,7 @@ from .types import INT_2D, REAL, REAL_2D, VEC3
 NS_PER_ELEMENT = 200
 NODES = 8
 DEVICE_FIELDS = ("B", "hx", "vol", "hg")
-HOURGLASS_KAPPA = 0.05
+HOURGLASS_COEFFICIENT = 0.05
 """Default hourglass stiffness coefficient (Flanagan & Belytschko suggest 0.05-0.15)."""
 
 # (4, 8) hourglass base vectors xi eta, eta zeta, zeta xi, xi eta zeta at the nodes (VTK order)
@@ -71,28 +71,29 @@ def hourglass_vectors(X: np.ndarray, B: np.ndarray) -> np.ndarray:
     return HOURGLASS[None] - np.einsum("eki,eai->eka", hx, B)
 
 
-def reference_data(nodes: np.ndarray, conn: np.ndarray, kappa: float = HOURGLASS_KAPPA) -> dict[str, np.ndarray]:
+def reference_data(nodes: np.ndarray, conn: np.ndarray,
+                   coefficient: float = HOURGLASS_COEFFICIENT) -> dict[str, np.ndarray]:
     """B (n_elem, 24) 1/mm, hx (n_elem, 12) mm, vol (n_elem,) mm^3, hg (n_elem,) mm, node_volume, length.
 
     B holds the mean gradients B_a (row-major a, i); hx the products h_alpha . X_i (alpha, i);
-    hg = kappa V (B:B) / 8, which times the P-wave modulus (MPa) is the hourglass stiffness (N/mm).
+    hg = eta V (B:B) / 8, which times the P-wave modulus (MPa) is the hourglass stiffness (N/mm).
     node_volume (n_elem, 8) mm^3 is the row-sum lumping int N_a dV (V/8 for a parallelepiped).
     length (mm) is c times a conservative element step 2 / omega_e, with the bound
-    omega_e^2 <= (M/rho) V (B:B) (1 + kappa sum_alpha |gamma_alpha|^2 / 8) / min_a node_volume_a
+    omega_e^2 <= (M/rho) V (B:B) (1 + eta sum_alpha |gamma_alpha|^2 / 8) / min_a node_volume_a
     (uniform-strain part: |grad u|^2, (div u)^2 <= (B:B)|u|^2, as in Flanagan & Belytschko's
     8 c^2 B:B for V/8 nodal masses; hourglass part: lambda_max(Gamma Gamma^T) <= sum |gamma|^2).
     """
-    if not kappa >= 0.0:
-        raise ValueError(f"kappa = {kappa!r}: expected a hourglass coefficient >= 0")
+    if not coefficient >= 0.0:
+        raise ValueError(f"hourglass coefficient = {coefficient!r}: expected >= 0")
     X = nodes[conn]
     B, vol = mean_gradients(nodes, conn)
     detJ = np.linalg.det(np.einsum("eai,gaj->egij", X, np.array(DN_GAUSS)))
     node_volume = np.einsum("eg,ga->ea", detJ, shape(GAUSS))
     bb = np.einsum("eai,eai->e", B, B)
     gamma2 = np.einsum("eka,eka->e", *(2 * [hourglass_vectors(X, B)]))
-    omega2_per_c2 = vol * bb * (1.0 + kappa * gamma2 / 8.0) / node_volume.min(axis=1)
+    omega2_per_c2 = vol * bb * (1.0 + coefficient * gamma2 / 8.0) / node_volume.min(axis=1)
     hx = np.einsum("ka,eai->eki", HOURGLASS, X)
-    return {"B": B.reshape(-1, 24), "hx": hx.reshape(-1, 12), "vol": vol, "hg": kappa * vol * bb / 8.0,
+    return {"B": B.reshape(-1, 24), "hx": hx.reshape(-1, 12), "vol": vol, "hg": coefficient * vol * bb / 8.0,
             "node_volume": node_volume, "length": 2.0 / np.sqrt(omega2_per_c2)}
 
 
@@ -153,5 +154,5 @@ def kernels_for(material_cls):
     return forces, energies
 
 
-__all__ = ["NODES", "DEVICE_FIELDS", "HOURGLASS_KAPPA", "reference_data", "kernel_params", "kernels_for",
+__all__ = ["NODES", "DEVICE_FIELDS", "HOURGLASS_COEFFICIENT", "reference_data", "kernel_params", "kernels_for",
            "mean_gradients", "hourglass_vectors"]

@@ -4,28 +4,36 @@ Sums are taken block by block in a fixed order (a parallel loop over blocks, a s
 each, then a serial loop over blocks), so every result is identical from run to run, unlike float
 atomics.
 
-``glob`` (ndarray float (N_GLOB,)) holds, per step: G_MV2 = sum m v.v (tonne mm^2/s^2),
-G_VDF = sum v.(f_int - f_int_prev), G_R2 = sum of squared residuals on free DOFs (N^2),
-G_KE = kinetic energy (mJ), G_C = damping coefficient (1/s), G_RESET = 1 to zero velocities,
-G_KE_PREV = kinetic energy of the previous step (kinetic damping).
+``sums`` (ndarray float (Sum.N,), in the :class:`~tiknee.solver.state.State`) holds the
+increment's totals and the damping scheme's state, indexed by the names of :class:`Sum`.
 """
 
 import taichi as ti
 
 from .types import INT, REAL, VEC3
 
-G_MV2, G_VDF, G_R2, G_KE, G_C, G_RESET, G_KE_PREV = range(7)
+
+
+class Sum:
+    """Indices into the ``sums`` array: MV2 = sum m v.v (tonne mm^2/s^2), VDF = sum v.(f_int -
+    f_int_prev) (the adaptive damping's secant stiffness), R2 = sum of squared residuals on free
+    DOFs (N^2), KE = kinetic energy (mJ), C = damping coefficient (1/s), RESET = 1 to zero the
+    velocities, KE_PREV = kinetic energy of the previous increment (kinetic damping)."""
+
+    MV2, VDF, R2, KE, C, RESET, KE_PREV = range(7)
+    N = 8
+
+
 # one thread's time per node, float64, estimated (tiknee.solver.launch: small models run these on one thread)
 NS_PER_NODE_GATHER = 40  # gather_residual (about 20 slots per node)
 NS_PER_NODE_UPDATE = 8  # update_nodes
-N_GLOB = 8
 BLOCK = 128
 
 
 @ti.kernel
-def gather_residual(n_nodes: ti.i32, lam: float, slot: VEC3, adj_start: INT, adj: INT, f: VEC3, fprev: VEC3,
+def gather_residual(n_nodes: ti.i32, load_factor: float, slot: VEC3, adj_start: INT, adj: INT, f: VEC3, fprev: VEC3,
                     r: VEC3, fext_a: VEC3, fext_b: VEC3, v: VEC3, mass: REAL, free: VEC3, body: INT,
-                    block_sums: VEC3, glob: REAL, serial: ti.template()):
+                    block_sums: VEC3, sums: REAL, serial: ti.template()):
     n_blocks = (n_nodes + BLOCK - 1) // BLOCK
     ti.loop_config(serialize=serial)
     for blk in range(n_blocks):
@@ -36,7 +44,7 @@ def gather_residual(n_nodes: ti.i32, lam: float, slot: VEC3, adj_start: INT, adj
             fi = ti.Vector([0.0, 0.0, 0.0])
             for j in range(adj_start[i], adj_start[i + 1]):
                 fi += slot[adj[j]]
-            ri = fext_a[i] + lam * (fext_b[i] - fext_a[i]) - fi
+            ri = fext_a[i] + load_factor * (fext_b[i] - fext_a[i]) - fi
             vi = v[i]
             mv2 += mass[i] * vi.dot(vi)
             vdf += vi.dot(fi - fprev[i])
@@ -53,17 +61,17 @@ def gather_residual(n_nodes: ti.i32, lam: float, slot: VEC3, adj_start: INT, adj
         t = ti.Vector([0.0, 0.0, 0.0])
         for blk in range(n_blocks):
             t += block_sums[blk]
-        glob[G_MV2] = t[0]
-        glob[G_VDF] = t[1]
-        glob[G_R2] = t[2]
-        glob[G_KE] = 0.5 * t[0]
+        sums[Sum.MV2] = t[0]
+        sums[Sum.VDF] = t[1]
+        sums[Sum.R2] = t[2]
+        sums[Sum.KE] = 0.5 * t[0]
 
 
 @ti.kernel
-def update_nodes(n_nodes: ti.i32, dt: float, lam_next: float, u: VEC3, v: VEC3, r: VEC3, minv: REAL,
-                 free: VEC3, body: INT, up_a: VEC3, up_b: VEC3, glob: REAL, serial: ti.template()):
-    h = 0.5 * glob[G_C] * dt
-    reset = glob[G_RESET]
+def update_nodes(n_nodes: ti.i32, dt: float, load_factor_next: float, u: VEC3, v: VEC3, r: VEC3, minv: REAL,
+                 free: VEC3, body: INT, up_a: VEC3, up_b: VEC3, sums: REAL, serial: ti.template()):
+    h = 0.5 * sums[Sum.C] * dt
+    reset = sums[Sum.RESET]
     ti.loop_config(serialize=serial)
     for i in range(n_nodes):
         if body[i] == -1:
@@ -71,7 +79,7 @@ def update_nodes(n_nodes: ti.i32, dt: float, lam_next: float, u: VEC3, v: VEC3, 
             # after a reset, a half step from rest (kinetic damping)
             vn = ((1.0 - h) * vi + (1.0 - 0.5 * reset) * dt * minv[i] * r[i]) / (1.0 + h)
             un = u[i] + dt * vn
-            target = up_a[i] + lam_next * (up_b[i] - up_a[i])
+            target = up_a[i] + load_factor_next * (up_b[i] - up_a[i])
             for k in ti.static(range(3)):
                 if free[i][k] == 0.0:
                     vn[k] = (target[k] - u[i][k]) / dt

@@ -13,7 +13,8 @@ class SpringData:
     """All springs of a model: two force slots each (the second unused for ground springs).
 
     Arrays: spr_a, spr_b (i32, -1 = ground), spr_anchor (mm), spr_k (N/mm), spr_L0 (mm),
-    spr_tension_only (i32 0/1), spr_force (N, the axial force, >0 in tension, for output).
+    spr_tension_only (i32 0/1). The axial forces of a solve (N, > 0 in tension) go to the
+    State's ``spring_force``.
     """
 
     def __init__(self, specs, nodes: np.ndarray, slot_offset: int):
@@ -46,7 +47,6 @@ class SpringData:
         self.node_a = np.concatenate(a) if a else np.zeros(0, np.int64)
         self.node_b = np.concatenate(b) if b else np.zeros(0, np.int64)
         self.stiffness = np.concatenate(k) if k else np.zeros(0)
-        self.spr_force = ti.ndarray(float, max(self.n, 1))
         if self.n:
             self.spr_a = int_array(self.node_a)
             self.spr_b = int_array(self.node_b)
@@ -63,10 +63,15 @@ class SpringData:
         """Node id of each slot (-1 for the ground end)."""
         return np.stack([self.node_a, self.node_b], axis=1).ravel()
 
-    def compute_forces(self, X, u, slot) -> None:
+    def new_force_array(self):
+        """A device array for the springs' axial forces (N; one entry when there is no spring)."""
+        return ti.ndarray(float, max(self.n, 1))
+
+    def compute_forces(self, X, u, slot, force) -> None:
+        """Spring forces into ``slot`` (from ``slot_offset``) and their axial forces into ``force``."""
         if self.n:
             _spring_forces(self.slot_offset, X, u, self.spr_a, self.spr_b, self.spr_anchor,
-                           self.spr_k, self.spr_L0, self.spr_tension_only, self.spr_force, slot, self._serial)
+                           self.spr_k, self.spr_L0, self.spr_tension_only, force, slot, self._serial)
 
 
 @ti.kernel

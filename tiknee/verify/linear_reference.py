@@ -609,15 +609,15 @@ def lumped_mass(
 
 
 def timoshenko_cantilever_tip_deflection(
-    P: float, L: float, E: float, nu: float, b: float, h: float, kappa: float | None = None
+    P: float, L: float, E: float, nu: float, b: float, h: float, shear_coefficient: float | None = None
 ) -> float:
     """Tip deflection of an end-loaded rectangular cantilever, Timoshenko beam theory.
 
-    ``delta = P L^3 / (3 E I) + P L / (kappa G A)`` with ``I = b h^3 / 12`` (bending about
+    ``delta = P L^3 / (3 E I) + P L / (k_s G A)`` with ``I = b h^3 / 12`` (bending about
     the axis parallel to ``b``, load along ``h``), ``A = b h``, ``G = E / (2 (1 + nu))``
     (Timoshenko 1921, Phil. Mag. 41, 744-746: Euler-Bernoulli bending plus the deflection of
     a uniform shear strain). The default shear coefficient for a rectangle is Cowper's
-    ``kappa = 10 (1 + nu) / (12 + 11 nu)`` (Cowper 1966, "The shear coefficient in
+    ``k_s = 10 (1 + nu) / (12 + 11 nu)`` (Cowper 1966, "The shear coefficient in
     Timoshenko's beam theory", J. Appl. Mech. 33, 335-340).
 
     Parameters
@@ -632,7 +632,7 @@ def timoshenko_cantilever_tip_deflection(
         Poisson's ratio.
     b, h : float
         Width and height (along the load) of the section, mm.
-    kappa : float, optional
+    shear_coefficient : float, optional
         Shear coefficient; Cowper's value for a rectangle by default.
 
     Returns
@@ -640,8 +640,8 @@ def timoshenko_cantilever_tip_deflection(
     delta : float
         Tip deflection along ``P``, mm.
     """
-    if kappa is None:
-        kappa = 10.0 * (1.0 + nu) / (12.0 + 11.0 * nu)
+    if shear_coefficient is None:
+        shear_coefficient = 10.0 * (1.0 + nu) / (12.0 + 11.0 * nu)
     G = E / (2.0 * (1.0 + nu))
     inertia = b * h**3 / 12.0  # I, the second moment of area
-    return P * L**3 / (3.0 * E * inertia) + P * L / (kappa * G * b * h)
+    return P * L**3 / (3.0 * E * inertia) + P * L / (shear_coefficient * G * b * h)

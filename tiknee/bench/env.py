@@ -1,6 +1,6 @@
 """What a benchmark run measured and under what load: the code's version and other processes' CPU use.
 
-Used by the ``bench_*.py`` scripts, whose timings mean little without the commit they ran
+Used by the ``scenarios/bench_*.py`` scripts, whose timings mean little without the commit they ran
 (tiknee may have uncommitted edits: their hash is recorded too) and without knowing whether
 other processes shared the cores (CPU time of the whole machine, from Linux ``/proc/stat``, less
 this process's and its children's).
@@ -13,7 +13,7 @@ import subprocess
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]  # the checkout holding this tiknee
 
 
 def _git(root: Path, *args: str) -> str:

@@ -1,0 +1,139 @@
+"""Mesh sensitivity of the knee's peak contact pressure, in the manner of Mootanah et al. 2014, Table 1.
+
+Physics: the main job's knee and loads (``tiknee run mootanah2014``), solved at the states
+given by ``--moments`` (default: the 374 N axial load alone, 0 N m) with the cartilage and
+meniscus element size 2, 1.5, 1 and 0.75 mm (the paper's Cases 5, 4, 3 and its femoral
+reference size). Reported per size: the element counts of femoral cartilage, tibial cartilage
+and menisci, the peak tibial contact pressure of each compartment and the change of the
+largest peak against the finest mesh, as the paper's Table 1 does.
+
+Output (``tiknee run mesh_sensitivity --out OUT``): OUT/h<size>/run.h5 per size,
+OUT/mesh_sensitivity.json and OUT/mesh_sensitivity.md.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+SIZES = (2.0, 1.5, 1.0, 0.75)
+
+
+@dataclass(frozen=True)
+class MeshSensitivityStudy:
+    """The mesh study's settings (each size's run file stores its own sweep scenario).
+
+    Attributes
+    ----------
+    sizes : cartilage and meniscus element sizes, mm, one sweep each (the coarsest first)
+    moments_nm : the states' frontal moments, N m, as the main job takes them (0 first)
+    """
+
+    name: str = "mesh_sensitivity"
+    sizes: tuple[float, ...] = SIZES
+    moments_nm: tuple[float, ...] = (0.0,)
+
+    def __post_init__(self) -> None:
+        if not self.sizes:
+            raise ValueError("MeshSensitivityStudy.sizes = (none): expected at least one element size, mm")
+        if len(set(self.sizes)) != len(self.sizes):
+            raise ValueError(f"MeshSensitivityStudy.sizes = {','.join(f'{h:g}' for h in self.sizes)}: "
+                             "expected each size once")
+        build(self.sizes, self.moments_nm)  # each sweep checks its own size and moments
+
+    def as_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def build(sizes=SIZES, moments=(0.0,)):
+    """The scenarios of the study (one per element size)."""
+    from tiknee.knee.scenario import SweepScenario
+
+    out = []
+    for h in sizes:
+        try:
+            out.append(SweepScenario(name="mesh_sensitivity", element_size=float(h), moments_nm=tuple(moments)))
+        except ValueError as exc:  # name the study's field
+            raise ValueError(str(exc).replace("SweepScenario.element_size", "MeshSensitivityStudy.sizes")
+                             .replace("SweepScenario.", "MeshSensitivityStudy.")) from None
+    return out
+
+
+def _label(sc) -> str:
+    return f"h{sc.element_size:g}"
+
+
+def run_files(study: MeshSensitivityStudy, out: Path) -> list:
+    """One run file per element size (:class:`tiknee.registry.RunTarget`)."""
+    from tiknee.registry import RunTarget
+
+    return [RunTarget(out / _label(sc) / "run.h5", sc.as_dict(), len(sc.moments_nm))
+            for sc in build(study.sizes, study.moments_nm)]
+
+
+def run_scenario(study: MeshSensitivityStudy, out: Path, *, resume: bool = False, progress: bool = True,
+                 metadata: dict | None = None) -> None:
+    """``tiknee run mesh_sensitivity``: one sweep per size, each resumable."""
+    from tiknee.knee.sweep import run_sweep
+
+    for sc in build(study.sizes, study.moments_nm):
+        path = out / _label(sc) / "run.h5"
+        run_sweep(sc, path, resume=resume and path.exists(), progress=progress, metadata=metadata)
+
+
+def summarise(study: MeshSensitivityStudy, out: Path) -> list[Path]:
+    """OUT/mesh_sensitivity.json and .md from the sizes' run files (those that have states)."""
+    from tiknee.io import RunFile
+
+    runs = {}
+    for sc in build(study.sizes, study.moments_nm):
+        path = out / _label(sc) / "run.h5"
+        if path.exists():
+            with RunFile(path) as r:
+                if r.n_states:
+                    runs[sc.element_size] = path
+    if not runs:
+        return []
+    rows = summarise_runs(runs)
+    (out / "mesh_sensitivity.json").write_text(json.dumps(rows, indent=2))
+    md = "# Mesh sensitivity (Mootanah et al. 2014, Table 1 style)\n\n" + table(rows) + "\n"
+    (out / "mesh_sensitivity.md").write_text(md)
+    return [out / "mesh_sensitivity.md", out / "mesh_sensitivity.json"]
+
+
+def summarise_runs(runs: dict[float, Path]) -> list[dict]:
+    """Rows of the table from the run files (no Taichi)."""
+    from tiknee.io import RunFile
+    from tiknee.post import compartment_curves
+
+    rows = []
+    for h, path in runs.items():
+        with RunFile(path) as r:
+            c = compartment_curves(r)
+            n = {k: int(len(cells)) for k, (_, cells) in r.parts.items()}
+            steps = [r.state_attrs(i)["n_steps"] for i in range(r.n_states)]
+            wall = sum(r.state_attrs(i)["wall_s"] for i in range(r.n_states))
+        rows.append({"element_size_mm": h, "femoral_cartilage": n["femoral_cartilage"],
+                     "tibial_cartilage": n["medial_tibial_cartilage"] + n["lateral_tibial_cartilage"],
+                     "menisci": n["medial_meniscus"] + n["lateral_meniscus"],
+                     "moments_Nm": [float(m) for m in c.moment_Nm],
+                     "medial_peak_MPa": [float(p) for p in c.medial_peak_pressure],
+                     "lateral_peak_MPa": [float(p) for p in c.lateral_peak_pressure],
+                     "max_peak_MPa": float(max(c.medial_peak_pressure.max(), c.lateral_peak_pressure.max())),
+                     "steps": steps, "wall_s": wall})
+    finest = min(rows, key=lambda r: r["element_size_mm"])["max_peak_MPa"]
+    for r in rows:
+        r["change_vs_finest_pct"] = 100.0 * (r["max_peak_MPa"] - finest) / finest
+    return rows
+
+
+def table(rows: list[dict]) -> str:
+    lines = ["| element size (mm) | femoral cartilage | tibial cartilage | menisci | max peak pressure (MPa) | "
+             "change vs finest (%) | steps | wall s |", "|---|---|---|---|---|---|---|---|"]
+    for r in sorted(rows, key=lambda r: -r["element_size_mm"]):
+        lines.append(f"| {r['element_size_mm']:g} | {r['femoral_cartilage']} | {r['tibial_cartilage']} | "
+                     f"{r['menisci']} | {r['max_peak_MPa']:.3f} | {r['change_vs_finest_pct']:+.2f} | "
+                     f"{sum(r['steps'])} | {r['wall_s']:.0f} |")
+    return "\n".join(lines)
