@@ -29,7 +29,7 @@ be the optimum) and recorded as not converged.
 
 The solver may shorten its time step after re-checking omega_max at the deformed state; each solve
 records its final dt and the number of such changes. The JSON's meta records the commit, a hash of
-uncommitted tiknee edits and the CPU time other processes used (``bench_env``).
+uncommitted tiknee edits and the CPU time other processes used (``tiknee.bench.env``).
 
 Target (issue): AdaptiveDamping within 1.3 x the fixed optimum's steps, at every size.
 

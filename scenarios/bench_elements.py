@@ -57,8 +57,8 @@ Like the triad's, this count leaves out write-allocate reads. The "frac BW" colu
 bytes/update x rate / triad bandwidth: above 1 means the working set was served from cache.
 
 Load and version: each row gives the mean number of cores that other processes used while it was
-timed ("other", from ``bench_env.OtherLoad``); the JSON's meta records the commit and a hash of any
-uncommitted tiknee edits (``bench_env.code_version``).
+timed ("other", from ``tiknee.bench.env.OtherLoad``); the JSON's meta records the commit and a hash of any
+uncommitted tiknee edits (``tiknee.bench.env.code_version``).
 
 Target (issue): at >= 1e5 elements, >= 2.5e7 T4 neo-Hookean element updates per second on the
 2-core CPU; checked per precision and per order.

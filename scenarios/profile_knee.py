@@ -1,6 +1,6 @@
 """Where the main job's time goes: the Mootanah 2014 sweep with every phase timed.
 
-Physics: none beyond the main job's (``scenarios/mootanah2014.py``; same scenario, same defaults).
+Physics: none beyond the main job's (``tiknee run mootanah2014``; same scenario, same defaults).
 The sweep runs with a ``tiknee.solver.profile.PhaseTimer``: per increment each element group's
 force kernel, the springs, each contact pass, the nodal gather, the ties, the damping, the rigid
 bodies and the node update; per convergence check the energies, the residual test and the time

@@ -198,7 +198,9 @@ def test_deformable_bones_converge_and_balance(tmp_path):
     and the compartments follow the moment."""
     from tiknee.knee.model import KneeModelSettings
 
-    moments = (0.0, 6.0)
+    # 2 N m: the moment still moves the load medially (measured 97 -> 132 N medial, 118 -> 82 N
+    # lateral) in 5050 increments; 6 N m took 9600 (the heavy deformable tibia is the slowest mode)
+    moments = (0.0, 2.0)
     scenario = SweepScenario(element_size=2.5, moments_nm=moments, max_steps=20_000,
                              model=KneeModelSettings(rigid_bones=False))
     path = run_sweep(scenario, tmp_path / "deformable.h5", progress=False)

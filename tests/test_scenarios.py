@@ -1,4 +1,4 @@
-"""Smoke tests: every scenario script's build() runs tiny."""
+"""Smoke tests: the scenarios' and scripts' builds run tiny."""
 
 import json
 
@@ -17,20 +17,20 @@ def test_verify_cantilever_main_writes_results(tmp_path):
 
 
 def test_mootanah2014_build_states_and_parents():
-    import mootanah2014
+    from tiknee.knee.scenario import SweepScenario
 
-    sc = mootanah2014.build(element_size=2.0, moments=(0, 1, 2, -1, -2))
+    sc = SweepScenario(element_size=2.0, moments_nm=(0, 1, 2, -1, -2))
     assert sc.moments_nm == (0.0, 1.0, 2.0, -1.0, -2.0)
     assert sc.parents() == [-1, 0, 1, 0, 3]  # the valgus branch starts from the 0 N m state
-    full = mootanah2014.SweepScenario()
+    full = SweepScenario()
     assert len(full.moments_nm) == 31 and full.element_size == 1.0
     import pytest
 
     with pytest.raises(ValueError, match="first state must be 0"):
-        mootanah2014.SweepScenario(moments_nm=(1.0, 0.0))
+        SweepScenario(moments_nm=(1.0, 0.0))
     assert full.damping == "kinetic"
     with pytest.raises(ValueError, match="expected 'kinetic' or 'adaptive'"):
-        mootanah2014.SweepScenario(damping="fire")
+        SweepScenario(damping="fire")
 
 
 def test_mesh_sensitivity_build_and_table():

@@ -71,7 +71,7 @@ class KneeModelSettings:
         kinetic damping the 1 mm knee's states before lift-off converge to the sweep's tolerance
         in 1600-7600 increments (rigid: 300-1350), those past it, where only the collateral
         ligament holds the turning tibia, in over 20 000, each increment about twice the cost
-        (``scenarios/bone_model.py`` measures what rigid bones change). A lighter bone would need
+        (``tiknee run bone_model`` measures what rigid bones change). A lighter bone would need
         the mass-scaling target taken from the soft tissues' stable step rather than the model's
         (``dt_target_factor`` multiplies the latter, which a light bone lowers).
     tibia_density : tonne/mm^3 of the rigid tibia body. A quasi-static answer does not depend on
@@ -149,7 +149,7 @@ class SweepScenario:
         force; all 31 default states reach it (300-1350 increments with kinetic damping, measured). The compartment
         forces differed from a 5e-3 run by at most 3.6 N (measured before the meniscus-edge
         contact). What a tighter tolerance
-        changes is measured by ``scenarios/tolerance_effect.py``; the tibia's axial balance is
+        changes is measured by ``tiknee run tolerance_effect``; the tibia's axial balance is
         tested (tests/test_knee.py)
     accept_force, stall_steps : a state whose residual stalls (no 5 % gain in ``stall_steps``
         increments) below ``accept_force`` is kept, marked ``converged = False`` in the run file
