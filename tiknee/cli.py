@@ -91,7 +91,7 @@ def _check_targets(args: argparse.Namespace, targets) -> list[int]:
                 raise UsageError(str(exc)) from None
         return done
     if present and not args.overwrite:
-        raise UsageError(f"{present[0]}: a run is already there; --resume continues it, --overwrite replaces it, "
+        raise UsageError(f"{present[0].path}: a run is already there; --resume continues it, --overwrite replaces it, "
                          "or choose another --out")
     base = out
     while not base.exists() and base != base.parent:
