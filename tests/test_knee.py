@@ -235,3 +235,30 @@ def test_bone_model_summary_reads_run_files(coarse_run, tmp_path):
     result = bone_model.summarise_runs({"rigid": full, "deformable": one})
     assert result["moments_Nm"] == [MOMENTS[0]] and result["not_compared_Nm"]["rigid"] == list(MOMENTS[1:])
     assert "Not compared" in bone_model.table(result)
+
+
+@pytest.mark.slow
+def test_tiknee_diagnose_reads_a_run_and_writes_its_report(coarse_run, tmp_path):
+    """``tiknee diagnose`` on the coarse run with Table 5's measurements at its moments: the
+    report, the JSON and the figures are written, the force ratios say the sensor recorded less
+    than the model carries, and no cause is named (that step is not built)."""
+    import json
+    from pathlib import Path
+
+    from test_cli import tiknee
+
+    full, *_ = coarse_run
+    table = (Path(__file__).parents[1] / "tiknee" / "data" / "mootanah2014_table5.csv").read_text().splitlines()
+    header = next(ln for ln in table if ln.startswith("moment_Nm"))
+    rows = [ln for ln in table if ln and ln[0] in "-0123456789" and float(ln.split(",")[0]) in MOMENTS]
+    measured = tmp_path / "measured.csv"
+    measured.write_text("\n".join([header, *rows]) + "\n")
+    proc = tiknee("diagnose", "--measured", str(measured), "--run", str(full), "--out", str(tmp_path / "d"))
+    assert proc.returncode == 0, proc.stderr
+    result = json.loads((tmp_path / "d" / "diagnosis.json").read_text())
+    feats = {f["name"]: f for f in result["features"]}
+    assert feats["force_ratio_medial"]["measured"] < 1 and feats["force_ratio_lateral"]["measured"] < 1
+    assert result["cause"] is None and len(result["residuals"]) == 4 * len(MOMENTS)
+    for name in ("diagnosis.md", "diagnosis_curves.png", "diagnosis_residuals.png"):
+        assert (tmp_path / "d" / name).stat().st_size > 0
+    assert "No cause is named" in (tmp_path / "d" / "diagnosis.md").read_text()

@@ -303,6 +303,23 @@ def build_parser(scenario: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("run", help="the run's HDF5 file, e.g. output/mootanah2014/run.h5")
     p.add_argument("--out", default=None, help="folder for report.md and the figures (default: the run file's folder)")
     p.add_argument("--debug", action="store_true", help="show the Python traceback of an error")
+    d = sub.add_parser("diagnose", help="measured data against a baseline run: residuals and features",
+                       description="Compare measured compartment data (a CSV with the columns of "
+                                   "tiknee/data/mootanah2014_table5.csv) with a baseline sweep: residuals, the "
+                                   "consistency test under the noise model and the named features, with "
+                                   "OUT/diagnosis.md, diagnosis.json and figures. Naming a cause is not built yet.")
+    d.add_argument("--measured", required=True, metavar="CSV", help="the measured data")
+    d.add_argument("--run", default=None, metavar="RUN.h5",
+                   help="the baseline's run file (default: run the --scenario into OUT/baseline, resumed if there)")
+    d.add_argument("--scenario", default="mootanah2014", help="the baseline scenario (default: %(default)s)")
+    d.add_argument("--element-size", type=float, default=None, metavar="MM",
+                   help="the baseline's element size, mm (default: the scenario's)")
+    d.add_argument("--noise", default=None, metavar="LIST",
+                   help="noise model over its defaults, name=value,...: force_rel, force_abs (N), pressure_rel, "
+                        "pressure_abs (MPa) (default: 0.1, 5, 0.1, 0.1; tiknee/diagnose/noise.py says why)")
+    d.add_argument("--out", required=True, help="folder for the report")
+    d.add_argument("--quiet", action="store_true", help="no progress bar")
+    d.add_argument("--debug", action="store_true", help="show the Python traceback of an error")
     s = sub.add_parser("scenario", help="write a scenario file (JSON) of a scenario and options",
                        description="Print (or write with --out) the scenario file of a scenario with the options "
                                    "given: every setting, for `tiknee run --scenario-file`.")
@@ -345,6 +362,73 @@ def _registered_name(scenario) -> str:
     from . import registry
 
     return registry.name_of(scenario)
+
+
+def _diagnose(args: argparse.Namespace) -> None:
+    """``tiknee diagnose``: the measured data against a baseline run (read, or run into OUT/baseline)."""
+    from .diagnose import MeasuredDataError, NoiseModel, read_measured
+
+    try:
+        measured = read_measured(args.measured)
+        noise = NoiseModel.parse(args.noise) if args.noise else NoiseModel()
+    except (MeasuredDataError, ValueError) as exc:
+        raise UsageError(str(exc)) from None
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out}: is a file; expected a folder")
+    if args.run is not None:
+        run = Path(args.run)
+        _check_run_file(run)
+    else:
+        from . import registry
+
+        if args.scenario != "mootanah2014":
+            raise UsageError(f"--scenario {args.scenario}: a diagnosis needs a varus/valgus sweep; expected "
+                             "mootanah2014 (or --run RUN.h5 of one)")
+        entry = registry.SCENARIOS[args.scenario]
+        try:
+            scenario = registry.apply_options(argparse.Namespace(field_element_size=args.element_size), entry,
+                                              entry.cls())
+        except ValueError as exc:
+            raise UsageError(str(exc)) from None
+        try:
+            measured.check_moments(scenario.moments_nm, args.scenario)
+        except MeasuredDataError as exc:
+            raise UsageError(str(exc)) from None
+        run = out / "baseline" / "run.h5"
+        done = 0
+        if run.exists():
+            from .io import RunFileError, check_resume
+
+            try:
+                done = check_resume(run, scenario.as_dict(), {"precision": "f64", "backend": "cpu"})
+            except RunFileError as exc:
+                raise UsageError(f"{exc} (the baseline of an earlier diagnosis in {out}; choose another --out)") \
+                    from None
+        if done < len(scenario.moments_nm):
+            try:
+                arch = init_taichi("cpu", "f64")
+            except BackendError as exc:
+                raise UsageError(str(exc)) from None
+            entry.functions.run_scenario(scenario, run.parent, resume=run.exists(), progress=not args.quiet,
+                                         metadata={"backend": "cpu", "arch": arch, "precision": "f64"})
+    _prepare_out(out)
+    from .diagnose.report import diagnose_run
+    from .diagnose.measured import MeasuredDataError as _Err
+
+    try:
+        result = diagnose_run(measured, run, out, noise)
+    except (_Err, ValueError) as exc:
+        raise UsageError(str(exc)) from None
+    t = result["consistency"]
+    print(f"{result['verdict']}: chi^2 {t['chi2']:.1f} over {t['dof']} residuals, p = {t['p']:.3g}")
+    worst = sorted((f for f in result["features"] if f["z"] is not None), key=lambda f: -abs(f["z"]))[:3]
+    for f in worst:
+        unit = "" if f["unit"] == "-" else f" {f['unit']}"
+        print(f"{f['name']}: measured {f['measured']:.3g} +- {f['sigma']:.2g}{unit}, model {f['model']:.3g}{unit} "
+              f"(z {f['z']:+.1f})")
+    print(f"cause: {result['cause_status']}")
+    print(f"report:   {out / 'diagnosis.md'}")
 
 
 def _check_run_file(path: Path) -> None:
@@ -394,6 +478,8 @@ def main(argv: list[str] | None = None) -> int:
             run_scenario(args)
         elif args.command == "scenario":
             _scenario_file(args)
+        elif args.command == "diagnose":
+            _diagnose(args)
         else:
             _report(args)
     except UsageError as exc:
