@@ -85,6 +85,7 @@ def test_the_features_recover_a_hidden_scale_within_their_sigma_over_many_seeds(
             est.append(f.measured)
     z = np.asarray(z)
     assert abs(np.mean(est) - truth) < 0.05 * truth
+    assert abs(np.mean(z)) < 0.2, np.mean(z)  # unbiased: weights at the measured values gave -0.69
     assert 0.90 <= np.mean(np.abs(z) < 2) <= 0.99, np.mean(np.abs(z) < 2)
     assert 0.7 < np.std(z) < 1.3
 

@@ -70,7 +70,9 @@ def test_run_files_are_named_before_anything_runs(name, tmp_path):
     (["run", "mesh_sensitivity", "--sizes", "2,0.1"], "--sizes 0.1"),
     (["run", "mesh_sensitivity", "--sizes", "2,2"], "each size once"),
     (["run", "bone_model", "--element-size", "0"], "--element-size 0.0"),
-    (["run", "tolerance_effect", "--tolerances", "1e-3"], "expected two tolerances"),
+    (["run", "tolerance_effect", "--tolerances", "1e-3"], "expected two different tolerances"),
+    (["run", "tolerance_effect", "--tolerances", "1e-3,1e-3"], "expected two different tolerances"),
+    (["run", "tolerance_effect", "--tolerances", "1e-4,1e-3"], "the loose one first"),
     (["run", "tolerance_effect", "--moments", "5"], "first state must be 0"),
 ])
 def test_a_study_refuses_a_bad_value_naming_the_option(argv, culprit):
@@ -79,3 +81,14 @@ def test_a_study_refuses_a_bad_value_naming_the_option(argv, culprit):
     with pytest.raises(UsageError, match=None) as exc:
         scenario_from_args(build_parser(argv[1]).parse_args(argv))
     assert culprit in str(exc.value)
+
+
+def test_none_reaches_an_optional_field_and_the_name_may_follow_options():
+    from tiknee.cli import _scenario_name
+
+    sc = scenario_from_args(build_parser().parse_args(["run", "mootanah2014", "--accept-force", "none"]))
+    assert sc.accept_force is None
+    assert scenario_from_args(build_parser().parse_args(["run", "mootanah2014"])).accept_force == 0.02
+    assert _scenario_name(["run", "--quiet", "--out", "x", "bone_model", "--element-size", "2"]) == "bone_model"
+    assert _scenario_name(["run", "--out", "passive_flexion"]) == "mootanah2014"  # a value, not the name
+    assert _scenario_name(["run", "--out=x", "passive_flexion", "--angles", "0,5"]) == "passive_flexion"

@@ -1,12 +1,13 @@
-"""Command line: ``tiknee run [SCENARIO] [options]``, ``tiknee report RUN.h5 [--out DIR]`` and
-``tiknee scenario [SCENARIO] [options]``.
+"""Command line: ``tiknee run [SCENARIO] [options]``, ``tiknee report RUN.h5 [--out DIR]``,
+``tiknee scenario [SCENARIO] [options]`` and ``tiknee diagnose --measured CSV ...``.
 
 ``run`` checks every option and the output folder first (a mistake is refused in a fraction of
 a second, before anything is built or written), starts Taichi, runs the scenario (any of
 :mod:`tiknee.registry`; its options are made from its settings' fields) into its run files
 (``OUT/run.h5``, or one per sub-run of a study) state by state with a progress bar, writes each
 run's report next to it and the scenario's own summary, and prints a short summary. ``report``
-reads a run file only (no Taichi).
+reads a run file only (no Taichi). ``diagnose`` compares measured data with a baseline sweep
+(:mod:`tiknee.diagnose`).
 
 Exit status: 0 done; 1 the run failed (a state diverged or did not converge, a write failed; the
 states finished before it are kept and reported); 2 a usage error (a bad option, a run file that
@@ -72,6 +73,10 @@ def _check_targets(args: argparse.Namespace, targets) -> list[int]:
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {out}: is a file; expected a folder (for run.h5, report.md and the figures)")
+    paths = [t.path for t in targets]
+    twice = sorted({str(p) for p in paths if paths.count(p) > 1})
+    if twice:
+        raise UsageError(f"the scenario would write {', '.join(twice)} twice; give each sub-run its own settings")
     present = [t for t in targets if t.path.exists()]
     for t in targets:
         if t.path.is_dir():
@@ -247,15 +252,29 @@ def _add_scenario_options(r: argparse.ArgumentParser, name: str) -> None:
 
 
 def _scenario_name(argv: list[str]) -> str:
-    """The scenario whose options ``tiknee run|scenario`` takes: the name right after the command,
-    else the scenario file's (``--scenario-file``), else the default. An unreadable file gives the
-    default's options here and its error later, in :func:`scenario_from_args`."""
+    """The scenario whose options ``tiknee run|scenario`` takes: the first argument after the
+    command that is not an option or an option's value, else the scenario file's
+    (``--scenario-file``), else the default. An unknown name or an unreadable file gives the
+    default's options here and its error later (argparse's, or :func:`scenario_from_args`')."""
     import json
 
     from . import registry
 
-    if len(argv) > 1 and argv[1] in registry.SCENARIOS:
-        return argv[1]
+    if len(argv) < 2 or argv[0] not in ("run", "scenario"):
+        return registry.DEFAULT
+    takes_value = set()  # every option of any scenario's parser that takes a value
+    for name in registry.SCENARIOS:
+        sub = next(a for a in build_parser(name)._actions if a.dest == "command").choices[argv[0]]
+        takes_value |= {o for a in sub._actions if a.nargs != 0 for o in a.option_strings}
+    i = 1
+    while i < len(argv):
+        a = argv[i]
+        if a.startswith("-"):
+            i += 2 if a in takes_value else 1
+            continue
+        if a in registry.SCENARIOS:
+            return a
+        break
     for i, a in enumerate(argv):
         path = argv[i + 1] if a == "--scenario-file" and i + 1 < len(argv) else \
             a.split("=", 1)[1] if a.startswith("--scenario-file=") else None
@@ -271,8 +290,8 @@ def _scenario_name(argv: list[str]) -> str:
 
 
 def build_parser(scenario: str | None = None) -> argparse.ArgumentParser:
-    """The ``tiknee`` command line: ``run``, ``report RUN.h5`` and ``scenario``, with the options
-    of ``scenario`` (default: the registry's default)."""
+    """The ``tiknee`` command line: ``run``, ``report RUN.h5``, ``scenario`` and ``diagnose``, with
+    the options of ``scenario`` (default: the registry's default)."""
     from . import registry
 
     scenario = scenario or registry.DEFAULT
@@ -410,8 +429,15 @@ def _diagnose(args: argparse.Namespace) -> None:
                 arch = init_taichi("cpu", "f64")
             except BackendError as exc:
                 raise UsageError(str(exc)) from None
-            entry.functions.run_scenario(scenario, run.parent, resume=run.exists(), progress=not args.quiet,
-                                         metadata={"backend": "cpu", "arch": arch, "precision": "f64"})
+            from .io import RunFileWriteError
+            from .solver import SolverError
+
+            try:
+                entry.functions.run_scenario(scenario, run.parent, resume=run.exists(), progress=not args.quiet,
+                                             metadata={"backend": "cpu", "arch": arch, "precision": "f64"})
+            except (SolverError, RunFileWriteError) as exc:
+                raise RunFailed(f"the baseline run failed: {_last_line(exc)} (its finished states are kept in "
+                                f"{run})") from None
     _prepare_out(out)
     from .diagnose.report import diagnose_run
     from .diagnose.measured import MeasuredDataError as _Err

@@ -112,6 +112,20 @@ SCENARIOS = {e.name: e for e in ENTRIES}
 DEFAULT = "mootanah2014"
 
 
+def finished(path: Path, planned: int) -> bool:
+    """Whether the run file at ``path`` has all its ``planned`` states (a study's resume skips it
+    without building its model)."""
+    from .io import RunFile, RunFileError
+
+    if not Path(path).exists():
+        return False
+    try:
+        with RunFile(path) as run:
+            return run.n_states >= planned
+    except RunFileError:
+        return False
+
+
 def classes() -> dict[str, type]:
     """Scenario name -> settings dataclass (what scenario files may name)."""
     return {e.name: e.cls for e in ENTRIES}
@@ -170,10 +184,15 @@ def _numbers(kind: type):
     return parse
 
 
+NONE = type("NoneGiven", (), {"__repr__": lambda self: "None"})()
+"""What an option of an optional field parses ``none`` to (argparse's None means: not given)."""
+
+
 def _optional(conv):
     def parse(text: str):
-        return None if text.strip().lower() == "none" else conv(text)
+        return NONE if text.strip().lower() == "none" else conv(text)
     parse.__name__ = getattr(conv, "__name__", "value")
+    parse.optional = True
     return parse
 
 
@@ -238,8 +257,9 @@ def add_options(parser: argparse.ArgumentParser, entry: ScenarioEntry) -> None:
             continue
         extra = {"choices": entry.choices[name]} if name in entry.choices else {}
         metavar = None if extra else "LIST" if getattr(conv, "__name__", "") == "numbers" else "VALUE"
+        optional = " or none" if getattr(conv, "optional", False) else ""
         group.add_argument(option, dest=dest, type=conv, default=None, metavar=metavar,
-                           help=f"{text} (default: {_shown(default)})", **extra)
+                           help=f"{text} (default: {_shown(default)}{optional})", **extra)
     for sc in entry.shortcuts:
         current = _get(base, sc.path)
         dest = "shortcut_" + sc.flag.lstrip("-").replace("-", "_")
@@ -271,7 +291,7 @@ def apply_options(args: argparse.Namespace, entry: ScenarioEntry, base):
     for name, option, _ in option_fields(entry):
         v = getattr(args, "field_" + name, None)
         if v is not None:
-            kw[name] = v
+            kw[name] = None if v is NONE else v
     nested = []
     for sc in entry.shortcuts:
         v = getattr(args, "shortcut_" + sc.flag.lstrip("-").replace("-", "_"), None)

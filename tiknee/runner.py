@@ -1,8 +1,9 @@
 """One resumable state loop for every scenario: states, each from a parent state, written as they converge.
 
 A run is a list of :class:`StateSpec`: a name, the state it starts from (its parent: -1 for the
-model's reference state, else an earlier index) and a function that prepares the model for the
-state and returns its :class:`~tiknee.solver.LoadStep`. :func:`run_states` solves the states a
+model's reference state, else an earlier index) and a function that returns its
+:class:`~tiknee.solver.LoadStep` (its Control carries any moduli of the state, e.g. the knee's
+moment-dependent ligament moduli; the model is constant). :func:`run_states` solves the states a
 run file lacks, in order. Before each state it restores the solver to its parent's end (kept in
 memory, or read from the file on a resume). It writes each converged state with
 :meth:`RunWriter.write_state <tiknee.io.RunWriter.write_state>` and keeps a state's restart
@@ -35,8 +36,8 @@ class StateSpec:
     ----------
     name : the state's name (its load step's)
     parent : index of the state it starts from; -1: the model's reference state (a fresh solver)
-    load_step : prepares the model for the state (e.g. sets moment-dependent moduli) and returns
-        the state's load step; called just before the state is solved
+    load_step : returns the state's load step (its Control: loads, motions and any materials
+        of the state); called just before the state is solved
     attrs : extra attrs stored with the state (numbers, strings)
     """
 

@@ -8,7 +8,9 @@ Features (measured value +- sigma, the model's value, z = (measured - model) / s
 
 - ``force_ratio_<side>``: measured / model force, the weighted least-squares ratio
   r = sum(m y / s^2) / sum(m^2 / s^2) over the states where both are known and the model's force
-  is positive, sigma_r = 1 / sqrt(sum(m^2 / s^2)); the model's value is 1. A ratio below 1 on both
+  is positive, sigma_r = 1 / sqrt(sum(m^2 / s^2)), with s the noise at the fitted value r m
+  (iterated; s taken at the measured y would weight the low readings up and bias r low); the
+  model's value is 1. A ratio below 1 on both
   sides is load the model carries that the sensor did not record;
 - ``pressure_ratio_<side>``: the same for the peak pressures;
 - ``lift_off_varus`` / ``lift_off_valgus``: |moment| at which the unloading compartment (lateral
@@ -89,8 +91,9 @@ def model_at(curves, moments) -> np.ndarray:
 
 
 def residuals(measured: MeasuredData, curves, noise: NoiseModel) -> list[Residual]:
-    """Per curve and measured state: measured, model, sigma; and both normalised by their own maximum
-    over the states the curve was measured at (as the paper normalises)."""
+    """Per curve and measured state: measured, model, sigma (the noise at the model's value: the
+    hypothesis tested is measured = model + noise); and both normalised by their own maximum over
+    the states the curve was measured at (as the paper normalises)."""
     idx = model_at(curves, measured.moment_Nm)
     out = []
     for c in measured.curves:
@@ -98,7 +101,7 @@ def residuals(measured: MeasuredData, curves, noise: NoiseModel) -> list[Residua
         known = ~np.isnan(y)
         m = np.asarray(getattr(curves, c), float)[idx]
         y_max, m_max = float(np.max(y[known], initial=0.0)), float(np.max(m[known], initial=0.0))
-        s = noise.sigma(c, y)
+        s = noise.sigma(c, m)
         for k in np.flatnonzero(known):
             out.append(Residual(c, float(measured.moment_Nm[k]), float(y[k]), float(m[k]), float(s[k]),
                                 float(y[k] / y_max) if y_max > 0 else 0.0, float(m[k] / m_max) if m_max > 0 else 0.0))
@@ -121,13 +124,21 @@ def consistency(rows: list[Residual]) -> dict:
     return {"chi2": z2, "dof": dof, "p": float(chi2.sf(z2, dof)) if dof else 1.0, "per_curve": per_curve}
 
 
-def _ratio(y, m, s) -> tuple[float | None, float | None]:
+def _ratio(y, m, noise: NoiseModel, curve: str) -> tuple[float | None, float | None]:
     ok = ~np.isnan(y) & (m > 0.0)
     if not ok.any():
         return None, None
-    w = 1.0 / s[ok] ** 2
-    den = float(np.sum(w * m[ok] ** 2))
-    return float(np.sum(w * m[ok] * y[ok]) / den), float(1.0 / math.sqrt(den))
+    y, m = y[ok], m[ok]
+    r = float(np.sum(m * y) / np.sum(m * m))
+    for _ in range(20):  # the weights at the fitted values, to a fixed point
+        w = 1.0 / noise.sigma(curve, r * m) ** 2
+        den = float(np.sum(w * m ** 2))
+        r_new = float(np.sum(w * m * y) / den)
+        done = abs(r_new - r) <= 1e-12 * max(abs(r), 1.0)
+        r = r_new
+        if done:
+            break
+    return r, float(1.0 / math.sqrt(den))
 
 
 def _lift_off(moment, force, sigma, axial, side, draws: int = 400) -> tuple[float | None, float | None]:
@@ -175,7 +186,7 @@ def features(measured: MeasuredData, curves, noise: NoiseModel, draws: int = 400
     out = []
     for side in ("medial", "lateral"):
         for kind, curve in (("force", f"{side}_force"), ("pressure", f"{side}_peak_pressure")):
-            r, s = _ratio(meas[curve], model[curve], sig[curve])
+            r, s = _ratio(meas[curve], model[curve], noise, curve)
             what = "force" if kind == "force" else "peak pressure"
             out.append(Feature(f"{kind}_ratio_{side}", "-", f"measured / model {side} {what}", r, s,
                                1.0 if r is not None else None))
@@ -204,7 +215,7 @@ def features(measured: MeasuredData, curves, noise: NoiseModel, draws: int = 400
         cov = np.linalg.inv(X.T @ (w[:, None] * X))
         beta = cov @ (X.T @ (w * y))
         slope, s_slope = float(beta[1]), float(math.sqrt(cov[1, 1]))
-        m_slope = float(np.polyfit(x, model_share[both], 1)[0])
+        m_slope = float(np.polyfit(x, model_share[both], 1, w=np.sqrt(w))[0])  # the same weights
     out.append(Feature("medial_share_slope", "% per N m", "slope of the medial share over the states where both "
                        "compartments carry load", slope, s_slope, m_slope))
     (lv, sv, mv), (lg, sg, mg) = lift["varus"], lift["valgus"]

@@ -62,7 +62,7 @@ def read_measured(path: str | Path) -> MeasuredData:
     """Read and check a measured-data CSV (see the module docstring)."""
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        text = path.read_text(encoding="utf-8-sig")  # a spreadsheet's byte-order mark
     except (OSError, UnicodeDecodeError) as exc:
         raise MeasuredDataError(f"{path}: cannot be read ({getattr(exc, 'strerror', None) or exc})") from None
     return parse_measured(text, str(path))

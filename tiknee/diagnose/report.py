@@ -33,11 +33,16 @@ def diagnose_run(measured: MeasuredData, run_path: str | Path, out_dir: str | Pa
     ``out_dir``; returns the JSON's content."""
     noise = noise or NoiseModel()
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     with RunFile(run_path) as run:
-        curves, _ = compartment_curves(run).unique_by_moment()
         name = str(run.meta.get("scenario_name"))
+        sweep = run.n_states and "moment_Nm" in run.state_attrs(0) and "prescribed_flexion_deg" not in \
+            run.state_attrs(0) and any(p.get("tibial", False) for p in run.contact_passes.values())
+        if not sweep:
+            raise ValueError(f"{run_path}: not a varus/valgus sweep of the knee ('{name}', {run.n_states} states); "
+                             "a diagnosis compares a sweep's compartment curves")
+        curves, _ = compartment_curves(run).unique_by_moment()
     measured.check_moments(curves.moment_Nm, name)
+    out.mkdir(parents=True, exist_ok=True)
     rows = residuals(measured, curves, noise)
     test = consistency(rows)
     feats = features(measured, curves, noise)
@@ -100,14 +105,8 @@ def plot_curves(measured: MeasuredData, curves, noise: NoiseModel, out_png: Path
             ax.errorbar(measured.moment_Nm[ok], y[ok], yerr=2 * noise.sigma(c, y[ok]), fmt="o", ms=4, mfc="none",
                         color=_COLOUR[side], capsize=2, label="measured, 2 sigma")
         ax.set_title(c.replace("_", " "), fontsize=9)
-        ax.set_xlabel("moment (N m): valgus < 0 < varus")
-        ax.set_ylabel(UNIT_OF[c])
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
-    fig.tight_layout()
-    FigureCanvasAgg(fig)
-    fig.savefig(out_png, dpi=120)
-    return out_png
+        _finish(ax, UNIT_OF[c])
+    return _save(fig, out_png)
 
 
 def plot_residuals(rows, out_png: Path) -> Path:
@@ -120,10 +119,18 @@ def plot_residuals(rows, out_png: Path) -> Path:
             x, z = np.array(pts).T
             ax.plot(x, z, marker, mfc="none", color=_COLOUR[c.split("_")[0]], label=c.replace("_", " "))
     ax.axhspan(-2, 2, color="0.9", zorder=0)
-    ax.set_xlabel("moment (N m)")
-    ax.set_ylabel("z = (measured - model) / sigma")
+    _finish(ax, "z = (measured - model) / sigma")
+    return _save(fig, out_png)
+
+
+def _finish(ax, ylabel: str) -> None:
+    ax.set_xlabel("moment (N m): valgus < 0 < varus")
+    ax.set_ylabel(ylabel)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
+
+
+def _save(fig: Figure, out_png: Path) -> Path:
     fig.tight_layout()
     FigureCanvasAgg(fig)
     fig.savefig(out_png, dpi=120)

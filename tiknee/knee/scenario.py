@@ -151,10 +151,13 @@ class SweepScenario:
         contact). What a tighter tolerance
         changes is measured by ``tiknee run tolerance_effect``; the tibia's axial balance is
         tested (tests/test_knee.py)
-    accept_force, stall_steps : a state whose residual stalls (no 5 % gain in ``stall_steps``
-        increments) below ``accept_force`` is kept, marked ``converged = False`` in the run file
-        and the report (:class:`~tiknee.solver.LoadStep`); None makes such a state an error
-    ramp_steps, max_steps, check_every : increments per state
+    accept_force : relative residual below which a stalled state is kept, marked ``converged =
+        False`` in the run file and the report (:class:`~tiknee.solver.LoadStep`); None makes
+        such a state an error
+    stall_steps : increments over which a residual that gains less than 5 % counts as stalled
+    ramp_steps : increments of each state's load ramp
+    max_steps : the most increments a state may take
+    check_every : increments between convergence checks
     damping : "kinetic" (:class:`~tiknee.solver.KineticDamping`, the default here) or "adaptive"
         (the solver's default). Measured on the 1 mm knee, states 0, 3, 6, 9, 12 N m: 4450
         increments in all with kinetic damping, 6300 with adaptive (54.6 s against 75.6 s), the

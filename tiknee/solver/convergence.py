@@ -1,8 +1,9 @@
 """Host-side convergence and energy accounting of a load step (NumPy, from host copies of a State).
 
 Equilibrium (:meth:`Balance.measure`): the residual norm on the free DOFs (and on the free DOFs
-of every rigid body) below ``tol_force`` times a force scale (the largest of the external,
-reaction and internal force norms), the net residual force of every part (the sum over its own
+of every rigid body) below ``tol_force`` times a force scale (the larger of the applied and
+reaction force norms; the internal forces' norm only where neither is, a self-equilibrated
+state), the net residual force of every part (the sum over its own
 free nodes) below ``tol_force`` times the same scale, the moment residual of every rigid body and
 the net residual moment of every part (about its centroid) below ``tol_force`` times a moment
 scale, and the largest displacement change over the last ``check_every`` steps below

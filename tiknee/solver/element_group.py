@@ -107,8 +107,11 @@ class ElementGroup:
         """The kernel parameters of ``material``, which must be of the group's law (a change of
         moduli between steps, not of law: the kernels are compiled for one)."""
         if type(material) is not type(self.material):
-            raise TypeError(f"part '{self.part}': cannot change the law from {type(self.material).__name__} "
-                            f"to {type(material).__name__} after the model is built")
+            raise ValueError(f"part '{self.part}': cannot change the law from {type(self.material).__name__} "
+                             f"to {type(material).__name__} after the model is built")
+        if material.density != self.material.density:  # the mass (and time step) is the model's
+            raise ValueError(f"part '{self.part}': density {material.density:g} differs from the model's "
+                             f"{self.material.density:g}; a step may change moduli, not the mass")
         return self._kernel_params(material)
 
     def new_scratch(self) -> tuple:

@@ -20,6 +20,7 @@ from .damping import AdaptiveDamping
 from .errors import DivergenceError, NotConvergedError
 from .kernels import NS_PER_NODE_GATHER, NS_PER_NODE_UPDATE, Sum, gather_residual, update_nodes
 from .launch import serial_loop
+from .state import ForceBuffers
 from .timestep import max_frequency
 
 
@@ -110,6 +111,7 @@ class Solver:
         self.results: list[StepResult] = []
         self._control = model.control()
         self._load_factor = self._load_factor_next = 0.0  # of the increment being taken
+        self._probe = None  # the stable-step estimate's force buffers (made at its first use)
         self._phases = self._increment_phases()
         if timer is not None:
             self._phases = [(name, timer.wrap(name, call)) for name, call in self._phases]
@@ -299,9 +301,14 @@ class Solver:
         with the materials in force (the State's).
         """
         m, s = self.model, self.state
+        if self._probe is None:  # buffers of its own, with the State's materials in force
+            self._probe = ForceBuffers(m, params=s.params)
+        # the probe's contact slots as the State's (the gather sums them; they cancel in f - f0), and
+        # the State's own slots and spring forces left as the last increment made them
+        self._probe.slot_f.copy_from(s.slot_f)
         u = s.node_u.to_numpy()
-        f0 = m.constrained_force_np(u, s)
-        omega, _ = max_frequency(lambda du: m.constrained_force_np(u + du, s) - f0, m.node_mass_np,
+        f0 = m.constrained_force_np(u, self._probe)
+        omega, _ = max_frequency(lambda du: m.constrained_force_np(u + du, self._probe) - f0, m.node_mass_np,
                                  m.node_free_np, m.power_iteration_scale, iterations=60, rtol=1e-4)
         dt_max = m.time_step.safety * 2.0 / omega * self.damping.dt_fraction if omega > 0 else self.dt
         if dt_max < self.dt:
@@ -335,7 +342,9 @@ class Solver:
         return out
 
     def restore(self, snap: dict[str, np.ndarray]) -> None:
-        """Return to a :meth:`snapshot` (of this model)."""
+        """Return to a :meth:`snapshot` (of this model). The materials in force come back as kernel
+        parameters in the State (``state/params/*``); the restored Control names none, so the next
+        step's Control sets any it changes (snapshots older than the parameters keep the State's)."""
         try:
             self.state.restore(snap)
             c = self._control

@@ -40,10 +40,12 @@ class ForceBuffers:
     energy scratch and the springs' axial forces. A State is one; the model's build uses one of
     its own for the stable-step estimate, before any State exists."""
 
-    def __init__(self, model):
+    def __init__(self, model, params=None):
+        # params: the kernel parameters to use (shared, e.g. a State's); None: the reference materials'
         self.slot_f = ti.Vector.ndarray(3, float, max(model.n_slots, 1))
         self.parts = [g.part for g in model.groups]
-        self.params = [real_array(g.kernel_params(g.material)) for g in model.groups]
+        self.params = params if params is not None else [real_array(g.kernel_params(g.material))
+                                                         for g in model.groups]
         self.scratch = [g.new_scratch() for g in model.groups]
         self.spring_force = model.springs.new_force_array()
 
@@ -73,11 +75,13 @@ class State(ForceBuffers):
         """Put the kernel parameters of ``materials`` (part -> material, the group's law) in force;
         parts not named keep theirs."""
         index = {part: i for i, part in enumerate(self.parts)}
-        for part, material in materials.items():
-            if part not in index:
-                raise KeyError(f"Control.materials: part '{part}' has no element group (rigid or unknown); "
-                               f"groups: {self.parts}")
-            self.params[index[part]].from_numpy(model.groups[index[part]].kernel_params(material))
+        stray = [part for part in materials if part not in index]
+        if stray:
+            raise ValueError(f"Control.materials: parts {', '.join(stray)} have no element group (rigid or unknown); "
+                             f"the groups are {', '.join(self.parts)}")
+        values = {part: model.groups[index[part]].kernel_params(m) for part, m in materials.items()}  # all checked
+        for part, v in values.items():
+            self.params[index[part]].from_numpy(v)
 
     def snapshot(self) -> dict[str, np.ndarray]:
         """The checkpoint arrays of this State (format in the module docstring). The contact grids

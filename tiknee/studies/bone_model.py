@@ -64,9 +64,12 @@ def run_scenario(study: BoneModelStudy, out: Path, *, resume: bool = False, prog
                  metadata: dict | None = None) -> None:
     """``tiknee run bone_model``: the sweep with rigid, then with deformable bones."""
     from tiknee.knee.sweep import run_sweep
+    from tiknee.registry import finished
 
     for name, sc in build(study.element_size, study.moments_nm).items():
         path = out / name / "run.h5"
+        if resume and finished(path, len(sc.moments_nm)):
+            continue
         run_sweep(sc, path, resume=resume and path.exists(), progress=progress, metadata=metadata)
 
 

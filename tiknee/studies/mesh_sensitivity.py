@@ -38,7 +38,7 @@ class MeshSensitivityStudy:
     def __post_init__(self) -> None:
         if not self.sizes:
             raise ValueError("MeshSensitivityStudy.sizes = (none): expected at least one element size, mm")
-        if len(set(self.sizes)) != len(self.sizes):
+        if len({f"{h:g}" for h in self.sizes}) != len(self.sizes):  # each its own run file, h<size>
             raise ValueError(f"MeshSensitivityStudy.sizes = {','.join(f'{h:g}' for h in self.sizes)}: "
                              "expected each size once")
         build(self.sizes, self.moments_nm)  # each sweep checks its own size and moments
@@ -77,9 +77,12 @@ def run_scenario(study: MeshSensitivityStudy, out: Path, *, resume: bool = False
                  metadata: dict | None = None) -> None:
     """``tiknee run mesh_sensitivity``: one sweep per size, each resumable."""
     from tiknee.knee.sweep import run_sweep
+    from tiknee.registry import finished
 
     for sc in build(study.sizes, study.moments_nm):
         path = out / _label(sc) / "run.h5"
+        if resume and finished(path, len(sc.moments_nm)):
+            continue
         run_sweep(sc, path, resume=resume and path.exists(), progress=progress, metadata=metadata)
 
 

@@ -34,9 +34,10 @@ class ToleranceStudy:
     tolerances: tuple[float, ...] = (2e-3, 5e-4)
 
     def __post_init__(self) -> None:
-        if len(self.tolerances) != 2:
+        if len(self.tolerances) != 2 or not self.tolerances[0] > self.tolerances[1] \
+                or f"{self.tolerances[0]:g}" == f"{self.tolerances[1]:g}":
             raise ValueError(f"ToleranceStudy.tolerances = {','.join(f'{t:g}' for t in self.tolerances)}: "
-                             "expected two tolerances, the loose one first")
+                             "expected two different tolerances, the loose one first")
         build(self.element_size, self.moments_nm, self.tolerances)  # each sweep checks its settings
 
     def as_dict(self) -> dict:
@@ -72,10 +73,12 @@ def run_scenario(study: ToleranceStudy, out: Path, *, resume: bool = False, prog
     """``tiknee run tolerance_effect``: the sweep at each tolerance on one built model."""
     from tiknee.knee.sweep import build as build_knee
     from tiknee.knee.sweep import run_sweep
+    from tiknee.registry import finished
 
     scs = build(study.element_size, study.moments_nm, study.tolerances)
-    knee = build_knee(scs[0])
-    for sc in scs:
+    todo = [sc for sc in scs if not (resume and finished(_path(out, sc), len(sc.moments_nm)))]
+    knee = build_knee(scs[0]) if todo else None
+    for sc in todo:
         path = _path(out, sc)
         run_sweep(sc, path, resume=resume and path.exists(), progress=progress, metadata=metadata, knee=knee)
 
