@@ -219,10 +219,10 @@ def test_deformable_bones_converge_and_balance(tmp_path):
 @pytest.mark.slow
 def test_bone_model_summary_reads_run_files(coarse_run, tmp_path):
     """The Table-2-style comparison on real run files: one run against itself differs by nothing."""
-    from tiknee.studies import bone_model
+    from tiknee.post.studies import bone_rows, bone_table
 
     full, _, _, knee = coarse_run
-    result = bone_model.summarise_runs({"rigid": full, "deformable": full})
+    result = bone_rows({"rigid": full, "deformable": full})
     assert result["moments_Nm"] == list(MOMENTS)
     assert all(row["rmse"] == 0.0 and row["fse_pct"] == 0.0 for row in result["rows"])
     assert result["runs"]["rigid"]["converged"] == [True] * len(MOMENTS)
@@ -232,9 +232,9 @@ def test_bone_model_summary_reads_run_files(coarse_run, tmp_path):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         one = run_sweep(scenario, tmp_path / "one.h5", progress=False, stop_after=1, knee=knee)
-    result = bone_model.summarise_runs({"rigid": full, "deformable": one})
+    result = bone_rows({"rigid": full, "deformable": one})
     assert result["moments_Nm"] == [MOMENTS[0]] and result["not_compared_Nm"]["rigid"] == list(MOMENTS[1:])
-    assert "Not compared" in bone_model.table(result)
+    assert "Not compared" in bone_table(result)
 
 
 @pytest.mark.slow

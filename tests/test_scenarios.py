@@ -41,7 +41,9 @@ def test_mesh_sensitivity_build_and_table():
     rows = [{"element_size_mm": h, "femoral_cartilage": 1, "tibial_cartilage": 1, "menisci": 1, "max_peak_MPa": p,
              "change_vs_finest_pct": 100 * (p - 1.0), "steps": [10], "wall_s": 1.0}
             for h, p in ((2.0, 1.2), (1.0, 1.0))]
-    text = mesh_sensitivity.table(rows)
+    from tiknee.post.studies import mesh_table
+
+    text = mesh_table(rows)
     assert "+20.00" in text and text.index("| 2 |") < text.index("| 1 |")
 
 
@@ -96,7 +98,9 @@ def test_passive_flexion_run_file_resumes_to_the_uninterrupted_result(tmp_path, 
 
     report = make_report(part, tmp_path / "report")  # tiknee report reads every run the runner writes
     assert "flexion 5 deg" in report.read_text() and not (tmp_path / "report" / "fig11_normalised.png").exists()
-    rows = passive_flexion.rows_from(part)
+    from tiknee.post.studies import flexion_rows
+
+    rows = flexion_rows(part)
     assert [r["prescribed_flexion_deg"] for r in rows] == [0.0, 5.0]
     assert abs(rows[1]["flexion_deg"] - 5.0) < 0.05 and rows[1]["medial_force_N"] > 0
     written = passive_flexion.summarise(sc, part.parent)  # what ``tiknee run passive_flexion`` writes
@@ -109,6 +113,7 @@ def test_bone_model_builds_both_scenarios_and_compares_like_table2():
     import numpy as np
     import pytest
 
+    from tiknee.post.studies import bone_compare, bone_table
     from tiknee.studies import bone_model
 
     scs = bone_model.build(element_size=2.0, moments=(0, 5, -5))
@@ -126,15 +131,15 @@ def test_bone_model_builds_both_scenarios_and_compares_like_table2():
                                medial_share=np.array([57.0, 79.0, 35.0]))
 
     kin = {"rigid": np.zeros((3, 6)), "deformable": np.full((3, 6), 0.1)}
-    res = bone_model.compare({"rigid": curves(0.0), "deformable": curves(3.0)}, kin, {"rigid": m, "deformable": m})
+    res = bone_compare({"rigid": curves(0.0), "deformable": curves(3.0)}, kin, {"rigid": m, "deformable": m})
     lat = next(r for r in res["rows"] if r["quantity"] == "lateral_force")
     # RMSE of a uniform 3 N shift is 3 N; FSE over the larger maximum (223 N)
     assert lat["rmse"] == pytest.approx(3.0) and lat["fse_pct"] == pytest.approx(300.0 / 223.0)
     assert next(r for r in res["rows"] if r["quantity"] == "medial_peak_pressure")["rmse"] == 0.0
     assert res["kinematics_max_abs_diff"]["varus_deg"] == pytest.approx(0.1)
-    assert "| %FSE |" in bone_model.table(res)
+    assert "| %FSE |" in bone_table(res)
     with pytest.raises(ValueError, match="different states"):
-        bone_model.compare({"rigid": curves(0.0), "deformable": curves(0.0)}, kin, {"rigid": m, "deformable": m[:2]})
+        bone_compare({"rigid": curves(0.0), "deformable": curves(0.0)}, kin, {"rigid": m, "deformable": m[:2]})
 
 
 def test_tiknee_run_options_reach_the_scenario():

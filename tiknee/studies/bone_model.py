@@ -21,11 +21,6 @@ import dataclasses
 import json
 from dataclasses import dataclass
 from pathlib import Path
-from types import SimpleNamespace
-
-MODELS = ("rigid", "deformable")
-QUANTITIES = (("lateral_force", "N"), ("medial_force", "N"), ("lateral_peak_pressure", "MPa"),
-              ("medial_peak_pressure", "MPa"))
 
 
 @dataclass(frozen=True)
@@ -85,12 +80,14 @@ def summarise(study: BoneModelStudy, out: Path) -> list[Path]:
         with RunFile(path) as r:
             if not r.n_states:
                 return []
-    result = summarise_runs(runs)
+    from tiknee.post.studies import bone_rows, bone_table
+
+    result = bone_rows(runs)
     size = scenarios["rigid"].element_size
     result["element_size_mm"] = size
     (out / "bone_model.json").write_text(json.dumps(result, indent=2))
     md = ("# Rigid against deformable bones (Mootanah et al. 2014, Table 2 style)\n\n"
-          f"Element size {size:g} mm in cartilage and menisci.\n\n" + table(result) + "\n")
+          f"Element size {size:g} mm in cartilage and menisci.\n\n" + bone_table(result) + "\n")
     (out / "bone_model.md").write_text(md)
     return [out / "bone_model.md", out / "bone_model.json"]
 
@@ -105,94 +102,6 @@ def build(element_size: float | None = None, moments=None):
     if moments is not None:
         base = dataclasses.replace(base, moments_nm=tuple(float(m) for m in moments))
     return {name: dataclasses.replace(base, model=KneeModelSettings(rigid_bones=(name == "rigid"), horns_slide=False))
-            for name in MODELS}
+            for name in ("rigid", "deformable")}
 
 
-def compare(curves: dict, kinematics: dict, moments: dict) -> dict:
-    """The Table-2-style comparison of the two runs' curves (no Taichi).
-
-    ``curves``: model -> :class:`~tiknee.post.CompartmentCurves`; ``kinematics``: model ->
-    (n_states, 6) array; ``moments``: model -> the states' moments (must agree).
-    """
-    import numpy as np
-
-    from tiknee.io import KINEMATICS_NAMES
-    from tiknee.post.metrics import fse_percent, rmse
-
-    a, b = (np.asarray(moments[m], float) for m in MODELS)
-    if a.shape != b.shape or not np.array_equal(a, b):
-        raise ValueError(f"the two runs have different states: rigid {a.tolist()}, deformable {b.tolist()}")
-    rows = []
-    for q, unit in QUANTITIES:
-        r, d = (np.asarray(getattr(curves[m], q), float) for m in MODELS)
-        rows.append({"quantity": q, "unit": unit, "rmse": rmse(r, d), "max_rigid": float(r.max()),
-                     "max_deformable": float(d.max()), "fse_pct": fse_percent(r, d),
-                     "max_abs_diff": float(np.abs(r - d).max()),
-                     "moment_of_max_diff_Nm": float(a[int(np.argmax(np.abs(r - d)))])})
-    kr, kd = (np.asarray(kinematics[m], float) for m in MODELS)
-    kin = {name: float(np.abs(kr[:, j] - kd[:, j]).max()) for j, name in enumerate(KINEMATICS_NAMES)}
-    share = {m: np.asarray(curves[m].medial_share, float) for m in MODELS}
-    return {"moments_Nm": a.tolist(), "rows": rows, "kinematics_max_abs_diff": kin,
-            "medial_share_max_abs_diff_pct": float(np.abs(share["rigid"] - share["deformable"]).max())}
-
-
-def summarise_runs(runs: dict[str, Path]) -> dict:
-    """Read both run files and compare them; adds each run's element counts, increments and time."""
-    import numpy as np
-
-    from tiknee.io import RunFile
-    from tiknee.post import compartment_curves
-
-    curves, kin, moments, info = {}, {}, {}, {}
-    for m, path in runs.items():
-        with RunFile(path) as r:
-            curves[m] = compartment_curves(r)
-            kin[m] = np.array([r.state(i)["kinematics"] for i in range(r.n_states)])
-            moments[m] = curves[m].moment_Nm
-            attrs = [r.state_attrs(i) for i in range(r.n_states)]
-            info[m] = {"elements": int(sum(len(cells) for _, cells in r.parts.values())),
-                       "bone_elements": int(sum(len(r.parts[p][1]) for p in ("tibia", "fibula") if p in r.parts)),
-                       "increments": [int(s["n_steps"]) for s in attrs],
-                       "converged": [bool(s["converged"]) for s in attrs],
-                       "solve_s": float(sum(s["wall_s"] for s in attrs))}
-    # compare the states both runs have (an interrupted run, to be resumed, has fewer)
-    common = [float(m) for m in moments["rigid"] if m in set(np.asarray(moments["deformable"]).tolist())]
-    missing = {k: [float(m) for m in moments[k] if m not in common] for k in MODELS}
-    sub_c, sub_k = {}, {}
-    for k in MODELS:
-        idx = [int(np.flatnonzero(np.asarray(moments[k]) == m)[0]) for m in common]
-        sub_c[k] = SimpleNamespace(moment_Nm=np.asarray(common), medial_share=np.asarray(curves[k].medial_share)[idx],
-                                   **{q: np.asarray(getattr(curves[k], q))[idx] for q, _ in QUANTITIES})
-        sub_k[k] = kin[k][idx]
-    out = compare(sub_c, sub_k, {k: common for k in MODELS})
-    out["runs"] = info
-    out["not_compared_Nm"] = missing
-    return out
-
-
-def table(result: dict) -> str:
-    lines = ["| | " + " | ".join(f"{q.replace('_', ' ')} ({u})" for q, u in QUANTITIES) + " |",
-             "|---" * (len(QUANTITIES) + 1) + "|"]
-    rows = result["rows"]
-    lines.append("| RMSE (rigid vs deformable) | " + " | ".join(f"{r['rmse']:.4g}" for r in rows) + " |")
-    lines.append("| maximum value | " + " | ".join(f"{max(r['max_rigid'], r['max_deformable']):.4g}" for r in rows)
-                 + " |")
-    lines.append("| %FSE | " + " | ".join(f"{r['fse_pct']:.2f} %" for r in rows) + " |")
-    lines.append("| largest difference (at N m) | " + " | ".join(
-        f"{r['max_abs_diff']:.3g} ({r['moment_of_max_diff_Nm']:+g})" for r in rows) + " |")
-    kin = result["kinematics_max_abs_diff"]
-    lines += ["", "Largest kinematic differences: " + ", ".join(f"{k} {v:.3g}" for k, v in kin.items())
-              + f"; medial share {result['medial_share_max_abs_diff_pct']:.2f} points."]
-    skipped = {k: v for k, v in result.get("not_compared_Nm", {}).items() if v}
-    if skipped:
-        lines += ["", "Not compared (states only one run has, e.g. an interrupted run to resume): "
-                  + "; ".join(f"{k} {', '.join(f'{m:+g}' for m in v)} N m" for k, v in skipped.items()) + "."]
-    runs = result.get("runs")
-    if runs:
-        lines += ["", "| bones | elements | of which bone | states converged | increments (min / mean / max) | "
-                      "solve s |", "|---|---|---|---|---|---|"]
-        for m, r in runs.items():
-            inc = r["increments"]
-            lines.append(f"| {m} | {r['elements']} | {r['bone_elements']} | {sum(r['converged'])} / {len(inc)} | "
-                         f"{min(inc)} / {sum(inc) / len(inc):.0f} / {max(inc)} | {r['solve_s']:.0f} |")
-    return "\n".join(lines)

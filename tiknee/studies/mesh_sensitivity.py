@@ -99,44 +99,12 @@ def summarise(study: MeshSensitivityStudy, out: Path) -> list[Path]:
                     runs[sc.element_size] = path
     if not runs:
         return []
-    rows = summarise_runs(runs)
+    from tiknee.post.studies import mesh_rows, mesh_table
+
+    rows = mesh_rows(runs)
     (out / "mesh_sensitivity.json").write_text(json.dumps(rows, indent=2))
-    md = "# Mesh sensitivity (Mootanah et al. 2014, Table 1 style)\n\n" + table(rows) + "\n"
+    md = "# Mesh sensitivity (Mootanah et al. 2014, Table 1 style)\n\n" + mesh_table(rows) + "\n"
     (out / "mesh_sensitivity.md").write_text(md)
     return [out / "mesh_sensitivity.md", out / "mesh_sensitivity.json"]
 
 
-def summarise_runs(runs: dict[float, Path]) -> list[dict]:
-    """Rows of the table from the run files (no Taichi)."""
-    from tiknee.io import RunFile
-    from tiknee.post import compartment_curves
-
-    rows = []
-    for h, path in runs.items():
-        with RunFile(path) as r:
-            c = compartment_curves(r)
-            n = {k: int(len(cells)) for k, (_, cells) in r.parts.items()}
-            steps = [r.state_attrs(i)["n_steps"] for i in range(r.n_states)]
-            wall = sum(r.state_attrs(i)["wall_s"] for i in range(r.n_states))
-        rows.append({"element_size_mm": h, "femoral_cartilage": n["femoral_cartilage"],
-                     "tibial_cartilage": n["medial_tibial_cartilage"] + n["lateral_tibial_cartilage"],
-                     "menisci": n["medial_meniscus"] + n["lateral_meniscus"],
-                     "moments_Nm": [float(m) for m in c.moment_Nm],
-                     "medial_peak_MPa": [float(p) for p in c.medial_peak_pressure],
-                     "lateral_peak_MPa": [float(p) for p in c.lateral_peak_pressure],
-                     "max_peak_MPa": float(max(c.medial_peak_pressure.max(), c.lateral_peak_pressure.max())),
-                     "steps": steps, "wall_s": wall})
-    finest = min(rows, key=lambda r: r["element_size_mm"])["max_peak_MPa"]
-    for r in rows:
-        r["change_vs_finest_pct"] = 100.0 * (r["max_peak_MPa"] - finest) / finest
-    return rows
-
-
-def table(rows: list[dict]) -> str:
-    lines = ["| element size (mm) | femoral cartilage | tibial cartilage | menisci | max peak pressure (MPa) | "
-             "change vs finest (%) | steps | wall s |", "|---|---|---|---|---|---|---|---|"]
-    for r in sorted(rows, key=lambda r: -r["element_size_mm"]):
-        lines.append(f"| {r['element_size_mm']:g} | {r['femoral_cartilage']} | {r['tibial_cartilage']} | "
-                     f"{r['menisci']} | {r['max_peak_MPa']:.3f} | {r['change_vs_finest_pct']:+.2f} | "
-                     f"{sum(r['steps'])} | {r['wall_s']:.0f} |")
-    return "\n".join(lines)

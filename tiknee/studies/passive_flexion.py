@@ -185,55 +185,6 @@ def solve(sc: PassiveFlexionScenario, path: Path, resume: bool = False, metadata
         writer.close()
 
 
-def rows_from(path: Path) -> list[dict]:
-    """The table rows of a passive-flexion run file (read without Taichi); the compartment forces
-    are the post-processor's (:func:`tiknee.post.compartment_curves`)."""
-    from tiknee.io import RunFile
-    from tiknee.io.runfile import KINEMATICS_NAMES
-    from tiknee.post import compartment_curves
-
-    rows = []
-    with RunFile(path) as rf:
-        names = rf.ligament_names
-        curves = compartment_curves(rf)
-        for i in range(rf.n_states):
-            st = rf.state(i)
-            row = {"prescribed_flexion_deg": float(st["prescribed_flexion_deg"])}
-            row.update({k: float(v) for k, v in zip(KINEMATICS_NAMES, st["kinematics"])})
-            row.update({"medial_force_N": float(curves.medial_force[i]),
-                        "lateral_force_N": float(curves.lateral_force[i]),
-                        "ligament_force_N": {n: float(np.linalg.norm(f)) for n, f in zip(names, st["ligament_force"])},
-                        "steps": int(st["n_steps"]), "residual": float(st["residual"]), "wall_s": float(st["wall_s"])})
-            rows.append(row)
-    return rows
-
-
-def plot(rows: list[dict], out_png: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    a = [r["prescribed_flexion_deg"] for r in rows]
-    fig, ax = plt.subplots(1, 2, figsize=(10, 4))
-    for k in ("varus_deg", "internal_rotation_deg"):
-        ax[0].plot(a, [r[k] for r in rows], marker="o", label=k.replace("_deg", ""))
-    ax[0].set_xlabel("flexion (deg)")
-    ax[0].set_ylabel("rotation (deg)")
-    ax[0].legend()
-    ax[0].grid(alpha=0.3)
-    for k in ("medial_mm", "anterior_mm", "distraction_mm"):
-        ax[1].plot(a, [r[k] for r in rows], marker="o", label=k.replace("_mm", ""))
-    ax[1].set_xlabel("flexion (deg)")
-    ax[1].set_ylabel("translation (mm)")
-    ax[1].legend()
-    ax[1].grid(alpha=0.3)
-    fig.suptitle("Passive flexion: tibia relative to femur (Grood-Suntay)")
-    fig.tight_layout()
-    fig.savefig(out_png, dpi=120)
-    plt.close(fig)
-
-
 def run_files(sc: PassiveFlexionScenario, out: Path) -> list:
     """The run file this scenario writes under ``out`` (:class:`tiknee.registry.RunTarget`)."""
     from tiknee.registry import RunTarget
@@ -257,14 +208,16 @@ def summarise(sc: PassiveFlexionScenario, out: Path) -> list[Path]:
     from tiknee.io import RunFile
 
     path = out / "run.h5"
-    rows = rows_from(path)
+    from tiknee.post.studies import flexion_plot, flexion_rows
+
+    rows = flexion_rows(path)
     with RunFile(path) as rf:
         failure = rf.failure
     stopped = None
     if failure:
         stopped = {"prescribed_flexion_deg": sc.angles_deg[int(failure["state"])], "failed": failure["message"]}
     (out / "passive_flexion.json").write_text(json.dumps(rows + ([stopped] if stopped else []), indent=2))
-    plot(rows, out / "passive_flexion.png")
+    flexion_plot(rows, out / "passive_flexion.png")
     solve_s = sum(r["wall_s"] for r in rows)
     lines = [f"# Passive flexion (0 to {max(sc.angles_deg):g} deg)", "",
              f"Element size {sc.element_size:g} mm, axial load {sc.axial_n:g} N, {sc.damping} damping, "
