@@ -190,6 +190,8 @@ CASES = [
     ("report, truncated end", "truncated end", ["report", "{out}"], 2, "cut.h5"),
     ("report, HDF5 but not a run", "hdf5 not a run", ["report", "{out}"], 2, "not a tiknee run file"),
     ("no command", None, [], 2, "command"),
+    ("export, missing run", None, ["export", "{out}/run.h5", "--vtk", "{out}_v"], 2, "no such run file"),
+    ("export, --vtk a file", "file", ["export", "{out}/run.h5", "--vtk", "{out}"], 2, "is a file"),
     ("diagnose, unknown column", 'scenario text:moment_Nm,medial_forse_exp\n0,1\n', ["diagnose", "--measured", "{out}",
      "--out", "{out}_d"], 2, "unknown column 'medial_forse_exp'"),
     ("diagnose, a moment not in the scenario", 'scenario text:moment_Nm,medial_force_exp\n0,1\n2.5,3\n',

@@ -322,6 +322,13 @@ def build_parser(scenario: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("run", help="the run's HDF5 file, e.g. output/mootanah2014/run.h5")
     p.add_argument("--out", default=None, help="folder for report.md and the figures (default: the run file's folder)")
     p.add_argument("--debug", action="store_true", help="show the Python traceback of an error")
+    e = sub.add_parser("export", help="a run file as ParaView files (no Taichi)",
+                       description="Write every complete state of a run file as a VTK unstructured grid "
+                                   "(DIR/state_<i>.vtu: displacement, contact pressure, normal force and gap, part id) "
+                                   "and DIR/run.pvd, the collection ParaView plays with the moment as its time.")
+    e.add_argument("run", help="the run's HDF5 file")
+    e.add_argument("--vtk", required=True, metavar="DIR", help="folder for the .vtu files and run.pvd")
+    e.add_argument("--debug", action="store_true", help="show the Python traceback of an error")
     d = sub.add_parser("diagnose", help="measured data against a baseline run: residuals and features",
                        description="Compare measured compartment data (a CSV with the columns of "
                                    "tiknee/data/mootanah2014_table5.csv) with a baseline sweep: residuals, the "
@@ -457,6 +464,20 @@ def _diagnose(args: argparse.Namespace) -> None:
     print(f"report:   {out / 'diagnosis.md'}")
 
 
+def _export(args: argparse.Namespace) -> None:
+    """``tiknee export RUN.h5 --vtk DIR``: every complete state as a .vtu and a run.pvd (no Taichi)."""
+    path, out = Path(args.run), Path(args.vtk)
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--vtk {out}: is a file; expected a folder")
+    _check_run_file(path)
+    _prepare_out(out)
+    from .io.vtk_export import export_vtk
+
+    done = export_vtk(path, out)
+    print(f"{len(done['states'])} states, parts (part_id) {', '.join(done['parts'])}")
+    print(done["pvd"])
+
+
 def _check_run_file(path: Path) -> None:
     """Open the run file once before anything is written (a bad file: one line, nothing written)."""
     from .io import RunFile, RunFileError
@@ -506,6 +527,8 @@ def main(argv: list[str] | None = None) -> int:
             _scenario_file(args)
         elif args.command == "diagnose":
             _diagnose(args)
+        elif args.command == "export":
+            _export(args)
         else:
             _report(args)
     except UsageError as exc:
