@@ -447,11 +447,10 @@ def _diagnose(args: argparse.Namespace) -> None:
                                 f"{run})") from None
     _prepare_out(out)
     from .diagnose.report import diagnose_run
-    from .diagnose.measured import MeasuredDataError as _Err
 
     try:
         result = diagnose_run(measured, run, out, noise)
-    except (_Err, ValueError) as exc:
+    except ValueError as exc:  # MeasuredDataError is one
         raise UsageError(str(exc)) from None
     t = result["consistency"]
     print(f"{result['verdict']}: chi^2 {t['chi2']:.1f} over {t['dof']} residuals, p = {t['p']:.3g}")

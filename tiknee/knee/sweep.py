@@ -133,17 +133,39 @@ def run_sweep(scenario: SweepScenario, path: str | Path, *, resume: bool = False
     return path
 
 
-def run_files(scenario: SweepScenario, out: Path) -> list:
-    """The sweep's one run file, OUT/run.h5 (:class:`tiknee.registry.RunTarget`)."""
+def sweep_targets(sweeps) -> list:
+    """The run files of (path, :class:`SweepScenario`) pairs (:class:`tiknee.registry.RunTarget`)."""
     from ..registry import RunTarget
 
-    return [RunTarget(Path(out) / "run.h5", scenario.as_dict(), len(scenario.moments_nm))]
+    return [RunTarget(Path(path), sc.as_dict(), len(sc.moments_nm)) for path, sc in sweeps]
+
+
+def run_sweeps(sweeps, *, resume: bool = False, progress: bool = True, metadata: dict | None = None,
+               one_model: bool = False) -> None:
+    """Run (or resume) each (path, :class:`SweepScenario`) pair in turn; a resume skips the finished
+    ones without building their model. ``one_model``: the scenarios differ only in solver
+    settings, and the model built for the first one left to run serves them all."""
+    from ..registry import finished
+
+    todo = [(Path(p), sc) for p, sc in sweeps if not (resume and finished(Path(p), len(sc.moments_nm)))]
+    knee = build(todo[0][1]) if one_model and todo else None
+    for path, sc in todo:
+        run_sweep(sc, path, resume=resume and path.exists(), progress=progress, metadata=metadata, knee=knee)
+
+
+def _sweeps(scenario: SweepScenario, out: Path) -> list:
+    return [(Path(out) / "run.h5", scenario)]
+
+
+def run_files(scenario: SweepScenario, out: Path) -> list:
+    """The sweep's one run file, OUT/run.h5 (:class:`tiknee.registry.RunTarget`)."""
+    return sweep_targets(_sweeps(scenario, out))
 
 
 def run_scenario(scenario: SweepScenario, out: Path, *, resume: bool = False, progress: bool = True,
                  metadata: dict | None = None) -> None:
     """``tiknee run mootanah2014``: :func:`run_sweep` into OUT/run.h5."""
-    run_sweep(scenario, Path(out) / "run.h5", resume=resume, progress=progress, metadata=metadata)
+    run_sweeps(_sweeps(scenario, out), resume=resume, progress=progress, metadata=metadata)
 
 
 def summarise(scenario: SweepScenario, out: Path) -> list[Path]:

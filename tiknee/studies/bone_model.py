@@ -47,25 +47,23 @@ class BoneModelStudy:
         return dataclasses.asdict(self)
 
 
+def _sweeps(study: BoneModelStudy, out: Path) -> list:
+    return [(out / name / "run.h5", sc) for name, sc in build(study.element_size, study.moments_nm).items()]
+
+
 def run_files(study: BoneModelStudy, out: Path) -> list:
     """The rigid and the deformable run file (:class:`tiknee.registry.RunTarget`)."""
-    from tiknee.registry import RunTarget
+    from tiknee.knee.sweep import sweep_targets
 
-    return [RunTarget(out / name / "run.h5", sc.as_dict(), len(sc.moments_nm))
-            for name, sc in build(study.element_size, study.moments_nm).items()]
+    return sweep_targets(_sweeps(study, out))
 
 
 def run_scenario(study: BoneModelStudy, out: Path, *, resume: bool = False, progress: bool = True,
                  metadata: dict | None = None) -> None:
     """``tiknee run bone_model``: the sweep with rigid, then with deformable bones."""
-    from tiknee.knee.sweep import run_sweep
-    from tiknee.registry import finished
+    from tiknee.knee.sweep import run_sweeps
 
-    for name, sc in build(study.element_size, study.moments_nm).items():
-        path = out / name / "run.h5"
-        if resume and finished(path, len(sc.moments_nm)):
-            continue
-        run_sweep(sc, path, resume=resume and path.exists(), progress=progress, metadata=metadata)
+    run_sweeps(_sweeps(study, out), resume=resume, progress=progress, metadata=metadata)
 
 
 def summarise(study: BoneModelStudy, out: Path) -> list[Path]:

@@ -65,25 +65,23 @@ def _label(sc) -> str:
     return f"h{sc.element_size:g}"
 
 
+def _sweeps(study: MeshSensitivityStudy, out: Path) -> list:
+    return [(out / _label(sc) / "run.h5", sc) for sc in build(study.sizes, study.moments_nm)]
+
+
 def run_files(study: MeshSensitivityStudy, out: Path) -> list:
     """One run file per element size (:class:`tiknee.registry.RunTarget`)."""
-    from tiknee.registry import RunTarget
+    from tiknee.knee.sweep import sweep_targets
 
-    return [RunTarget(out / _label(sc) / "run.h5", sc.as_dict(), len(sc.moments_nm))
-            for sc in build(study.sizes, study.moments_nm)]
+    return sweep_targets(_sweeps(study, out))
 
 
 def run_scenario(study: MeshSensitivityStudy, out: Path, *, resume: bool = False, progress: bool = True,
                  metadata: dict | None = None) -> None:
     """``tiknee run mesh_sensitivity``: one sweep per size, each resumable."""
-    from tiknee.knee.sweep import run_sweep
-    from tiknee.registry import finished
+    from tiknee.knee.sweep import run_sweeps
 
-    for sc in build(study.sizes, study.moments_nm):
-        path = out / _label(sc) / "run.h5"
-        if resume and finished(path, len(sc.moments_nm)):
-            continue
-        run_sweep(sc, path, resume=resume and path.exists(), progress=progress, metadata=metadata)
+    run_sweeps(_sweeps(study, out), resume=resume, progress=progress, metadata=metadata)
 
 
 def summarise(study: MeshSensitivityStudy, out: Path) -> list[Path]:
@@ -91,8 +89,7 @@ def summarise(study: MeshSensitivityStudy, out: Path) -> list[Path]:
     from tiknee.io import RunFile
 
     runs = {}
-    for sc in build(study.sizes, study.moments_nm):
-        path = out / _label(sc) / "run.h5"
+    for path, sc in _sweeps(study, out):
         if path.exists():
             with RunFile(path) as r:
                 if r.n_states:

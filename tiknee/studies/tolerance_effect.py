@@ -60,27 +60,23 @@ def _path(out: Path, sc) -> Path:
     return out / f"tol{sc.tol_force:g}" / "run.h5"
 
 
+def _sweeps(study: ToleranceStudy, out: Path) -> list:
+    return [(_path(out, sc), sc) for sc in build(study.element_size, study.moments_nm, study.tolerances)]
+
+
 def run_files(study: ToleranceStudy, out: Path) -> list:
     """One run file per tolerance (:class:`tiknee.registry.RunTarget`)."""
-    from tiknee.registry import RunTarget
+    from tiknee.knee.sweep import sweep_targets
 
-    return [RunTarget(_path(out, sc), sc.as_dict(), len(sc.moments_nm))
-            for sc in build(study.element_size, study.moments_nm, study.tolerances)]
+    return sweep_targets(_sweeps(study, out))
 
 
 def run_scenario(study: ToleranceStudy, out: Path, *, resume: bool = False, progress: bool = True,
                  metadata: dict | None = None) -> None:
     """``tiknee run tolerance_effect``: the sweep at each tolerance on one built model."""
-    from tiknee.knee.sweep import build as build_knee
-    from tiknee.knee.sweep import run_sweep
-    from tiknee.registry import finished
+    from tiknee.knee.sweep import run_sweeps
 
-    scs = build(study.element_size, study.moments_nm, study.tolerances)
-    todo = [sc for sc in scs if not (resume and finished(_path(out, sc), len(sc.moments_nm)))]
-    knee = build_knee(scs[0]) if todo else None
-    for sc in todo:
-        path = _path(out, sc)
-        run_sweep(sc, path, resume=resume and path.exists(), progress=progress, metadata=metadata, knee=knee)
+    run_sweeps(_sweeps(study, out), resume=resume, progress=progress, metadata=metadata, one_model=True)
 
 
 def summarise(study: ToleranceStudy, out: Path) -> list[Path]:
