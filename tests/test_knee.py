@@ -239,9 +239,10 @@ def test_bone_model_summary_reads_run_files(coarse_run, tmp_path):
 
 @pytest.mark.slow
 def test_tiknee_diagnose_reads_a_run_and_writes_its_report(coarse_run, tmp_path):
-    """``tiknee diagnose`` on the coarse run with Table 5's measurements at its moments: the
-    report, the JSON and the figures are written, the force ratios say the sensor recorded less
-    than the model carries, and no cause is named (that step is not built)."""
+    """``tiknee diagnose --no-cause`` on the coarse run with Table 5's measurements at its moments:
+    the report, the JSON and the figures are written, the force ratios say the sensor recorded
+    less than the model carries, and no cause is sought (the cause is tested in
+    test_diagnose_hidden.py)."""
     import json
     from pathlib import Path
 
@@ -253,7 +254,8 @@ def test_tiknee_diagnose_reads_a_run_and_writes_its_report(coarse_run, tmp_path)
     rows = [ln for ln in table if ln and ln[0] in "-0123456789" and float(ln.split(",")[0]) in MOMENTS]
     measured = tmp_path / "measured.csv"
     measured.write_text("\n".join([header, *rows]) + "\n")
-    proc = tiknee("diagnose", "--measured", str(measured), "--run", str(full), "--out", str(tmp_path / "d"))
+    proc = tiknee("diagnose", "--measured", str(measured), "--run", str(full), "--no-cause", "--out",
+                  str(tmp_path / "d"))
     assert proc.returncode == 0, proc.stderr
     result = json.loads((tmp_path / "d" / "diagnosis.json").read_text())
     feats = {f["name"]: f for f in result["features"]}

@@ -329,20 +329,41 @@ def build_parser(scenario: str | None = None) -> argparse.ArgumentParser:
     e.add_argument("run", help="the run's HDF5 file")
     e.add_argument("--vtk", required=True, metavar="DIR", help="folder for the .vtu files and run.pvd")
     e.add_argument("--debug", action="store_true", help="show the Python traceback of an error")
-    d = sub.add_parser("diagnose", help="measured data against a baseline run: residuals and features",
+    d = sub.add_parser("diagnose", help="measured data against the knee model: what is wrong, its cause, the gain",
                        description="Compare measured compartment data (a CSV with the columns of "
-                                   "tiknee/data/mootanah2014_table5.csv) with a baseline sweep: residuals, the "
-                                   "consistency test under the noise model and the named features, with "
-                                   "OUT/diagnosis.md, diagnosis.json and figures. Naming a cause is not built yet.")
+                                   "tiknee/data/mootanah2014_table5.csv) with a baseline sweep (residuals, the "
+                                   "consistency test under the noise model, named features), name the cause among "
+                                   "the catalogue's mechanisms (fitted, cross-validated), write the extended scenario "
+                                   "and rerun it to measure the gain: OUT/diagnosis.md, diagnosis.json, figures, "
+                                   "extended_scenario.json. Every sweep is cached under OUT/cache, so a rerun "
+                                   "resumes.")
     d.add_argument("--measured", required=True, metavar="CSV", help="the measured data")
     d.add_argument("--run", default=None, metavar="RUN.h5",
-                   help="the baseline's run file (default: run the --scenario into OUT/baseline, resumed if there)")
+                   help="the baseline's run file (default: run the --scenario under OUT/cache); the cause is sought "
+                        "from the scenario stored in it")
     d.add_argument("--scenario", default="mootanah2014", help="the baseline scenario (default: %(default)s)")
     d.add_argument("--element-size", type=float, default=None, metavar="MM",
                    help="the baseline's element size, mm (default: the scenario's)")
+    d.add_argument("--screen-element-size", type=float, default=None, metavar="MM",
+                   help="fit the candidates on a coarser knee of this element size (default: the baseline's); "
+                        "the extended model is confirmed at the baseline's")
+    d.add_argument("--screen-moments", default=None, metavar="LIST",
+                   help="fit the candidates at these moments only, N m, e.g. 0,3,6,9,12,15,-3,-6,-9,-12,-15 "
+                        "(default: the baseline's)")
+    d.add_argument("--candidates", default=None, metavar="A,B",
+                   help="the mechanisms to try (default: all of " + ", ".join(_catalogue_names()) + ")")
+    d.add_argument("--refine", type=int, default=None, metavar="N",
+                   help="fit only the N best candidates of the linearised screening in earnest (default: all)")
+    d.add_argument("--max-evals", type=int, default=4, metavar="N",
+                   help="sweeps per candidate fit at most (default: %(default)s)")
+    d.add_argument("--workers", type=int, default=2, metavar="N", help="local worker processes (default: 2)")
+    d.add_argument("--dask", default=None, metavar="ADDRESS",
+                   help="run the sweeps on this Dask scheduler (tcp://host:8786) instead; its workers must see OUT")
     d.add_argument("--noise", default=None, metavar="LIST",
                    help="noise model over its defaults, name=value,...: force_rel, force_abs (N), pressure_rel, "
                         "pressure_abs (MPa) (default: 0.1, 5, 0.1, 0.1; tiknee/diagnose/noise.py says why)")
+    d.add_argument("--no-cause", action="store_true", help="residuals and features only (no candidate fits)")
+    d.add_argument("--no-confirm", action="store_true", help="do not rerun the extended model at the final mesh")
     d.add_argument("--out", required=True, help="folder for the report")
     d.add_argument("--quiet", action="store_true", help="no progress bar")
     d.add_argument("--debug", action="store_true", help="show the Python traceback of an error")
@@ -390,8 +411,73 @@ def _registered_name(scenario) -> str:
     return registry.name_of(scenario)
 
 
+def _catalogue_names() -> list[str]:
+    from .diagnose.mechanisms import CATALOGUE
+
+    return list(CATALOGUE)
+
+
+def _diagnose_baseline(args: argparse.Namespace, measured):
+    """The baseline scenario: the run file's stored one, or the registered scenario's."""
+    from . import registry
+    from .diagnose import MeasuredDataError
+
+    if args.run is not None:
+        from .io import RunFile
+        from .io.scenario_file import from_data
+
+        run = Path(args.run)
+        _check_run_file(run)
+        with RunFile(run) as rf:
+            name, stored = rf.meta.get("scenario_name"), rf.meta.get("scenario")
+        cls = registry.classes().get(name)
+        if cls is None or name != "mootanah2014":
+            raise UsageError(f"--run {run}: a '{name}' run; a diagnosis needs a mootanah2014 varus/valgus sweep")
+        try:
+            scenario = from_data(cls, stored, f"{run}: /scenario")
+        except ValueError as exc:
+            raise UsageError(f"--run {run}: its stored scenario cannot be read ({exc})") from None
+    else:
+        if args.scenario != "mootanah2014":
+            raise UsageError(f"--scenario {args.scenario}: a diagnosis needs a varus/valgus sweep; expected "
+                             "mootanah2014 (or --run RUN.h5 of one)")
+        entry = registry.SCENARIOS[args.scenario]
+        try:
+            scenario = registry.apply_options(argparse.Namespace(field_element_size=args.element_size), entry,
+                                              entry.cls())
+        except ValueError as exc:
+            raise UsageError(str(exc)) from None
+    try:
+        measured.check_moments(scenario.moments_nm, "mootanah2014")
+    except MeasuredDataError as exc:
+        raise UsageError(str(exc)) from None
+    return scenario
+
+
+def _screen_scenario(args: argparse.Namespace, baseline):
+    import dataclasses
+
+    changes = {}
+    if args.screen_element_size is not None:
+        changes["element_size"] = args.screen_element_size
+    if args.screen_moments is not None:
+        try:
+            moments = tuple(float(t) for t in args.screen_moments.split(",") if t.strip())
+        except ValueError:
+            raise UsageError(f"--screen-moments {args.screen_moments!r}: expected numbers, e.g. 0,5,10,-5,-10") \
+                from None
+        changes["moments_nm"] = moments
+    if not changes:
+        return None
+    try:
+        return dataclasses.replace(baseline, **changes)
+    except ValueError as exc:
+        raise UsageError(str(exc).replace("SweepScenario.moments_nm", "--screen-moments")
+                         .replace("SweepScenario.element_size", "--screen-element-size")) from None
+
+
 def _diagnose(args: argparse.Namespace) -> None:
-    """``tiknee diagnose``: the measured data against a baseline run (read, or run into OUT/baseline)."""
+    """``tiknee diagnose``: the measured data against a baseline sweep; the cause, extension and gain."""
     from .diagnose import MeasuredDataError, NoiseModel, read_measured
 
     try:
@@ -402,50 +488,75 @@ def _diagnose(args: argparse.Namespace) -> None:
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {out}: is a file; expected a folder")
-    if args.run is not None:
-        run = Path(args.run)
-        _check_run_file(run)
-    else:
-        from . import registry
+    for name in ("refine", "max_evals", "workers"):
+        v = getattr(args, name)
+        if v is not None and v < 1:
+            raise UsageError(f"--{name.replace('_', '-')} {v}: expected an integer >= 1")
+    if args.no_cause and args.run is not None:
+        _prepare_out(out)
+        _diagnose_features(measured, Path(args.run), out, noise)
+        return
+    baseline = _diagnose_baseline(args, measured)
+    screen = _screen_scenario(args, baseline)
+    from .diagnose.mechanisms import select
 
-        if args.scenario != "mootanah2014":
-            raise UsageError(f"--scenario {args.scenario}: a diagnosis needs a varus/valgus sweep; expected "
-                             "mootanah2014 (or --run RUN.h5 of one)")
-        entry = registry.SCENARIOS[args.scenario]
-        try:
-            scenario = registry.apply_options(argparse.Namespace(field_element_size=args.element_size), entry,
-                                              entry.cls())
-        except ValueError as exc:
-            raise UsageError(str(exc)) from None
-        try:
-            measured.check_moments(scenario.moments_nm, args.scenario)
-        except MeasuredDataError as exc:
-            raise UsageError(str(exc)) from None
-        run = out / "baseline" / "run.h5"
-        done = 0
-        if run.exists():
-            from .io import RunFileError, check_resume
-
-            try:
-                done = check_resume(run, scenario.as_dict(), {"precision": "f64", "backend": "cpu"})
-            except RunFileError as exc:
-                raise UsageError(f"{exc} (the baseline of an earlier diagnosis in {out}; choose another --out)") \
-                    from None
-        if done < len(scenario.moments_nm):
-            try:
-                arch = init_taichi("cpu", "f64")
-            except BackendError as exc:
-                raise UsageError(str(exc)) from None
-            from .io import RunFileWriteError
-            from .solver import SolverError
-
-            try:
-                entry.functions.run_scenario(scenario, run.parent, resume=run.exists(), progress=not args.quiet,
-                                             metadata={"backend": "cpu", "arch": arch, "precision": "f64"})
-            except (SolverError, RunFileWriteError) as exc:
-                raise RunFailed(f"the baseline run failed: {_last_line(exc)} (its finished states are kept in "
-                                f"{run})") from None
+    try:
+        select(args.candidates, screen or baseline)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
     _prepare_out(out)
+    from .diagnose.evaluate import Evaluator
+
+    evaluator = Evaluator(out / "cache", workers=args.workers, dask=args.dask)
+    if args.run is not None:
+        evaluator.adopt(Path(args.run), baseline)
+    if args.no_cause:
+        status = evaluator.ensure([baseline])
+        if status[0]:
+            raise RunFailed(f"the baseline run failed: {status[0]} (its finished states are kept in "
+                            f"{evaluator.path(baseline)})")
+        _diagnose_features(measured, evaluator.path(baseline), out, noise)
+        evaluator.close()
+        return
+    bar = None
+    if not args.quiet:
+        from tqdm import tqdm
+
+        bar = tqdm(unit="sweep", desc="diagnose")
+        evaluator.progress = bar.update
+    from .diagnose.pipeline import run_diagnosis
+
+    def log(msg: str) -> None:
+        if bar is not None:
+            bar.set_postfix_str(msg[:40])
+
+    try:
+        summ = run_diagnosis(measured, baseline, noise, out, evaluator, screen=screen, candidates=args.candidates,
+                             refine=args.refine, max_evals=args.max_evals, confirm=not args.no_confirm, log=log)
+    except RuntimeError as exc:
+        raise RunFailed(f"{_last_line(exc)} (every finished sweep is kept under {out / 'cache'}; rerun to "
+                        "resume)") from None
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    finally:
+        if bar is not None:
+            bar.close()
+        evaluator.close()
+    t = summ["consistency"]
+    print(f"baseline: chi^2 {t['chi2']:.1f} over {t['dof']} values, p = {t['p']:.3g}")
+    line = f"verdict: {summ['verdict']}"
+    if summ.get("final"):
+        f = summ["final"]
+        line += f": {f['name']} (" + ", ".join(f"{p['key'].split('.', 1)[1]} {p['value']:.3g}" + (
+            "" if p["se"] is None else f" +- {p['se']:.2g}") for p in f["parameters"]) + ")"
+    print(line)
+    conf = summ.get("extended", {}).get("confirmation")
+    if conf and "chi2" in conf:
+        print(f"extended model at the final mesh: chi^2 {summ['baseline_final']['chi2']:.1f} -> {conf['chi2']:.1f}")
+    print(f"report:   {out / 'diagnosis.md'}")
+
+
+def _diagnose_features(measured, run: Path, out: Path, noise) -> None:
     from .diagnose.report import diagnose_run
 
     try:
@@ -459,7 +570,6 @@ def _diagnose(args: argparse.Namespace) -> None:
         unit = "" if f["unit"] == "-" else f" {f['unit']}"
         print(f"{f['name']}: measured {f['measured']:.3g} +- {f['sigma']:.2g}{unit}, model {f['model']:.3g}{unit} "
               f"(z {f['z']:+.1f})")
-    print(f"cause: {result['cause_status']}")
     print(f"report:   {out / 'diagnosis.md'}")
 
 

@@ -261,7 +261,7 @@ def add_options(parser: argparse.ArgumentParser, entry: ScenarioEntry) -> None:
         group.add_argument(option, dest=dest, type=conv, default=None, metavar=metavar,
                            help=f"{text} (default: {_shown(default)}{optional})", **extra)
     for sc in entry.shortcuts:
-        current = _get(base, sc.path)
+        current = get_path(base, sc.path)
         dest = "shortcut_" + sc.flag.lstrip("-").replace("-", "_")
         if list(sc.values) == [""]:
             group.add_argument(sc.flag, dest=dest, action="store_true", help=sc.help)
@@ -271,17 +271,17 @@ def add_options(parser: argparse.ArgumentParser, entry: ScenarioEntry) -> None:
                                help=f"{sc.help} (default: {shown})")
 
 
-def _get(obj, path: str):
+def get_path(obj, path: str):
     for part in path.split("."):
         obj = getattr(obj, part)
     return obj
 
 
-def _replace(obj, path: str, value):
+def replace_path(obj, path: str, value):
     head, _, rest = path.partition(".")
     if not rest:
         return dataclasses.replace(obj, **{head: value})
-    return dataclasses.replace(obj, **{head: _replace(getattr(obj, head), rest, value)})
+    return dataclasses.replace(obj, **{head: replace_path(getattr(obj, head), rest, value)})
 
 
 def apply_options(args: argparse.Namespace, entry: ScenarioEntry, base):
@@ -302,7 +302,7 @@ def apply_options(args: argparse.Namespace, entry: ScenarioEntry, base):
     try:
         out = base
         for path, value in nested:
-            out = _replace(out, path, value)
+            out = replace_path(out, path, value)
         return dataclasses.replace(out, **kw) if kw else out
     except ValueError as exc:
         message = str(exc)

@@ -29,6 +29,8 @@ from ..materials import NeoHookean, StVenantKirchhoff, TransverselyIsotropic
 SOFT_DENSITY = 1.1e-9
 BONE_DENSITY = 1.9e-9
 LIGAMENT_NU = 0.45
+FACTORS = ("medial_tibial_cartilage_factor", "lateral_tibial_cartilage_factor", "medial_meniscus_factor",
+           "lateral_meniscus_factor")
 
 # the meniscal anchor rings with deformable bones: tied spring ends, not tissue (KneeModel)
 ANCHOR_PLACEHOLDER = StVenantKirchhoff(E=1e-3, nu=0.3, density=BONE_DENSITY)
@@ -57,6 +59,11 @@ class KneeMaterials:
     ligament_nu : ligament Poisson's ratio (not in the paper; see the module docstring)
     ligament_moduli : ligament -> {moment N m: Young's modulus MPa} at 15 N m varus, 0 and 15 N m
         valgus (Table 4), interpolated linearly in between
+    medial_tibial_cartilage_factor, lateral_tibial_cartilage_factor : multiply that compartment's
+        tibial cartilage modulus (1: Table 3; below 1: a degenerated, softer cartilage); the
+        ``cartilage_modulus`` mechanism of :mod:`tiknee.diagnose.mechanisms`
+    medial_meniscus_factor, lateral_meniscus_factor : multiply every modulus of that meniscus
+        (E1, E2, G12, G23; 1: Table 3); the ``meniscus`` mechanism
     """
 
     bone_E: float = 1000.0
@@ -73,8 +80,16 @@ class KneeMaterials:
     soft_density: float = SOFT_DENSITY
     ligament_nu: float = LIGAMENT_NU
     ligament_moduli: dict = field(default_factory=lambda: {k: dict(v) for k, v in TABLE4_MPA.items()})
+    medial_tibial_cartilage_factor: float = 1.0
+    lateral_tibial_cartilage_factor: float = 1.0
+    medial_meniscus_factor: float = 1.0
+    lateral_meniscus_factor: float = 1.0
 
     def __post_init__(self) -> None:
+        for name in FACTORS:
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v) and v > 0):
+                raise ValueError(f"KneeMaterials.{name} = {v!r}: expected a finite factor > 0 (1: the paper's)")
         if (not isinstance(self.ligament_moduli, dict)
                 or not all(isinstance(t, dict) for t in self.ligament_moduli.values())):
             raise ValueError(f"KneeMaterials.ligament_moduli = {self.ligament_moduli!r}: expected ligament -> "
@@ -95,12 +110,18 @@ class KneeMaterials:
     def bone(self) -> StVenantKirchhoff:
         return StVenantKirchhoff(E=self.bone_E, nu=self.bone_nu, density=self.bone_density)
 
-    def cartilage(self) -> StVenantKirchhoff:
-        return StVenantKirchhoff(E=self.cartilage_E, nu=self.cartilage_nu, density=self.soft_density)
+    def cartilage(self, factor: float = 1.0) -> StVenantKirchhoff:
+        return StVenantKirchhoff(E=factor * self.cartilage_E, nu=self.cartilage_nu, density=self.soft_density)
 
-    def meniscus(self) -> TransverselyIsotropic:
-        return TransverselyIsotropic(density=self.soft_density, E1=self.meniscus_E1, E2=self.meniscus_E2,
-                                     G12=self.meniscus_G12, G23=self.meniscus_G23, nu12=self.meniscus_nu12,
+    def tibial_cartilage(self, side: str) -> StVenantKirchhoff:
+        """The tibial cartilage of a compartment (``side``: "medial" or "lateral"), its factor applied."""
+        return self.cartilage(getattr(self, f"{side}_tibial_cartilage_factor"))
+
+    def meniscus(self, side: str | None = None) -> TransverselyIsotropic:
+        """The meniscus of Table 3; of a side (``side``: "medial" or "lateral"), its factor applied."""
+        k = 1.0 if side is None else getattr(self, f"{side}_meniscus_factor")
+        return TransverselyIsotropic(density=self.soft_density, E1=k * self.meniscus_E1, E2=k * self.meniscus_E2,
+                                     G12=k * self.meniscus_G12, G23=k * self.meniscus_G23, nu12=self.meniscus_nu12,
                                      nu23=self.meniscus_nu23)
 
     def ligament_modulus(self, name: str, moment_nm: float, tuned: bool = True) -> float:

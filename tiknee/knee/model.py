@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..conventions import NM_TO_NMM, PROXIMAL_AXIS, varus_moment_vector
+from ..conventions import MEDIAL_AXIS, NM_TO_NMM, PROXIMAL_AXIS, varus_moment_vector
 from ..geometry.grood_suntay import FemurLandmarks, TibiaLandmarks, joint_kinematics, rigid_motion
 from ..geometry.knee_mesh import KneeMesh
 from ..solver import ContactPair, Model, RigidBody, Springs, Tie
@@ -80,9 +80,10 @@ class KneeModel:
         unknown = sorted(set(LIGAMENTS) - set(tissue.ligament_moduli))
         if unknown:
             raise KeyError(f"KneeModelSettings.materials.ligament_moduli lacks ligaments {unknown}")
-        cartilage, meniscus = tissue.cartilage(), tissue.meniscus()
-        materials = {"femoral_cartilage": cartilage, "medial_tibial_cartilage": cartilage,
-                     "lateral_tibial_cartilage": cartilage, "medial_meniscus": meniscus, "lateral_meniscus": meniscus}
+        materials = {"femoral_cartilage": tissue.cartilage()}
+        for side in ("medial", "lateral"):
+            materials[f"{side}_tibial_cartilage"] = tissue.tibial_cartilage(side)
+            materials[f"{side}_meniscus"] = tissue.meniscus(side)
         materials.update({name: tissue.stiffest_ligament(name) for name in LIGAMENTS})
         sets = mesh.node_sets
         self.knee_centre = km.geometry.knee_centre
@@ -146,14 +147,19 @@ class KneeModel:
         self.kinematics_reference = joint_kinematics(self.femur_landmarks, self.tibia_landmarks)
 
     # -- loads --------------------------------------------------------------------------------
-    def control(self, axial_n: float, moment_nm: float):
+    def control(self, axial_n: float, moment_nm: float, load_offset_ml: float = 0.0):
         """The Control of a state: axial load (N, compressive) and frontal moment (N m, varus > 0),
-        with the ligaments' Table 4 moduli at that moment (:meth:`ligament_materials`)."""
-        for name, v in (("axial_n", axial_n), ("moment_nm", moment_nm)):
+        with the ligaments' Table 4 moduli at that moment (:meth:`ligament_materials`).
+
+        ``load_offset_ml`` (mm, medial > 0) moves the axial load's line off the knee centre: the
+        tibia's reference node then carries the load and its moment about the centre,
+        r x F with r = offset * medial axis (a medial offset is a varus moment of F * offset; the
+        ligament moduli stay those of the applied ``moment_nm``, as the robot's moment sets them)."""
+        for name, v in (("axial_n", axial_n), ("moment_nm", moment_nm), ("load_offset_ml", load_offset_ml)):
             if not np.isfinite(v):
                 raise ValueError(f"KneeModel.control: {name} = {v!r} is not finite")
         force = axial_n * PROXIMAL_AXIS
-        moment = varus_moment_vector(moment_nm * NM_TO_NMM)
+        moment = varus_moment_vector(moment_nm * NM_TO_NMM) + np.cross(load_offset_ml * MEDIAL_AXIS, force)
         ctrl = self.model.control().set_body_load("tibia", force=force, moment=moment)
         ctrl.materials.update(self.ligament_materials(moment_nm))
         return ctrl

@@ -141,6 +141,9 @@ class SweepScenario:
     Attributes
     ----------
     axial_n : axial load along the tibia, N (paper: 374)
+    load_offset_ml : medio-lateral offset of the axial load's line from the knee centre, mm
+        (medial > 0; 0: through the centre, as the paper's robot loads); the ``load_line``
+        mechanism of :mod:`tiknee.diagnose.mechanisms`
     moments_nm : the states' frontal moments, N m, varus > 0; must start with 0, then the varus
         moments in increasing order, then the valgus moments in decreasing order
     element_size : cartilage and meniscus element size, mm (paper's Case 3: 1 mm)
@@ -170,6 +173,7 @@ class SweepScenario:
 
     name: str = "mootanah2014"
     axial_n: float = 374.0
+    load_offset_ml: float = 0.0
     moments_nm: tuple[float, ...] = field(default_factory=default_moments)
     element_size: float = KneeMeshSettings.element_size
     tol_force: float = 2e-3
@@ -201,6 +205,9 @@ class SweepScenario:
                              "then decreasing valgus (< 0) moments, each once")
         check_damping("SweepScenario", self.damping)
         _positive("SweepScenario", "axial_n", self.axial_n, "a compressive load > 0 N")
+        if not (_is_real(self.load_offset_ml) and abs(self.load_offset_ml) <= 30.0):
+            raise ValueError(f"SweepScenario.load_offset_ml = {self.load_offset_ml!r}: expected an offset within "
+                             "+-30 mm of the knee centre (medial > 0)")
         _positive("SweepScenario", "tol_force", self.tol_force, "a relative force tolerance > 0 (e.g. 2e-3)")
         _positive("SweepScenario", "tol_disp", self.tol_disp, "a relative displacement tolerance > 0 (e.g. 1e-2)")
         if self.accept_force is not None:

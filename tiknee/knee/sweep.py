@@ -76,8 +76,9 @@ def sweep_states(knee: KneeModel, scenario: SweepScenario) -> list[StateSpec]:
     its parent (:meth:`SweepScenario.parents`), the ligament moduli of its moment in its Control."""
     def load_step(m: float):
         def make() -> LoadStep:
-            return LoadStep(f"{m:+g} Nm", knee.control(scenario.axial_n, m), ramp_steps=scenario.ramp_steps,
-                            max_steps=scenario.max_steps, tol_force=scenario.tol_force, tol_disp=scenario.tol_disp,
+            return LoadStep(f"{m:+g} Nm", knee.control(scenario.axial_n, m, scenario.load_offset_ml),
+                            ramp_steps=scenario.ramp_steps, max_steps=scenario.max_steps,
+                            tol_force=scenario.tol_force, tol_disp=scenario.tol_disp,
                             check_every=scenario.check_every, accept_force=scenario.accept_force,
                             stall_steps=scenario.stall_steps)
         return make

@@ -1,0 +1,313 @@
+"""The diagnosis engine's parts without the knee solver: the virtual sensor on a run file of known
+pressures, the mechanisms' off values, the fit, the held-out test, and the decision on an analytic
+stand-in for the simulator (the hidden-effect tests on the real simulator are in
+``test_diagnose_hidden.py``)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from tiknee.diagnose import NoiseModel
+from tiknee.diagnose.engine import diagnose
+from tiknee.diagnose.evaluate import scenario_hash
+from tiknee.diagnose.fit import Problem, fit, heldout_test
+from tiknee.diagnose.mechanisms import CATALOGUE, apply, off_values, select
+from tiknee.diagnose.sensor import SensorData, VirtualSensor, sensor_curves
+from tiknee.io import RunFile, RunWriter
+from tiknee.knee.scenario import SweepScenario
+from tiknee.post.compartments import compartment_curves
+
+SCENARIO = SweepScenario(element_size=3.0, moments_nm=(0.0, 4.0, -4.0))
+H = 0.5  # mm: node spacing of the synthetic contact patches
+
+
+def _patch_nodes():
+    """Nodes on a 0.5 mm grid inside each compartment's footprint ellipse (the scenario's geometry)."""
+    pts = []
+    for comp in (SCENARIO.geometry.medial, SCENARIO.geometry.lateral):
+        a, b = comp.plateau_a, comp.plateau_b
+        x, y = np.meshgrid(np.arange(-a, a + 1e-9, H), np.arange(-b, b + 1e-9, H), indexing="ij")
+        inside = (x / a) ** 2 + (y / b) ** 2 <= 1.0
+        pts.append(np.column_stack([comp.cx + x[inside], comp.centre_y + y[inside], np.full(inside.sum(), 2.5)]))
+    return np.vstack(pts)
+
+
+def write_patch_run(path, pressures):
+    """A run file whose tibial contact pass holds the given nodal pressures (MPa), one array per state."""
+    nodes = _patch_nodes()
+    n = len(nodes)
+    area = np.full(n, H * H)
+    cells = np.array([[0, 1, 2, 3, 4, 5, 6, 7]])
+    quads = {"top": np.array([[0, 1, 2, 3]]), "femur": np.array([[4, 5, 6, 7]])}
+    with RunWriter.create(path, mesh_nodes=nodes, parts={"tibial_cartilage": ("hexahedron", cells)}, surfaces=quads,
+                          model_attrs={"knee_centre": [0.0, -2.0, 2.75], "medial_axis": [1.0, 0.0, 0.0],
+                                       "anterior_axis": [0.0, 1.0, 0.0], "proximal_axis": [0.0, 0.0, 1.0]},
+                          scenario_name=SCENARIO.name, scenario=SCENARIO.as_dict(),
+                          contact_passes={"tibia_femur": {"slave_nodes": np.arange(n), "slave_area": area,
+                                                          "slave_surface": "top", "master_surface": "femur",
+                                                          "tibial": True}},
+                          planned_states=len(pressures)) as w:
+        for i, p in enumerate(pressures):
+            attrs = {"name": f"state {i}", "moment_Nm": SCENARIO.moments_nm[i], "axial_N": 374.0, "n_steps": 1,
+                     "time": 0.0, "residual": 0.0, "disp_change": 0.0, "kinetic_energy": 0.0, "internal_energy": 0.0,
+                     "ke_ie_ratio": 0.0, "wall_s": 0.0, "dt": 1e-6}
+            w.write_state(i, attrs, {"u": np.zeros((n, 3)),
+                                     "contact": {"tibia_femur": {"fn": p * area, "pressure": p, "gap": np.zeros(n)}}})
+    return nodes
+
+
+@pytest.fixture(scope="module")
+def patch(tmp_path_factory):
+    path = tmp_path_factory.mktemp("sensor") / "run.h5"
+    nodes = _patch_nodes()
+    r = np.hypot(nodes[:, 0] - np.sign(nodes[:, 0]) * 20.0, nodes[:, 1] + 2.0)
+    uniform = np.full(len(nodes), 1.0)
+    hertz = 3.0 * np.sqrt(np.clip(1.0 - (r / 8.0) ** 2, 0.0, None))  # a 8 mm Hertzian patch, 3 MPa peak
+    spike = np.where(r < 0.3, 4.0, 0.5)  # one node at 4 MPa on a 0.5 MPa floor
+    write_patch_run(path, [uniform, hertz, spike])
+    return path, nodes
+
+
+def test_the_ideal_sensor_records_the_model_curves_bit_for_bit(patch):
+    with RunFile(patch[0]) as run:
+        a, b = compartment_curves(run), sensor_curves(run, VirtualSensor())
+    for c in ("medial_force", "lateral_force", "medial_peak_pressure", "lateral_peak_pressure", "medial_share"):
+        assert np.array_equal(getattr(a, c), getattr(b, c)), c
+
+
+def test_an_uncovered_rim_loses_the_load_on_it(patch):
+    """Uniform 1 MPa: the recorded force is the area of the footprint less a rim band u wide,
+    pi (a - u)(b - u) mm^2, to the grid's discretisation (0.5 mm grid: the node count of an
+    ellipse of semi-axes about 14 mm is within 2 % of its area)."""
+    with RunFile(patch[0]) as run:
+        data = SensorData(run)
+    g = SCENARIO.geometry
+    for u in (2.0, 5.0):
+        rec = data.record(VirtualSensor(uncovered=u))
+        for side, comp in (("medial", g.medial), ("lateral", g.lateral)):
+            expected = math.pi * (comp.plateau_a - u) * (comp.plateau_b - u)
+            assert rec[f"{side}_force"][0] == pytest.approx(expected, rel=0.02), (side, u)
+            assert rec[f"{side}_peak_pressure"][0] == 1.0
+    # a Hertzian patch of 8 mm at the centre lies inside a 5 mm rim band: nothing lost
+    full = data.record(VirtualSensor())
+    rec = data.record(VirtualSensor(uncovered=5.0))
+    assert rec["medial_force"][1] == pytest.approx(full["medial_force"][1], rel=1e-12)
+
+
+def test_an_offset_sheet_loses_one_side_of_each_compartment(patch):
+    """Shifted 3 mm medially, the sense ellipses leave a crescent of each footprint uncovered:
+    uniform pressure, the lost area is the footprint outside its shifted copy."""
+    with RunFile(patch[0]) as run:
+        data = SensorData(run)
+    rec = data.record(VirtualSensor(offset_ml=3.0))
+    g = SCENARIO.geometry
+    for side, comp in (("medial", g.medial), ("lateral", g.lateral)):
+        x, y = np.meshgrid(np.linspace(-comp.plateau_a, comp.plateau_a, 801),
+                           np.linspace(-comp.plateau_b, comp.plateau_b, 801), indexing="ij")
+        inside = (x / comp.plateau_a) ** 2 + (y / comp.plateau_b) ** 2 <= 1
+        shifted = ((x - 3.0) / comp.plateau_a) ** 2 + (y / comp.plateau_b) ** 2 <= 1
+        cell = (2 * comp.plateau_a / 800) * (2 * comp.plateau_b / 800)
+        assert rec[f"{side}_force"][0] == pytest.approx(np.sum(inside & shifted) * cell, rel=0.02)
+
+
+def test_sensel_averaging_threshold_and_saturation(patch):
+    with RunFile(patch[0]) as run:
+        data = SensorData(run)
+    avg = data.record(VirtualSensor(sensel=2.0))
+    assert avg["medial_peak_pressure"][0] == pytest.approx(1.0, rel=1e-12)  # a uniform field is its own mean
+    # the spike: one 4 MPa node among 0.5 MPa ones; a 2 mm sensel holds 5 x 5 nodes of the 0.5 mm grid
+    assert avg["medial_peak_pressure"][2] == pytest.approx((4.0 + 24 * 0.5) / 25, rel=1e-9)
+    # threshold above the floor: only the spike's neighbourhood reads, so the force is that of
+    # the nodes whose sensel mean reaches it
+    thr = data.record(VirtualSensor(sensel=2.0, threshold=0.6))
+    assert 0 < thr["medial_force"][2] < 25 * 1.0 * H * H * 4.0
+    sat = data.record(VirtualSensor(saturation=2.0))
+    assert sat["medial_peak_pressure"][1] == 2.0
+    assert sat["medial_force"][1] < avg["medial_force"][1]
+
+
+def test_every_mechanism_is_off_at_the_baseline():
+    """At its off values a mechanism changes nothing: the same scenario (the same cache key, so
+    the same sweep) and the ideal sensor."""
+    base = SCENARIO
+    for m in CATALOGUE.values():
+        sc, sensor = apply(base, [m], off_values([m], base))
+        assert sc == base and scenario_hash(sc) == scenario_hash(base), m.name
+        assert sensor == VirtualSensor(), m.name
+    # and away from them, each re-simulating mechanism is a different scenario
+    for m in CATALOGUE.values():
+        if m.resimulate:
+            vals = {k: 0.5 * (p.low + p.off(base)) + 0.1 for k, p in zip(m.names, m.parameters)}
+            assert scenario_hash(apply(base, [m], vals)[0]) != scenario_hash(base), m.name
+
+
+def test_a_medial_load_line_is_a_varus_moment():
+    from tiknee.conventions import NM_TO_NMM, PROXIMAL_AXIS, varus_moment_vector
+
+    d, f = 4.0, 374.0
+    moment = np.cross(d * np.array([1.0, 0.0, 0.0]), f * PROXIMAL_AXIS)
+    assert np.allclose(moment, varus_moment_vector(f * d / NM_TO_NMM * NM_TO_NMM))
+
+
+@pytest.mark.parametrize("names, message", [
+    ("sensor,nonsense", "no mechanism 'nonsense'"),
+    ("ligament_prestrain", "not built yet"),
+    (",", "no name"),
+])
+def test_candidate_names_are_checked(names, message):
+    with pytest.raises(ValueError, match=message):
+        select(names, SCENARIO)
+
+
+def test_a_prior_range_must_hold_the_off_value():
+    geo = dataclasses.replace(SCENARIO.geometry,
+                              lateral=dataclasses.replace(SCENARIO.geometry.lateral, tibial_radius=35.0))
+    base = dataclasses.replace(SCENARIO, geometry=geo)  # 1000 / 35 = 28.6 1/m, above the prior's 25
+    with pytest.raises(ValueError, match="excludes its off value 28.57"):
+        select("plateau_shape", base)
+
+
+def test_the_heldout_test_tells_a_better_prediction_from_an_equal_one():
+    """Rows y = truth + noise: the truth against a prediction 2 sigma off is a significant gain;
+    two predictions equally off (by +- 1 sigma, alternating) are not."""
+    noise = NoiseModel(force_rel=0.0, force_abs=1.0)
+    n = 24
+    truth = np.linspace(50.0, 150.0, n)
+    y = truth + np.random.default_rng(3).normal(0.0, 1.0, n)
+    prob = Problem(y, ["medial_force"] * n, np.arange(float(n)), np.arange(n) % 2, noise)
+    gain, p = heldout_test(prob, truth + 2.0, truth)
+    assert gain > 0 and p < 0.01
+    alt = np.where(np.arange(n) % 2 == 0, 1.0, -1.0)
+    gain, p = heldout_test(prob, truth + alt, truth - alt)
+    assert p > 0.05
+    assert heldout_test(prob, truth, truth) == (0.0, 1.0)
+
+
+def _analytic_problem(truth, seed, n_states=9):
+    """Rows of two curves over states: y = a + b x + c x^2 (the 'simulator'), noise 2 %."""
+    x = np.linspace(-1.0, 1.0, n_states)
+    noise = NoiseModel(force_rel=0.02, force_abs=0.5)
+    m = _analytic(np.asarray(truth), x)
+    y = m + np.random.default_rng(seed).normal(0.0, noise.sigma("medial_force", m))
+    curve = ["medial_force"] * len(y)
+    return Problem(y, curve, np.concatenate([x, x]), np.tile(np.arange(n_states) % 2, 2), noise), x
+
+
+def _analytic(theta, x):
+    a, b = theta
+    return np.concatenate([100.0 + 40.0 * a * x + 10.0 * b * x ** 2, 80.0 - 30.0 * a * x + 5.0 * np.exp(b) * x])
+
+
+def test_the_fit_recovers_an_analytic_model_within_its_uncertainty():
+    """Levenberg-Marquardt with secant updates on a nonlinear model of two parameters: every
+    evaluation counted; the truth within 3 standard errors for each of five seeds."""
+    for seed in range(5):
+        truth = (0.7, 1.3)
+        prob, x = _analytic_problem(truth, seed)
+        calls = []
+
+        def model(thetas):
+            calls.append(len(thetas))
+            return [_analytic(np.asarray(t), x) for t in thetas]
+
+        f = fit(prob, model, [0.0, 0.0], [-2.0, -2.0], [2.0, 2.0], [False, False], max_evals=12)
+        assert f.evaluations == sum(calls) - 0 and f.evaluations <= 15
+        assert np.all(np.abs(f.theta - truth) <= 3 * f.se), (seed, f.theta, f.se)
+        assert f.chi2 < 2.0 * len(prob.y)
+
+
+class AnalyticEvaluator:
+    """A stand-in for the simulator: 'sweeps' are closed-form curves of the scenario's load line
+    and cartilage factors, so the engine's decision logic runs in milliseconds."""
+
+    workers = 1
+    sweeps_run = 0
+
+    def ensure(self, scenarios):
+        return [""] * len(scenarios)
+
+    def curves(self, scenario, sensor):
+        m = np.asarray(scenario.moments_nm, float)
+        shift = scenario.axial_n * scenario.load_offset_ml / 1000.0  # N m
+        mats = scenario.model.materials
+        med = np.clip(180.0 + 22.0 * (m + shift), 0.0, None) * (1.0 - 0.02 * sensor.uncovered)
+        lat = np.clip(170.0 - 22.0 * (m + shift), 0.0, None) * (1.0 - 0.02 * sensor.uncovered)
+        return {"moment_Nm": m, "axial_N": np.full(m.shape, 374.0), "medial_force": med, "lateral_force": lat,
+                "medial_peak_pressure": 2.0 * mats.medial_tibial_cartilage_factor ** 0.5 * (0.5 + med / 360.0),
+                "lateral_peak_pressure": 2.0 * mats.lateral_tibial_cartilage_factor ** 0.5 * (0.5 + lat / 340.0)}
+
+
+def _measured_of(curves, seed, noise, bump=None):
+    from tiknee.diagnose.measured import MeasuredData
+
+    rng = np.random.default_rng(seed)
+    vals = {c: np.clip(curves[c] + rng.normal(0.0, noise.sigma(c, curves[c])), 0.0, None)
+            for c in ("medial_force", "lateral_force", "medial_peak_pressure", "lateral_peak_pressure")}
+    if bump is not None:
+        vals = bump(curves["moment_Nm"], vals)
+    return MeasuredData("synthetic", np.asarray(curves["moment_Nm"], float), vals)
+
+
+@pytest.mark.parametrize("case", ["null", "load_line", "outside"])
+def test_the_decision_on_an_analytic_simulator(case):
+    base = SweepScenario(element_size=3.0, moments_nm=tuple(float(m) for m in range(0, 9, 2)) +
+                         tuple(-float(m) for m in range(2, 9, 2)))
+    noise = NoiseModel(force_rel=0.05, force_abs=2.0, pressure_rel=0.05, pressure_abs=0.05)
+    ev = AnalyticEvaluator()
+    mechs = select("sensor,load_line,cartilage_modulus", base)
+    truth = dataclasses.replace(base, load_offset_ml=-4.37) if case == "load_line" else base
+    bump = None
+    if case == "outside":  # a lateral peak pressure that rises with the valgus moment: no entry makes that
+        def bump(m, vals):
+            rise = 1.0 + 0.12 * np.clip(-m, 0, None)
+            return {**vals, "lateral_peak_pressure": vals["lateral_peak_pressure"] * rise}
+    measured = _measured_of(ev.curves(truth, VirtualSensor()), 7, noise, bump)
+    prob = Problem.from_measured(measured, noise)
+    res = diagnose(prob, base, mechs, ev)
+    if case == "null":
+        assert res["verdict"] == "no discrepancy beyond noise"
+    elif case == "load_line":
+        assert res["verdict"] == "explained" and res["chosen"] == ["load_line"]
+        assert res["final"].fit.theta[0] == pytest.approx(-4.37, rel=0.2)
+    else:
+        assert res["verdict"] in ("unexplained", "partly explained")
+
+
+def test_the_whole_diagnosis_writes_its_report_and_a_scenario_file_that_reads_back(tmp_path, patch):
+    """run_diagnosis on the analytic stand-in with a hidden load line: diagnosis.md names it, the
+    JSON holds every candidate, the extended scenario file reads back as the baseline with the
+    fitted offset, and the figures (curves, residuals before and after, the pressure map with
+    the pads) exist."""
+    import json
+
+    from tiknee.diagnose.pipeline import run_diagnosis
+    from tiknee.io.scenario_file import read_scenario
+    from tiknee.registry import classes
+
+    base = SweepScenario(element_size=3.0, moments_nm=(0.0, 2.0, 4.0, 6.0, 8.0, -2.0, -4.0, -6.0, -8.0))
+    noise = NoiseModel(force_rel=0.05, force_abs=2.0, pressure_rel=0.05, pressure_abs=0.05)
+
+    class WithMaps(AnalyticEvaluator):
+        def sensor_data(self, scenario):
+            with RunFile(patch[0]) as run:
+                return SensorData(run)
+
+    ev = WithMaps()
+    measured = _measured_of(ev.curves(dataclasses.replace(base, load_offset_ml=3.21), VirtualSensor()), 11, noise)
+    summ = run_diagnosis(measured, base, noise, tmp_path, ev, candidates="sensor,load_line,cartilage_modulus")
+    assert summ["verdict"] == "explained" and summ["chosen"] == ["load_line"]
+    stored = json.loads((tmp_path / "diagnosis.json").read_text())
+    assert {c["name"] for c in stored["candidates"]} == {"sensor", "load_line", "cartilage_modulus"}
+    assert stored["extended"]["confirmation"]["chi2"] < stored["baseline_final"]["chi2"]
+    _, sc = read_scenario(tmp_path / "extended_scenario.json", classes())
+    fitted = stored["final"]["parameters"][0]["value"]
+    assert sc == dataclasses.replace(base, load_offset_ml=fitted) and fitted == pytest.approx(3.21, rel=0.2)
+    text = (tmp_path / "diagnosis.md").read_text()
+    assert "**Verdict: explained**: load_line." in text and "## The extended model" in text
+    for name in ("diagnosis_curves.png", "diagnosis_residuals.png", "diagnosis_residuals_extended.png",
+                 "diagnosis_pressure_map.png"):
+        assert (tmp_path / name).stat().st_size > 0, name

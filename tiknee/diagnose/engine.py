@@ -1,0 +1,295 @@
+"""The diagnosis: name the cause of a discrepancy, extend the model, measure the gain.
+
+Given measured data, a baseline knee scenario and the noise model:
+
+1. **Sensitivities.** The baseline sweep and, for each catalogue parameter that needs a new
+   solve, one sweep a finite-difference step (10 % of its prior range) away: one batch of
+   independent jobs (:class:`~tiknee.diagnose.evaluate.Evaluator`), shared by every candidate's
+   fit and cached for the next diagnosis of the same baseline.
+2. **Screening.** Each candidate's linearised bounded fit from those sensitivities (no sweep),
+   ranked by its predicted chi^2 gain; the ``refine`` best (default all) and every
+   measurement-only candidate are then fitted in earnest (:func:`~tiknee.diagnose.fit.fit`,
+   one sweep per iteration, at most ``max_evals``).
+3. **Score.** Each fitted candidate's two-fold cross-validated prediction and its held-out gain
+   over the baseline, tested by a one-sided Wilcoxon signed-rank test at level
+   :data:`LEVEL_CAUSE`; also its in-sample chi^2, AIC = chi^2 + 2k and BIC = chi^2 + k ln n.
+4. **Decision.**
+
+   - the baseline is consistent with the noise model (chi^2 test at :data:`LEVEL_NOISE`): "no
+     discrepancy beyond noise";
+   - else, no candidate has a significant held-out gain: "unexplained";
+   - else the named cause is the candidate of the largest significant held-out gain. A second
+     mechanism is added (forward selection, among the other significant candidates) only if
+     the pair's held-out gain over the first alone is itself significant at the same level;
+   - the chosen model consistent with the noise model (chi^2 over n - k degrees of freedom at
+     :data:`LEVEL_NOISE`): "explained"; else "partly explained", with the residual that remains.
+     So an effect outside the catalogue that a candidate only partly mimics is never called
+     explained. Where the runner-up's held-out prediction is not significantly worse than the
+     named cause's (the same test, level :data:`LEVEL_NOISE`), the report says the two are not
+     distinguished by these data.
+
+5. **Extension.** The chosen mechanisms at their fitted values are the extended scenario
+   (``OUT/extended_scenario.json``, a scenario file ``tiknee run --scenario-file`` runs) and the
+   extended sensor (``OUT/extended_sensor.json``, the measurement model applied to its run).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .fit import FD_FRACTION, Fit, Problem, cross_validate, fit, heldout_test, linear_fit
+from .mechanisms import Mechanism, apply, off_values
+
+LEVEL_CAUSE = 0.01
+"""Level of the held-out gain's test for naming a cause and for adding a second one."""
+LEVEL_NOISE = 0.05
+"""Level of the chi^2 consistency tests (baseline, and the chosen model's residual)."""
+
+
+@dataclass
+class Candidate:
+    """One candidate (a mechanism, or a pair in forward selection) as scored."""
+
+    name: str
+    mechanisms: list
+    fit: Fit
+    refined: bool
+    cv: np.ndarray = None
+    gain: float = 0.0
+    p: float = 1.0
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def k(self) -> int:
+        return len(self.fit.keys)
+
+
+class Model:
+    """The model vector of parameter values: the scenario and sensor of ``apply`` evaluated
+    through the evaluator (sweeps as one batch of jobs)."""
+
+    def __init__(self, prob: Problem, baseline, evaluator, progress=None):
+        self.prob, self.baseline, self.ev = prob, baseline, evaluator
+        self.progress = progress
+
+    def __call__(self, mechanisms: list, keys, thetas) -> list:
+        setups = [apply(self.baseline, mechanisms, dict(zip(keys, th))) for th in thetas]
+        status = self.ev.ensure([sc for sc, _ in setups])
+        out = []
+        for (sc, sensor), msg in zip(setups, status):
+            out.append(None if msg else self.prob.vector(self.ev.curves(sc, sensor)))
+        return out
+
+    def bound(self, mechanisms, keys):
+        return lambda thetas: self(mechanisms, keys, thetas)
+
+
+def _ranges(mechanisms, baseline):
+    keys, low, high, cheap = [], [], [], []
+    offs = off_values(mechanisms, baseline)
+    for m in mechanisms:
+        for p, key in zip(m.parameters, m.names):
+            keys.append(key)
+            low.append(p.low)
+            high.append(p.high)
+            cheap.append(p.path.startswith("sensor."))
+    return keys, np.array([offs[k] for k in keys]), np.array(low), np.array(high), np.array(cheap)
+
+
+def sensitivities(model: Model, mechanisms: list[Mechanism], baseline) -> tuple[np.ndarray, dict]:
+    """The baseline's model vector and each parameter's finite-difference column (key -> (r,)),
+    every sweep in one batch."""
+    keys, off, low, high, _ = _ranges(mechanisms, baseline)
+    width = high - low
+    points = [off.copy()]
+    for i in range(len(keys)):
+        t = off.copy()
+        t[i] += FD_FRACTION * width[i] * (1.0 if high[i] - off[i] >= off[i] - low[i] else -1.0)
+        points.append(t)
+    res = model(mechanisms, keys, points)
+    if res[0] is None:
+        raise RuntimeError("the baseline sweep failed; nothing to diagnose against")
+    cols = {}
+    for key, t, r in zip(keys, points[1:], res[1:]):
+        i = keys.index(key)
+        cols[key] = None if r is None else (r - res[0]) / (t[i] - off[i])
+    return res[0], cols
+
+
+def _candidate(prob, model, mech_list, baseline, m0, cols, refine: bool, max_evals: int, name=None,
+               start=None) -> Candidate:
+    keys, off, low, high, cheap = _ranges(mech_list, baseline)
+    if any(cols.get(k) is None for k in keys):
+        raise RuntimeError(f"{name or mech_list[0].name}: a sensitivity sweep failed")
+    J0 = np.column_stack([cols[k] for k in keys])
+    bound = model.bound(mech_list, keys)
+    label = name or "+".join(m.name for m in mech_list)
+    if refine:
+        if start is None:
+            f = fit(prob, bound, off, low, high, cheap, m0=m0, J0=J0, max_evals=max_evals, keys=keys)
+        else:
+            theta0, J_start = start
+            m_start = bound([theta0])[0]
+            if m_start is None:
+                raise RuntimeError(f"{label}: the sweep at the start of the joint fit failed")
+            f = fit(prob, bound, theta0, low, high, cheap, m0=m_start, J0=J_start, max_evals=max_evals, keys=keys)
+    else:
+        theta, pred = linear_fit(prob, m0, J0, off, low, high)
+        from .fit import _covariance
+
+        se, corr = _covariance(prob, pred, J0)
+        f = Fit(tuple(keys), theta, pred, J0, prob.chi2(pred), se, corr, 0, [], True,
+                "linearised from the baseline's sensitivities (not re-simulated)")
+    cand = Candidate(label, mech_list, f, refine)
+    refit = None
+    if cheap.all() and refine:  # measurement-only: each fold refitted exactly, for free
+        def refit(rows):
+            sub = Problem(prob.y[rows], [c for c, k in zip(prob.curve, rows) if k], prob.moment[rows],
+                          prob.fold[rows], prob.noise)
+            full = bound  # vectors over all rows; the sub-problem reads its rows
+
+            def sub_model(thetas):
+                return [None if v is None else v[rows] for v in full(thetas)]
+
+            g = fit(sub, sub_model, f.theta, low, high, cheap, m0=f.m[rows], J0=f.J[rows], keys=keys)
+            return bound([g.theta])[0]
+    cand.cv = cross_validate(prob, f, low, high, refit=refit)
+    return cand
+
+
+def diagnose(prob: Problem, baseline, mechanisms: list[Mechanism], evaluator, *, refine: int | None = None,
+             max_evals: int = 4, forward: int = 2, log=None) -> dict:
+    """Run the diagnosis (module docstring); returns a dict with the baseline vector, every
+    candidate scored, the chosen ones and the verdict."""
+    from scipy.stats import chi2 as chi2_dist
+
+    say = log or (lambda *_: None)
+    model = Model(prob, baseline, evaluator)
+    say("sensitivities: the baseline and one sweep per parameter")
+    m0, cols = sensitivities(model, mechanisms, baseline)
+    n = len(prob.y)
+    base_chi2 = prob.chi2(m0)
+    base_p = float(chi2_dist.sf(base_chi2, n))
+    screened = []
+    for mech in mechanisms:
+        keys, off, low, high, _ = _ranges([mech], baseline)
+        J0 = np.column_stack([cols[k] for k in keys])
+        _, pred = linear_fit(prob, m0, J0, off, low, high)
+        screened.append((base_chi2 - prob.chi2(pred), mech))
+    screened.sort(key=lambda t: -t[0])
+    chosen_refine = [m for i, (_, m) in enumerate(screened) if refine is None or i < refine or not m.resimulate]
+    if base_p >= LEVEL_NOISE:  # nothing to explain: the screening's linearised fits are reported, no sweep more
+        chosen_refine = [m for m in chosen_refine if not m.resimulate]
+    from concurrent.futures import ThreadPoolExecutor
+
+    def one(mech):
+        say(f"fit: {mech.name}" + ("" if mech in chosen_refine else " (linearised)"))
+        c = _candidate(prob, model, [mech], baseline, m0, cols, mech in chosen_refine, max_evals)
+        c.gain, c.p = heldout_test(prob, m0, c.cv)
+        return c
+
+    with ThreadPoolExecutor(max_workers=max(1, getattr(evaluator, "workers", 1))) as threads:
+        cands = list(threads.map(one, [m for _, m in screened]))  # the fits' sweeps run side by side
+    significant = sorted([c for c in cands if c.refined and c.gain > 0 and c.p < LEVEL_CAUSE],
+                         key=lambda c: -c.gain)
+    result = {"n": n, "baseline_chi2": base_chi2, "baseline_p": base_p, "m0": m0, "candidates": cands,
+              "chosen": [], "pairs": [], "level_cause": LEVEL_CAUSE, "level_noise": LEVEL_NOISE}
+    if base_p >= LEVEL_NOISE:
+        result.update(verdict="no discrepancy beyond noise", final=None)
+        return result
+    if not significant:
+        result.update(verdict="unexplained", final=None)
+        return result
+    best = significant[0]
+    final = best
+    if len(significant) > 1:
+        runner = significant[1]
+        _, p_rb = heldout_test(prob, runner.cv, best.cv)
+        result["runner_up"] = {"name": runner.name, "p_best_better": p_rb, "distinguished": p_rb < LEVEL_NOISE}
+    def pair_of(other):
+        say(f"forward selection: {best.name} + {other.name}")
+        mech_list = best.mechanisms + other.mechanisms
+        theta0 = np.concatenate([best.fit.theta, other.fit.theta])
+        J_start = np.hstack([best.fit.J, other.fit.J])
+        try:
+            pair = _candidate(prob, model, mech_list, baseline, m0, cols, True, max_evals, start=(theta0, J_start))
+        except RuntimeError as exc:
+            return {"name": f"{best.name}+{other.name}", "error": str(exc)}
+        pair.gain, pair.p = heldout_test(prob, m0, pair.cv)
+        g, p = heldout_test(prob, best.cv, pair.cv)
+        pair.extra = {"gain_over_first": g, "p_over_first": p}
+        return pair
+
+    with ThreadPoolExecutor(max_workers=max(1, getattr(evaluator, "workers", 1))) as threads:
+        result["pairs"] = list(threads.map(pair_of, significant[1:1 + forward]))  # side by side
+    for pair in result["pairs"]:
+        if isinstance(pair, dict):
+            continue
+        g, p = pair.extra["gain_over_first"], pair.extra["p_over_first"]
+        if g > 0 and p < LEVEL_CAUSE and (final is best or g > final.extra["gain_over_first"]):
+            final = pair
+    dof = max(n - final.k, 1)
+    final_p = float(chi2_dist.sf(final.fit.chi2, dof))
+    result.update(final=final, final_p=final_p, chosen=[m.name for m in final.mechanisms],
+                  verdict="explained" if final_p >= LEVEL_NOISE else "partly explained")
+    return result
+
+
+def information(c: Candidate, n: int) -> tuple[float, float]:
+    """AIC and BIC of a fitted candidate (chi^2 as -2 log-likelihood up to a constant)."""
+    return c.fit.chi2 + 2 * c.k, c.fit.chi2 + c.k * math.log(max(n, 1))
+
+
+def fse_table(prob: Problem, m: np.ndarray) -> dict:
+    """Per curve: absolute FSE (%) of the model ``m`` against the measured rows and the
+    normalised FSE (each curve over its own maximum, as the paper normalises)."""
+    from ..post.metrics import fse_percent
+
+    out = {}
+    for c in dict.fromkeys(prob.curve):
+        rows = np.array([x == c for x in prob.curve])
+        y, v = prob.y[rows], m[rows]
+        if len(y) == 0 or max(y.max(), v.max()) <= 0:
+            continue
+        norm = fse_percent(y / y.max(), v / v.max()) if y.max() > 0 and v.max() > 0 else float("nan")
+        out[c] = {"abs": fse_percent(y, v), "norm": norm}
+    return out
+
+
+def summary(result: dict, prob: Problem, baseline) -> dict:
+    """The JSON-able summary of :func:`diagnose`'s result."""
+    n = result["n"]
+
+    def cand(c: Candidate) -> dict:
+        params = []
+        for i, key in enumerate(c.fit.keys):
+            mech, pname = key.split(".")
+            p = next(q for m in c.mechanisms for q in m.parameters if m.name == mech and q.name == pname)
+            se = float(c.fit.se[i]) if np.isfinite(c.fit.se[i]) else None  # None: the data do not see it
+            params.append({"key": key, "value": float(c.fit.theta[i]), "se": se,
+                           "ci95": None if se is None else [float(c.fit.theta[i] - 1.96 * se),
+                                                            float(c.fit.theta[i] + 1.96 * se)],
+                           "unit": p.unit, "off": p.off(baseline), "prior": [p.low, p.high], "meaning": p.meaning})
+        aic, bic = information(c, n)
+        return {"name": c.name, "refined": c.refined, "parameters": params, "correlation": c.fit.corr.tolist(),
+                "chi2": c.fit.chi2, "chi2_cv": prob.chi2(c.cv), "heldout_gain": c.gain, "p": c.p, "aic": aic,
+                "bic": bic, "evaluations": c.fit.evaluations, "fit": c.fit.message,
+                "fse": fse_table(prob, c.fit.m), "fse_cv": fse_table(prob, c.cv), **c.extra}
+
+    base_aic = result["baseline_chi2"]
+    out = {"rows": n, "baseline": {"chi2": result["baseline_chi2"], "p": result["baseline_p"], "aic": base_aic,
+                                   "bic": base_aic, "fse": fse_table(prob, result["m0"])},
+           "verdict": result["verdict"], "chosen": result["chosen"], "level_cause": result["level_cause"],
+           "level_noise": result["level_noise"],
+           "test": "one-sided Wilcoxon signed-rank test of the held-out gain per value (two-fold cross-validation over "
+                   f"states), level {result['level_cause']:g}",
+           "candidates": sorted([cand(c) for c in result["candidates"]], key=lambda d: -d["heldout_gain"]),
+           "pairs": [p if isinstance(p, dict) else cand(p) for p in result["pairs"]],
+           "runner_up": result.get("runner_up")}
+    if result.get("final") is not None:
+        out["final"] = cand(result["final"])
+        out["final"]["p_consistent"] = result["final_p"]
+    return out

@@ -1,0 +1,260 @@
+"""Fitting a candidate's parameters to measured data, its uncertainty, and its held-out score.
+
+The data are the measured values y_j (curve and state per row) with sigma_j = the noise model at
+the model's value (:func:`tiknee.diagnose.features.residuals` tests the same hypothesis):
+chi^2(theta) = sum_j ((y_j - m_j(theta)) / sigma(m_j(theta)))^2 over the absolute curves.
+
+**Fit** (:func:`fit`): bounded weighted least squares by Levenberg-Marquardt. The sensitivities
+dm/dtheta are finite differences, a step of 10 % of the prior range from the starting point
+(the baseline's, shared by every fit from it), then updated by Broyden's rank-one secant from
+each new evaluation, so an iteration costs one sweep; the columns of measurement-only
+parameters (the sensor's) are recomputed by finite differences at every iterate, as they cost no
+sweep. Each step solves the damped, bounded linear problem (``scipy.optimize.lsq_linear``), within
+the prior range and within a trust region of 30 % of it per step (a secant Jacobian is not
+to be believed further; a far step can also land where the solver needs many times the
+increments: a medial dish near the condyle's radius took 5000-11 000 a state against 600); a
+step that does not lower chi^2 is rejected and the damping raised. It stops when the step is
+below 1 % of every prior range, the predicted gain below 0.05 in chi^2, or after ``max_evals``
+evaluations. Parameter covariance: (J^T W J)^-1 at the end (J the last secant Jacobian), and
+the correlation from it.
+
+**Cross-validation** (:func:`cross_validate`): the states split into two folds (alternate
+states in moment order: the even-placed and the odd-placed), the parameters fitted on one fold
+and scored on the other, both ways; the held-out chi^2 is summed. The fold fits use the fit's
+final linearisation (m and J at the full-data optimum; a sensor-only candidate refits
+exactly, as it costs nothing), which keeps a fold fit from needing sweeps of its own.
+
+**Held-out gain and its test** (:func:`heldout_test`): the per-row held-out differences
+d_j = z_j(baseline)^2 - z_j(candidate)^2, their sum the gain; its one-sided p-value by the
+Wilcoxon signed-rank test of the d_j (under the null hypothesis that the candidate predicts
+held-out data no better than the baseline, the d_j are symmetric about 0). A rank test, so that
+a few rows of large d_j (a sign-flip test of the sum is dominated by them) do not hide a gain
+that most rows share.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+FD_FRACTION = 0.10
+STEP_TOL = 0.01
+GAIN_TOL = 0.05
+MAX_STEPS = 30
+TRUST = 0.3
+
+
+@dataclass
+class Problem:
+    """Measured rows: ``y`` (r,), their ``curve`` names and ``moment`` (N m), their CV ``fold``
+    (0 or 1), and the noise model."""
+
+    y: np.ndarray
+    curve: list
+    moment: np.ndarray
+    fold: np.ndarray
+    noise: object
+
+    @classmethod
+    def from_measured(cls, measured, noise, moments=None) -> "Problem":
+        """Every known value of ``measured`` at the states ``moments`` (None: all) as rows; folds
+        alternate over the states in moment order."""
+        keep = np.ones(len(measured.moment_Nm), bool) if moments is None else np.array(
+            [np.any(np.abs(np.asarray(moments, float) - m) <= 1e-6) for m in measured.moment_Nm])
+        order = np.argsort(measured.moment_Nm[keep])
+        fold_of = {float(m): int(i % 2) for i, m in enumerate(measured.moment_Nm[keep][order])}
+        y, curve, moment, fold = [], [], [], []
+        for c in measured.curves:
+            for k in np.flatnonzero(keep):
+                v = measured.values[c][k]
+                if not np.isnan(v):
+                    y.append(float(v))
+                    curve.append(c)
+                    moment.append(float(measured.moment_Nm[k]))
+                    fold.append(fold_of[float(measured.moment_Nm[k])])
+        return cls(np.asarray(y), curve, np.asarray(moment), np.asarray(fold, dtype=np.int64), noise)
+
+    def vector(self, curves: dict) -> np.ndarray:
+        """The model's values at the rows (``curves``: name -> array over states, with moment_Nm)."""
+        m = np.asarray(curves["moment_Nm"], float)
+        idx = [int(np.flatnonzero(np.abs(m - x) <= 1e-6)[0]) for x in self.moment]
+        return np.array([curves[c][k] for c, k in zip(self.curve, idx)], float)
+
+    def sigma(self, m: np.ndarray) -> np.ndarray:
+        return np.array([float(self.noise.sigma(c, v)) for c, v in zip(self.curve, m)])
+
+    def z(self, m: np.ndarray) -> np.ndarray:
+        return (self.y - m) / self.sigma(m)
+
+    def chi2(self, m: np.ndarray, rows=None) -> float:
+        z = self.z(m)
+        return float(np.sum(z[rows] ** 2) if rows is not None else np.sum(z ** 2))
+
+
+@dataclass
+class Fit:
+    """A fitted candidate: its parameter keys, values, standard errors and correlation, chi^2,
+    the model at the optimum and its linearisation, and the evaluations it took."""
+
+    keys: tuple
+    theta: np.ndarray
+    m: np.ndarray
+    J: np.ndarray
+    chi2: float
+    se: np.ndarray
+    corr: np.ndarray
+    evaluations: int
+    history: list = field(default_factory=list)
+    converged: bool = True
+    message: str = ""
+
+
+def _covariance(prob: Problem, m, J) -> tuple[np.ndarray, np.ndarray]:
+    A = J / prob.sigma(m)[:, None]
+    cov = np.linalg.pinv(A.T @ A)
+    se = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    blind = np.linalg.norm(A, axis=0) <= 1e-12 * max(1.0, float(np.linalg.norm(A)))
+    se[blind] = np.inf  # the data do not see this parameter: no uncertainty can be given
+    with np.errstate(invalid="ignore", divide="ignore"):
+        corr = cov / np.outer(se, se)
+    return se, np.nan_to_num(corr)
+
+
+def _linear_step(prob: Problem, m, J, theta, low, high, lam, rows=None) -> np.ndarray:
+    """The bounded, damped Gauss-Newton step in units of the prior ranges (weights at the
+    linear model's own prediction, iterated three times)."""
+    from scipy.optimize import lsq_linear
+
+    width = high - low
+    rows = np.ones(len(m), bool) if rows is None else rows
+    Js = (J * width)[rows]
+    r = (prob.y - m)[rows]
+    lb = np.maximum((low - theta) / width, -TRUST)
+    ub = np.minimum((high - theta) / width, TRUST)
+    ds = np.zeros(len(theta))
+    curve = [c for c, k in zip(prob.curve, rows) if k]
+    for _ in range(3):
+        pred = m[rows] + Js @ ds
+        s = np.array([float(prob.noise.sigma(c, v)) for c, v in zip(curve, pred)])
+        A, b = Js / s[:, None], r / s
+        if lam > 0:
+            A = np.vstack([A, math.sqrt(lam) * np.eye(len(theta))])
+            b = np.concatenate([b, np.zeros(len(theta))])
+        ds = lsq_linear(A, b, bounds=(lb, ub + 1e-15)).x
+    return ds * width
+
+
+def fit(prob: Problem, model, theta0, low, high, cheap, *, m0=None, J0=None, max_evals: int = 5,
+        keys=()) -> Fit:
+    """Levenberg-Marquardt from ``theta0`` (see the module docstring).
+
+    ``model(list of theta) -> list of model vectors`` (None where an evaluation failed), run as
+    one batch; ``cheap`` (p,) bool: columns that cost no sweep; ``m0``, ``J0``: the model and
+    Jacobian at ``theta0`` when known (the shared baseline sensitivities)."""
+    theta = np.asarray(theta0, float).copy()
+    low, high, cheap = np.asarray(low, float), np.asarray(high, float), np.asarray(cheap, bool)
+    width = high - low
+    evals = 0
+
+    def fd_points(th, cols):
+        pts = []
+        for i in cols:
+            h = FD_FRACTION * width[i] * (1.0 if high[i] - th[i] >= th[i] - low[i] else -1.0)
+            t = th.copy()
+            t[i] += h
+            pts.append(t)
+        return pts
+
+    if m0 is None or J0 is None:
+        cols = list(range(len(theta)))
+        pts = fd_points(theta, cols)
+        res = model([theta] + pts)
+        evals += sum(not c for c in cheap) + 1
+        if res[0] is None or any(r is None for r in res[1:]):
+            raise RuntimeError("the sensitivities could not be evaluated (a sweep failed)")
+        m = res[0]
+        J = np.column_stack([(r - m) / (p[i] - theta[i]) for r, p, i in zip(res[1:], pts, cols)])
+    else:
+        m, J = np.asarray(m0, float), np.asarray(J0, float).copy()
+    chi = prob.chi2(m)
+    history = [(theta.copy(), chi)]
+    lam, converged, message = 0.0, False, ""
+    for _ in range(MAX_STEPS):
+        if cheap.any():  # the sensor columns at this iterate, exactly by differences (no sweep)
+            cols = list(np.flatnonzero(cheap))
+            pts = fd_points(theta, cols)
+            res = model(pts)
+            if all(r is not None for r in res):
+                for r, p, i in zip(res, pts, cols):
+                    J[:, i] = (r - m) / (p[i] - theta[i])
+        step = _linear_step(prob, m, J, theta, low, high, lam)
+        predicted_gain = chi - prob.chi2(m + J @ step)
+        if np.all(np.abs(step) <= STEP_TOL * width) or predicted_gain < GAIN_TOL:
+            converged, message = True, "converged: step or predicted gain below tolerance"
+            break
+        if lam > 1e4:
+            converged, message = True, "converged: no step lowers chi^2"
+            break
+        if evals >= max_evals and not cheap.all():
+            message = f"stopped after {evals} sweeps"
+            break
+        new = theta + step
+        m_new = model([new])[0]
+        evals += 0 if cheap.all() else 1
+        if m_new is None:
+            lam = max(10.0 * lam, 1e-2)
+            message = "an evaluation failed; damping raised"
+            continue
+        sweep_cols = ~cheap
+        if np.any(step[sweep_cols] != 0.0):  # Broyden's secant update of the sweep columns
+            ds = step[sweep_cols]
+            J[:, sweep_cols] += np.outer(m_new - m - J @ step, ds) / float(ds @ ds)
+        chi_new = prob.chi2(m_new)
+        history.append((new.copy(), chi_new))
+        if chi_new < chi:
+            theta, m, chi = new, m_new, chi_new
+            lam = lam / 10.0 if lam > 1e-2 else 0.0
+        else:
+            lam = max(10.0 * lam, 1e-2)
+    else:
+        message = f"stopped after {MAX_STEPS} steps"
+    se, corr = _covariance(prob, m, J)
+    return Fit(tuple(keys), theta, m, J, chi, se, corr, evals, history, converged, message)
+
+
+def linear_fit(prob: Problem, m0, J0, theta0, low, high, rows=None) -> tuple[np.ndarray, np.ndarray]:
+    """The linearised fit from (m0, J0) at theta0 on ``rows``: its parameters and the linear model's prediction."""
+    step = _linear_step(prob, m0, J0, np.asarray(theta0, float), np.asarray(low, float), np.asarray(high, float),
+                        0.0, rows)
+    return np.asarray(theta0, float) + step, m0 + J0 @ step
+
+
+def cross_validate(prob: Problem, f: Fit, low, high, refit=None) -> np.ndarray:
+    """Held-out model values per row: each fold's rows predicted from the parameters fitted on the
+    other fold (the linearisation at ``f``; ``refit(rows) -> model vector`` instead where given)."""
+    pred = np.empty_like(prob.y)
+    for k in (0, 1):
+        train, test = prob.fold != k, prob.fold == k
+        if not train.any() or not test.any():
+            pred[test] = f.m[test]
+            continue
+        if refit is not None:
+            pred[test] = refit(train)[test]
+        else:
+            _, lin = linear_fit(prob, f.m, f.J, f.theta, low, high, rows=train)
+            pred[test] = lin[test]
+    return pred
+
+
+def heldout_test(prob: Problem, m_ref, m_new) -> tuple[float, float]:
+    """The held-out gain sum_j (z_ref^2 - z_new^2) and the one-sided p-value of the Wilcoxon
+    signed-rank test of the per-row differences (the alternative: ``m_new`` predicts better)."""
+    from scipy.stats import wilcoxon
+
+    d = prob.z(m_ref) ** 2 - prob.z(m_new) ** 2
+    gain = float(np.sum(d))
+    if len(d) == 0 or not np.any(np.abs(d) > 1e-12 * max(1.0, float(np.max(np.abs(d))))):
+        return gain, 1.0
+    return gain, float(wilcoxon(d, alternative="greater", zero_method="wilcox").pvalue)
