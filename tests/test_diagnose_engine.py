@@ -81,15 +81,16 @@ def test_the_ideal_sensor_records_the_model_curves_bit_for_bit(patch):
 
 def test_an_uncovered_rim_loses_the_load_on_it(patch):
     """Uniform 1 MPa: the recorded force is the area of the footprint less a rim band u wide,
-    pi (a - u)(b - u) mm^2, to the grid's discretisation (0.5 mm grid: the node count of an
-    ellipse of semi-axes about 14 mm is within 2 % of its area)."""
+    pi (a - u)(b - u) mm^2, plus the band of one node spacing h outside the edge that counts in
+    proportion (on average half: pi (a - u + h/2)(b - u + h/2)), to the grid's discretisation
+    (0.5 mm grid: the node count of an ellipse of semi-axes about 14 mm is within 2 % of its area)."""
     with RunFile(patch[0]) as run:
         data = SensorData(run)
     g = SCENARIO.geometry
     for u in (2.0, 5.0):
         rec = data.record(VirtualSensor(uncovered=u))
         for side, comp in (("medial", g.medial), ("lateral", g.lateral)):
-            expected = math.pi * (comp.plateau_a - u) * (comp.plateau_b - u)
+            expected = math.pi * (comp.plateau_a - u + H / 2) * (comp.plateau_b - u + H / 2)
             assert rec[f"{side}_force"][0] == pytest.approx(expected, rel=0.02), (side, u)
             assert rec[f"{side}_peak_pressure"][0] == 1.0
     # a Hertzian patch of 8 mm at the centre lies inside a 5 mm rim band: nothing lost
@@ -109,7 +110,8 @@ def test_an_offset_sheet_loses_one_side_of_each_compartment(patch):
         x, y = np.meshgrid(np.linspace(-comp.plateau_a, comp.plateau_a, 801),
                            np.linspace(-comp.plateau_b, comp.plateau_b, 801), indexing="ij")
         inside = (x / comp.plateau_a) ** 2 + (y / comp.plateau_b) ** 2 <= 1
-        shifted = ((x - 3.0) / comp.plateau_a) ** 2 + (y / comp.plateau_b) ** 2 <= 1
+        a, b = comp.plateau_a + H / 2, comp.plateau_b + H / 2  # the edge's half-spacing band, as above
+        shifted = ((x - 3.0) / a) ** 2 + (y / b) ** 2 <= 1
         cell = (2 * comp.plateau_a / 800) * (2 * comp.plateau_b / 800)
         assert rec[f"{side}_force"][0] == pytest.approx(np.sum(inside & shifted) * cell, rel=0.02)
 

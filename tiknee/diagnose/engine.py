@@ -9,7 +9,8 @@ Given measured data, a baseline knee scenario and the noise model:
 2. **Screening.** Each candidate's linearised bounded fit from those sensitivities (no sweep),
    ranked by its predicted chi^2 gain; the ``refine`` best (default all) and every
    measurement-only candidate are then fitted in earnest (:func:`~tiknee.diagnose.fit.fit`,
-   one sweep per iteration, at most ``max_evals``).
+   one sweep per iteration, at most ``max_evals``), and their Jacobian taken afresh at the
+   optimum by finite differences (one sweep per parameter, side by side).
 3. **Score.** Each fitted candidate's two-fold cross-validated prediction and its held-out gain
    over the baseline, tested by a one-sided Wilcoxon signed-rank test at level
    :data:`LEVEL_CAUSE`; also its in-sample chi^2, AIC = chi^2 + 2k and BIC = chi^2 + k ln n.
@@ -24,9 +25,9 @@ Given measured data, a baseline knee scenario and the noise model:
    - the chosen model consistent with the noise model (chi^2 over n - k degrees of freedom at
      :data:`LEVEL_NOISE`): "explained"; else "partly explained", with the residual that remains.
      So an effect outside the catalogue that a candidate only partly mimics is never called
-     explained. Where the runner-up's held-out prediction is not significantly worse than the
-     named cause's (the same test, level :data:`LEVEL_NOISE`), the report says the two are not
-     distinguished by these data.
+     explained. Every other fitted candidate whose held-out prediction the named cause's is not
+     significantly better than (the same test, level :data:`LEVEL_NOISE`) is listed as not
+     distinguished from it by these data.
 
 5. **Extension.** The chosen mechanisms at their fitted values are the extended scenario
    (``OUT/extended_scenario.json``, a scenario file ``tiknee run --scenario-file`` runs) and the
@@ -47,6 +48,8 @@ LEVEL_CAUSE = 0.01
 """Level of the held-out gain's test for naming a cause and for adding a second one."""
 LEVEL_NOISE = 0.05
 """Level of the chi^2 consistency tests (baseline, and the chosen model's residual)."""
+LOCAL_FD = 0.05
+"""Finite-difference step at a fit's optimum, as a fraction of the prior range."""
 
 
 @dataclass
@@ -143,6 +146,8 @@ def _candidate(prob, model, mech_list, baseline, m0, cols, refine: bool, max_eva
         se, corr = _covariance(prob, pred, J0)
         f = Fit(tuple(keys), theta, pred, J0, prob.chi2(pred), se, corr, 0, [], True,
                 "linearised from the baseline's sensitivities (not re-simulated)")
+    if refine and not cheap.all():
+        _local_jacobian(prob, bound, f, low, high, cheap)
     cand = Candidate(label, mech_list, f, refine)
     refit = None
     if cheap.all() and refine:  # measurement-only: each fold refitted exactly, for free
@@ -158,6 +163,30 @@ def _candidate(prob, model, mech_list, baseline, m0, cols, refine: bool, max_eva
             return bound([g.theta])[0]
     cand.cv = cross_validate(prob, f, low, high, refit=refit)
     return cand
+
+
+def _local_jacobian(prob: Problem, bound, f: Fit, low, high, cheap) -> None:
+    """The sweep columns of the Jacobian at the optimum by finite differences (a step of
+    :data:`LOCAL_FD` of the prior range, inwards; one batch of sweeps), for the covariance and the
+    cross-validation's fold fits: the secant Jacobian of the iterations is a record of where the fit
+    went, not the slope where it ended."""
+    from .fit import _covariance
+
+    width = high - low
+    cols = [i for i in range(len(f.theta)) if not cheap[i]]
+    pts = []
+    for i in cols:
+        t = f.theta.copy()
+        t[i] += LOCAL_FD * width[i] * (1.0 if high[i] - t[i] >= t[i] - low[i] else -1.0)
+        pts.append(t)
+    res = bound(pts)
+    if any(r is None for r in res):
+        f.message += "; the Jacobian at the optimum is the secant one (a sweep failed)"
+        return
+    for i, t, r in zip(cols, pts, res):
+        f.J[:, i] = (r - f.m) / (t[i] - f.theta[i])
+    f.evaluations += len(cols)
+    f.se, f.corr = _covariance(prob, f.m, f.J)
 
 
 def diagnose(prob: Problem, baseline, mechanisms: list[Mechanism], evaluator, *, refine: int | None = None,
@@ -205,10 +234,14 @@ def diagnose(prob: Problem, baseline, mechanisms: list[Mechanism], evaluator, *,
         return result
     best = significant[0]
     final = best
-    if len(significant) > 1:
-        runner = significant[1]
-        _, p_rb = heldout_test(prob, runner.cv, best.cv)
-        result["runner_up"] = {"name": runner.name, "p_best_better": p_rb, "distinguished": p_rb < LEVEL_NOISE}
+    alike = []
+    for other in cands:  # every other fitted candidate the named one does not predict significantly better
+        if other is best or not other.refined or other.gain <= 0:
+            continue
+        _, p_ob = heldout_test(prob, other.cv, best.cv)
+        if p_ob >= LEVEL_NOISE:
+            alike.append({"name": other.name, "p_best_better": p_ob, "chi2": other.fit.chi2})
+    result["not_distinguished"] = alike
     def pair_of(other):
         say(f"forward selection: {best.name} + {other.name}")
         mech_list = best.mechanisms + other.mechanisms
@@ -288,7 +321,7 @@ def summary(result: dict, prob: Problem, baseline) -> dict:
                    f"states), level {result['level_cause']:g}",
            "candidates": sorted([cand(c) for c in result["candidates"]], key=lambda d: -d["heldout_gain"]),
            "pairs": [p if isinstance(p, dict) else cand(p) for p in result["pairs"]],
-           "runner_up": result.get("runner_up")}
+           "not_distinguished": result.get("not_distinguished", [])}
     if result.get("final") is not None:
         out["final"] = cand(result["final"])
         out["final"]["p_consistent"] = result["final_p"]

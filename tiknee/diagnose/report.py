@@ -176,11 +176,13 @@ def _cause_lines(s: dict) -> list[str]:
                   f". chi^2 {base['chi2']:.1f} -> {f['chi2']:.1f} over {s['rows']} values (p = "
                   f"{f['p_consistent']:.3g} with {len(f['parameters'])} parameters fitted); held-out gain "
                   f"{f['heldout_gain']:.1f} (p = {f['p']:.2g}).", ""]
-        if s.get("runner_up"):
-            r = s["runner_up"]
-            lines += [f"Runner-up: {r['name']}; " + (f"the named cause predicts held-out data better (p = "
-                      f"{r['p_best_better']:.2g})." if r["distinguished"] else
-                      f"not distinguished from the named cause by these data (p = {r['p_best_better']:.2g})."), ""]
+        if s.get("not_distinguished"):
+            lines += ["Not distinguished from the named cause by these data (its held-out prediction is not "
+                      "significantly better than theirs): " + "; ".join(
+                          f"{r['name']} (chi^2 {r['chi2']:.1f}, p = {r['p_best_better']:.2g})"
+                          for r in s["not_distinguished"]) + ".", ""]
+        else:
+            lines += ["Every other fitted candidate predicts the held-out data significantly worse.", ""]
     if s["verdict"] == "partly explained":
         lines += ["The chosen model still misfits: the remaining residual is an effect the catalogue does not hold, "
                   "or one it holds only in part. No catalogue entry is named with confidence.", ""]

@@ -26,9 +26,11 @@ recorded curves are the model's own, :func:`tiknee.post.compartment_curves`, exa
 - a recording threshold ``threshold`` MPa below which a sensel reads 0 [0], and a saturation
   ``saturation`` MPa at which it clips [None].
 
-The recorded compartment force is the sum over the recorded nodes of their normal force (clipped
-with the pressure at saturation); the recorded peak pressure is the largest sensel-averaged
-pressure among them.
+The recorded compartment force is the sum over the nodes of their normal force (clipped with
+the pressure at saturation) times the fraction of them the sense area covers
+(:meth:`VirtualSensor.coverage`: whole inside, in proportion within a node's spacing outside
+the edge); the recorded peak pressure is the largest sensel-averaged pressure among the nodes
+at least half covered.
 """
 
 from __future__ import annotations
@@ -78,22 +80,30 @@ class VirtualSensor:
     def as_dict(self) -> dict:
         return asdict(self)
 
-    def covers(self, xy: np.ndarray, centre: tuple[float, float], semi: tuple[float, float]) -> np.ndarray:
-        """Which points (t, 2), model x and y in mm, one compartment's sense area covers: the pad
-        rectangle and the footprint ellipse (``centre``, semi-axes ``semi``) less the uncovered rim,
-        both shifted and turned with the sheet."""
+    def coverage(self, xy: np.ndarray, spacing: np.ndarray, centre: tuple[float, float],
+                 semi: tuple[float, float]) -> np.ndarray:
+        """The fraction of each point (t, 2; model x and y, mm) one compartment's sense area
+        records: the pad rectangle and the footprint ellipse (``centre``, semi-axes ``semi``) less
+        the uncovered rim, shifted and turned with the sheet. A point inside both counts whole; one
+        up to its node ``spacing`` (t,) outside the nearer edge counts in proportion (the edge is
+        resolved to a node's spacing, and the recorded curves are continuous in the sensor's
+        settings); one further out, not at all."""
         c = np.asarray(centre, float) + (self.offset_ml, self.offset_ap)  # medial is +x (conventions)
         t = math.radians(self.rotation_deg)
         d = np.asarray(xy, float) - c
-        local = np.column_stack([math.cos(t) * d[:, 0] + math.sin(t) * d[:, 1],
-                                 -math.sin(t) * d[:, 0] + math.cos(t) * d[:, 1]])
-        eps = 1e-9
-        in_pad = (np.abs(local[:, 0]) <= 0.5 * self.pad_ml + eps) & (np.abs(local[:, 1]) <= 0.5 * self.pad_ap + eps)
+        lx = math.cos(t) * d[:, 0] + math.sin(t) * d[:, 1]
+        ly = -math.sin(t) * d[:, 0] + math.cos(t) * d[:, 1]
+        s_pad = np.minimum(0.5 * self.pad_ml - np.abs(lx), 0.5 * self.pad_ap - np.abs(ly))
         a, b = semi[0] - self.uncovered, semi[1] - self.uncovered
         if a <= 0 or b <= 0:
-            return np.zeros(len(d), bool)
-        in_area = (local[:, 0] / a) ** 2 + (local[:, 1] / b) ** 2 <= 1.0 + 1e-9
-        return in_pad & in_area
+            return np.zeros(len(d))
+        q = np.sqrt((lx / a) ** 2 + (ly / b) ** 2)
+        r = np.hypot(lx, ly)
+        with np.errstate(divide="ignore", invalid="ignore"):  # along the ray from the centre to the edge
+            s_area = np.where(q > 0, r * (1.0 / q - 1.0), min(a, b))
+        s_in = np.minimum(s_pad, s_area)
+        w = np.clip(1.0 + s_in / spacing, 0.0, 1.0)
+        return np.where(s_in >= -1e-9 * np.maximum(spacing, 1.0), 1.0, w)
 
 
 def _averaged(xy: np.ndarray, pressure: np.ndarray, area: np.ndarray, side: float) -> np.ndarray:
@@ -155,20 +165,22 @@ class SensorData:
 
     def record(self, sensor: VirtualSensor) -> dict:
         """The recorded curves: ``moment_Nm``, ``axial_N`` and the four curves, (states,) arrays."""
-        covered = {s: self.member[s] & sensor.covers(self.xy, *self.feet[s]) for s in self.feet}
+        spacing = np.sqrt(self.area)
+        cover = {s: np.where(self.member[s], sensor.coverage(self.xy, spacing, *self.feet[s]), 0.0) for s in self.feet}
         rows = {k: [] for k in ("medial_force", "lateral_force", "medial_peak_pressure", "lateral_peak_pressure")}
         for f, p in zip(self.fn, self.pressure):
             for s in ("medial", "lateral"):
-                k = covered[s]
+                k = cover[s] > 0.0
                 pbar = np.zeros_like(p)
                 pbar[k] = _averaged(self.xy[k], p[k], self.area[k], sensor.sensel)
-                read = k & (pbar >= sensor.threshold)
+                read = np.where(pbar >= sensor.threshold, cover[s], 0.0)
                 fk = f * self.weight[s]
                 if sensor.saturation is not None:
                     fk = fk * np.minimum(1.0, sensor.saturation / np.maximum(p, 1e-300))
                     pbar = np.minimum(pbar, sensor.saturation)
                 rows[f"{s}_force"].append(float(np.sum(fk * read)))  # as compartment_curves sums: bitwise if all read
-                rows[f"{s}_peak_pressure"].append(float(pbar[read].max()) if read.any() else 0.0)
+                peak = read >= 0.5  # a sensel mostly inside the sense area
+                rows[f"{s}_peak_pressure"].append(float(pbar[peak].max()) if peak.any() else 0.0)
         out = {k: np.asarray(v) for k, v in rows.items()}
         out["moment_Nm"], out["axial_N"] = np.asarray(self.moment_Nm), np.asarray(self.axial_N)
         return out
