@@ -6,7 +6,8 @@ its own, draws the hidden values with its seed, and writes the CSV; the finder r
 with the baseline scenario and the noise model, nothing else. The hidden values are compared
 with the finder's answer only here.
 
-The knee is CI-sized (3 mm elements, states 0, +-4, +-8 N m); the finder's baseline and
+The knee is CI-sized (3 mm elements, states 0, +-4, +-8 N m, equilibrium to 5e-3 of the load);
+the finder's baseline and
 sensitivity sweeps are shared by every case through a session fixture (its cache on disk).
 The noise model of the data is a good sensor's, 5 % relative with floors of 2 N and 0.05 MPa,
 and the finder is told it. Each case's seed is ``base + its index``, base 2026 (the listed set:
@@ -38,7 +39,7 @@ from tiknee.knee.scenario import SweepScenario
 
 pytestmark = pytest.mark.slow
 
-BASELINE = SweepScenario(element_size=3.0, moments_nm=(0.0, 4.0, 8.0, -4.0, -8.0), max_steps=15_000)
+BASELINE = SweepScenario(element_size=3.0, moments_nm=(0.0, 4.0, 8.0, -4.0, -8.0), max_steps=15_000, tol_force=5e-3)
 NOISE = NoiseModel(force_rel=0.05, force_abs=2.0, pressure_rel=0.05, pressure_abs=0.05)
 BASE_SEED = int(os.environ.get("TIKNEE_DIAG_SEED", "2026"))
 CASES = ("load_line", "cartilage_modulus", "meniscus", "sensor", "null", "outside", "sensor+load_line")
@@ -86,7 +87,7 @@ def test_the_diagnosis_finds_the_hidden_effect(case, caches):
     # the finder: the CSV, the baseline scenario and the noise model
     measured = read_measured(csv)
     res = diagnose(Problem.from_measured(measured, NOISE, BASELINE.moments_nm), BASELINE, select(None, BASELINE),
-                   finder, refine=2, max_evals=3)
+                   finder, refine=2, max_evals=2)
     from tiknee.diagnose.engine import summary
 
     s = summary(res, Problem.from_measured(measured, NOISE, BASELINE.moments_nm), BASELINE)
@@ -138,7 +139,7 @@ def test_the_command_line_resumes_a_killed_diagnosis_and_dask_gives_the_same_res
     csv = generate(BASELINE, hidden, generator, NOISE, seed, tmp_path / "measured.csv")
     noise = ",".join(f"{k}={v:g}" for k, v in NOISE.__dict__.items())
     argv = ["diagnose", "--measured", csv, "--run", finder.path(BASELINE), "--candidates", "load_line", "--noise",
-            noise, "--max-evals", "3", "--quiet"]
+            noise, "--max-evals", "2", "--quiet"]
     a = tmp_path / "a"
     proc = _cli(*argv, "--out", a, start_new_session=True)
     deadline = time.time() + 300
@@ -163,7 +164,10 @@ def test_the_command_line_resumes_a_killed_diagnosis_and_dask_gives_the_same_res
     assert ja["verdict"] == jb["verdict"] == "explained" and ja["chosen"] == jb["chosen"] == ["load_line"]
     va = [p["value"] for p in ja["final"]["parameters"]]
     vb = [p["value"] for p in jb["final"]["parameters"]]
-    assert va == vb and ja["final"]["chi2"] == jb["final"]["chi2"]
+    # the same result to round-off: a first version of this test found the two fitted offsets
+    # 1.4e-13 apart (relative), before the local workers' BLAS was pinned to one thread as Dask's
+    # is; the cause was not isolated, so the tolerance allows round-off
+    assert va == pytest.approx(vb, rel=1e-9) and ja["final"]["chi2"] == pytest.approx(jb["final"]["chi2"], rel=1e-9)
     assert abs(va[0] - hidden["load_line.offset_ml"]) <= 0.2 * abs(hidden["load_line.offset_ml"])
     for name in ("diagnosis.md", "diagnosis_curves.png", "diagnosis_residuals.png",
                  "diagnosis_residuals_extended.png", "diagnosis_pressure_map.png"):

@@ -19,9 +19,11 @@ Given measured data, a baseline knee scenario and the noise model:
    - the baseline is consistent with the noise model (chi^2 test at :data:`LEVEL_NOISE`): "no
      discrepancy beyond noise";
    - else, no candidate has a significant held-out gain: "unexplained";
-   - else the named cause is the candidate of the largest significant held-out gain. A second
-     mechanism is added (forward selection, among the other significant candidates) only if
-     the pair's held-out gain over the first alone is itself significant at the same level;
+   - else the named cause is the candidate of the largest significant held-out gain. Where it
+     leaves a misfit beyond the noise (chi^2 over n - k at :data:`LEVEL_NOISE`), a second
+     mechanism is tried (forward selection, among the other significant candidates) and added
+     only if the pair's held-out gain over the first alone is itself significant at the same
+     level;
    - the chosen model consistent with the noise model (chi^2 over n - k degrees of freedom at
      :data:`LEVEL_NOISE`): "explained"; else "partly explained", with the residual that remains.
      So an effect outside the catalogue that a candidate only partly mimics is never called
@@ -46,8 +48,10 @@ from .mechanisms import Mechanism, apply, off_values
 
 LEVEL_CAUSE = 0.01
 """Level of the held-out gain's test for naming a cause and for adding a second one."""
-LEVEL_NOISE = 0.05
-"""Level of the chi^2 consistency tests (baseline, and the chosen model's residual)."""
+LEVEL_NOISE = 0.01
+"""Level of the chi^2 consistency tests (baseline, and the chosen model's residual). 0.01, not
+0.05: data of noise alone would be called a discrepancy in one diagnosis of twenty at 0.05 (a
+seed of the hidden-effect tests' null case, chi^2 33.1 over 20 values, p = 0.033, was one)."""
 LOCAL_FD = 0.05
 """Finite-difference step at a fit's optimum, as a fraction of the prior range."""
 
@@ -131,7 +135,9 @@ def _candidate(prob, model, mech_list, baseline, m0, cols, refine: bool, max_eva
     bound = model.bound(mech_list, keys)
     label = name or "+".join(m.name for m in mech_list)
     if refine:
-        if start is None:
+        if start is None and cheap.all():  # free to evaluate: start from the best point of a grid over the prior
+            f = _grid_fit(prob, bound, off, low, high, cheap, keys)
+        elif start is None:
             f = fit(prob, bound, off, low, high, cheap, m0=m0, J0=J0, max_evals=max_evals, keys=keys)
         else:
             theta0, J_start = start
@@ -163,6 +169,30 @@ def _candidate(prob, model, mech_list, baseline, m0, cols, refine: bool, max_eva
             return bound([g.theta])[0]
     cand.cv = cross_validate(prob, f, low, high, refit=refit)
     return cand
+
+
+GRID = 9
+"""Points per parameter of a measurement-only candidate's start grid."""
+
+
+def _grid_fit(prob: Problem, bound, off, low, high, cheap, keys) -> Fit:
+    """A measurement-only candidate (no sweep per evaluation): the chi^2 over a grid of
+    :data:`GRID` points per parameter across the prior range (the off point among them), and the
+    fit from each of the three best; the best fit kept. Its response need not be convex (a sheet
+    shifted either way loses load), so a start at the off value can fall into the wrong basin."""
+    axes = [np.unique(np.concatenate([np.linspace(lo, hi, GRID), [o]])) for lo, hi, o in zip(low, high, off)]
+    grid = np.array(np.meshgrid(*axes, indexing="ij")).reshape(len(axes), -1).T
+    vals = bound(list(grid))
+    chis = np.array([np.inf if v is None else prob.chi2(v) for v in vals])
+    best = None
+    for k in np.argsort(chis)[:3]:
+        if not np.isfinite(chis[k]):
+            continue
+        g = fit(prob, bound, grid[k], low, high, cheap, keys=keys)
+        if best is None or g.chi2 < best.chi2:
+            best = g
+    best.message += f" (best of 3 starts from a {GRID}-point-per-parameter grid)"
+    return best
 
 
 def _local_jacobian(prob: Problem, bound, f: Fit, low, high, cheap) -> None:
@@ -256,8 +286,10 @@ def diagnose(prob: Problem, baseline, mechanisms: list[Mechanism], evaluator, *,
         pair.extra = {"gain_over_first": g, "p_over_first": p}
         return pair
 
-    with ThreadPoolExecutor(max_workers=max(1, getattr(evaluator, "workers", 1))) as threads:
-        result["pairs"] = list(threads.map(pair_of, significant[1:1 + forward]))  # side by side
+    best_p = float(chi2_dist.sf(best.fit.chi2, max(n - best.k, 1)))
+    if best_p < LEVEL_NOISE:  # a second mechanism only where the first leaves a misfit beyond the noise
+        with ThreadPoolExecutor(max_workers=max(1, getattr(evaluator, "workers", 1))) as threads:
+            result["pairs"] = list(threads.map(pair_of, significant[1:1 + forward]))  # side by side
     for pair in result["pairs"]:
         if isinstance(pair, dict):
             continue

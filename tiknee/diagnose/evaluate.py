@@ -12,8 +12,10 @@ virtual sensor) is applied to a run file in this process: it needs no job.
 from __future__ import annotations
 
 import hashlib
+import os
 import threading
 from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 
 import numpy as np
@@ -140,16 +142,21 @@ class Evaluator:
                     self._inflight[key] = fut
                     waits.append((i, key, fut, True))
         for i, key, fut, mine in waits:
+            lost = False
             try:
                 msg = fut.result()
             except Exception as exc:  # a worker that died (memory, a signal) or a lost cluster
                 msg = f"the sweep's worker failed: {type(exc).__name__}: {str(exc).strip()[:200]}"
+                lost = True
+                if isinstance(exc, BrokenProcessPool):
+                    with self._lock:
+                        self._pool = None  # the next job starts a fresh pool
             out[i] = msg
             if mine:
                 with self._lock:
                     self._inflight.pop(key, None)
                     self.sweeps_run += 1
-                if msg:
+                if msg and not lost:  # a solver's failure is the scenario's: remembered; a lost worker is not
                     (Path(key).parent / "failed.txt").write_text(msg + "\n")
                 if self.progress is not None:
                     self.progress(1)
@@ -162,11 +169,19 @@ class Evaluator:
             if self._client is None:
                 self._client = self.dask if isinstance(self.dask, Client) else Client(self.dask)
             return self._client.submit(solve, text, path, pure=False)
-        if self._pool is None:
-            import multiprocessing
+        for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+            os.environ.setdefault(name, "1")  # each worker one thread throughout, as Dask's workers run
+        for _ in range(2):
+            if self._pool is None:
+                import multiprocessing
 
-            self._pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=multiprocessing.get_context("spawn"))
-        return self._pool.submit(solve, text, path)
+                self._pool = ProcessPoolExecutor(max_workers=self.workers,
+                                                 mp_context=multiprocessing.get_context("spawn"))
+            try:
+                return self._pool.submit(solve, text, path)
+            except BrokenProcessPool:  # a worker died (memory, a signal): a fresh pool, once
+                self._pool = None
+        raise RuntimeError("the local worker processes keep dying; see the system log (memory?)")
 
     def close(self) -> None:
         if self._pool is not None:

@@ -20,11 +20,9 @@ from ..io import RunFile
 from ..post.compartments import compartment_curves
 from .features import consistency, features, model_at, residuals
 from .measured import CURVES, UNIT_OF, MeasuredData
+from .engine import LEVEL_NOISE as LEVEL  # the consistency test's level is the engine's
 from .noise import NoiseModel
 from .sensor import VirtualSensor
-
-LEVEL = 0.05
-"""Significance level of the consistency test (chi^2 of all residuals under the noise model)."""
 
 _COLOUR = {"medial": "tab:blue", "lateral": "tab:red"}
 
