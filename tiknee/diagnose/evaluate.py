@@ -80,6 +80,11 @@ def _solve(scenario, path: str, threads: int | None) -> str:
                   metadata={"backend": "cpu", "precision": "f64"})
     except SolverError as exc:
         return f"{scenario.name} sweep failed: {str(exc).strip().splitlines()[-1][:300]}"
+    finally:  # Taichi keeps every model's fields until reset: a worker that runs many sweeps would grow
+        import taichi as ti  # without bound (10 GB after a dozen 3 mm sweeps, measured); the next re-inits
+
+        ti.reset()
+        _WORKER_READY = False
     return ""
 
 
