@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import sys
 import threading
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
@@ -80,16 +81,15 @@ def _solve(scenario, path: str, threads: int | None) -> str:
                   metadata={"backend": "cpu", "precision": "f64"})
     except SolverError as exc:
         return f"{scenario.name} sweep failed: {str(exc).strip().splitlines()[-1][:300]}"
-    finally:  # Taichi keeps every model's fields until reset: a worker that runs many sweeps would grow
-        import taichi as ti  # without bound (10 GB after a dozen 3 mm sweeps, measured); the next re-inits
-
-        ti.reset()
-        _WORKER_READY = False
     return ""
 
 
 class Evaluator:
     """Runs and reads the sweeps of scenarios under ``cache``.
+
+    Each local sweep runs in a process of its own. A Dask worker keeps its process: Taichi then
+    holds every model it built, so start long-running Dask workers with a lifetime
+    (``dask worker --lifetime 30m --lifetime-restart``) or a memory limit.
 
     ``workers``: local worker processes (default 2, this machine's cores); ``dask``: the address
     of a Dask scheduler (``tcp://host:8786``) or a ``dask.distributed.Client`` to run the jobs on
@@ -180,7 +180,11 @@ class Evaluator:
             if self._pool is None:
                 import multiprocessing
 
-                self._pool = ProcessPoolExecutor(max_workers=self.workers,
+                # a fresh process per sweep: Taichi keeps every model's fields until the process
+                # ends (two long-lived workers reached 10 GB each after a dozen 3 mm sweeps, and a
+                # ti.reset() between sweeps met an "invalid DeviceAllocation" later, measured)
+                fresh = {"max_tasks_per_child": 1} if sys.version_info >= (3, 11) else {}  # 3.10: kept
+                self._pool = ProcessPoolExecutor(max_workers=self.workers, **fresh,
                                                  mp_context=multiprocessing.get_context("spawn"))
             try:
                 return self._pool.submit(solve, text, path)
