@@ -101,7 +101,7 @@ class Evaluator:
         self.workers = max(1, int(workers))
         self.dask = dask
         self.progress = progress
-        self.sweeps_run = 0  # jobs that solved something in this session (not read back from the cache)
+        self.sweeps_run = 0  # jobs this evaluator ran (not read back from the cache)
         self._pool = None
         self._client = None
         self._data = {}
