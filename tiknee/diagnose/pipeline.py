@@ -22,18 +22,7 @@ from .features import features
 from .fit import Problem
 from .mechanisms import CATALOGUE, apply, select
 from .sensor import VirtualSensor
-
-
-def _curves_obj(curves: dict, label: str):
-    from ..post.compartments import CompartmentCurves
-
-    total = curves["medial_force"] + curves["lateral_force"]
-    share = np.where(total > 0, 100.0 * curves["medial_force"] / np.where(total > 0, total, 1.0), np.nan)
-    return CompartmentCurves(moment_Nm=curves["moment_Nm"], axial_N=curves["axial_N"],
-                             medial_force=curves["medial_force"], lateral_force=curves["lateral_force"],
-                             medial_peak_pressure=curves["medial_peak_pressure"],
-                             lateral_peak_pressure=curves["lateral_peak_pressure"], medial_share=share,
-                             state_index=np.arange(len(curves["moment_Nm"])), label=label)
+from .sensor import curves_of as _curves_obj
 
 
 def _feature_values(measured, curves, noise) -> dict:

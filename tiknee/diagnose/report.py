@@ -242,7 +242,7 @@ def write_report(out: Path, measured: MeasuredData, noise: NoiseModel, summ: dic
                  ext_curves: dict | None, sensor_maps=None) -> Path:
     """diagnosis.md / .json with the features against the final baseline and the cause, and the
     figures: measured vs baseline vs extended, the residuals before and after."""
-    from .pipeline import _curves_obj
+    from .sensor import curves_of as _curves_obj
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)

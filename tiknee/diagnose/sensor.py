@@ -189,8 +189,11 @@ class SensorData:
 def sensor_curves(run, sensor: VirtualSensor) -> CompartmentCurves:
     """The curves the sensor records of every complete state of a knee run file (an open
     :class:`~tiknee.io.RunFile`)."""
-    rec = SensorData(run).record(sensor)
+    return curves_of(SensorData(run).record(sensor), "tiknee, virtual sensor")
+
+
+def curves_of(rec: dict, label: str) -> CompartmentCurves:
+    """A :class:`~tiknee.post.CompartmentCurves` of recorded curves (:meth:`SensorData.record`)."""
     total = rec["medial_force"] + rec["lateral_force"]
     share = np.where(total > 0, 100.0 * rec["medial_force"] / np.where(total > 0, total, 1.0), np.nan)
-    return CompartmentCurves(**rec, medial_share=share, state_index=np.arange(run.n_states),
-                             label="tiknee, virtual sensor")
+    return CompartmentCurves(**rec, medial_share=share, state_index=np.arange(len(rec["moment_Nm"])), label=label)
