@@ -183,11 +183,12 @@ def _joined_name(names) -> str:
 
 def state_datasets(res: StepResult) -> tuple[dict, dict]:
     """The attrs and datasets every state carries: solver statistics, displacements, the contact
-    outputs of every pass (normal force, pressure, gap per slave node)."""
+    outputs of every pass (normal force, pressure, gap per slave node), the element stresses and
+    energy densities of every deformable part."""
     attrs = {"name": res.name, "n_steps": res.n_steps, "time": res.time, "residual": res.residual,
              "disp_change": res.disp_change, "kinetic_energy": res.kinetic_energy,
              "internal_energy": res.internal_energy, "ke_ie_ratio": res.ke_ie_ratio, "wall_s": res.wall_s,
              "dt": res.dt, "damping_c": res.damping_c, "converged": bool(res.converged)}
     contact = {name: {"fn": c["normal_force"], "pressure": c["pressure"], "gap": c["gap"]}
                for name, c in res.contact.items()}
-    return attrs, {"u": res.u, "contact": contact}
+    return attrs, {"u": res.u, "contact": contact, "elements": res.elements}

@@ -33,6 +33,12 @@ all ids int64 and 0-based)::
         contact/<pass>/fn        (k,) normal force per slave node, N (>= 0)
         contact/<pass>/pressure  (k,) contact pressure per slave node, MPa
         contact/<pass>/gap       (k,) gap per slave node, mm
+        elements/<part>/stress          (m, 6) Cauchy stress per element of a deformable part, MPa,
+                                 Voigt order xx, yy, zz, yz, xz, xy (the volume average over the
+                                 element's integration points)
+        elements/<part>/energy_density  (m,) strain energy density, MPa (mJ/mm^3 of reference volume)
+        elements/<part>/fibre_stress    (m,) normal Cauchy stress along the deformed fibre, MPa
+                                 (fibre-reinforced parts only)
         restart/<key>        arrays the solver needs to resume exactly (opaque here)
 
 The knee scenarios extend it (:mod:`tiknee.knee.runfile` documents and checks the extension):
@@ -43,7 +49,7 @@ Optional root attrs: ``planned_states`` (int, the states the run means to write;
 shorter run knows it is incomplete) and ``failure`` (JSON: ``state``, ``name``, ``error``,
 ``message`` of the state that ended the run; removed when a later state is written).
 
-Restart arrays are stored gzip-compressed (lossless, with the byte shuffle) and only for the
+Element and restart arrays are stored gzip-compressed (lossless, with the byte shuffle) and only for the
 states a resume can start from: a writer told which (``write_state(keep_restarts=...)``, as the
 sweep does) drops the others, so a finished sweep keeps none.
 
@@ -342,6 +348,7 @@ class RunWriter:
         self._n_nodes = int(file["mesh/nodes"].shape[0])
         self._n_lig = len(_decode_attr(file["model/ligaments"].attrs.get("names", np.array([], dtype=object))))
         self._pass_sizes = {name: int(g["slave_nodes"].shape[0]) for name, g in file["model/contact"].items()}
+        self._part_sizes = {name: int(g["cells"].shape[0]) for name, g in file["mesh/parts"].items()}
         self.required_state_attrs: tuple[str, ...] = STATE_ATTRS
 
     # ---- construction
@@ -653,7 +660,10 @@ class RunWriter:
             if "failure" in dst.attrs:  # the run has moved past the state that failed
                 del dst.attrs["failure"]
             g = dst["states"].create_group(key, track_order=True)  # attrs listed in write order: complete last
-            _write_tree(g, datasets, f"{where}")
+            _write_tree(g, {k: v for k, v in datasets.items() if k != "elements"}, f"{where}")
+            if "elements" in datasets:
+                _write_tree(g.create_group("elements"), datasets["elements"], f"{where} elements",
+                            **RESTART_COMPRESSION)
             if "kinematics" in g:
                 g["kinematics"].attrs["names"] = np.array(KINEMATICS_NAMES, dtype=h5py.string_dtype())
             if restart:
@@ -694,6 +704,13 @@ class RunWriter:
         for name, shape in shapes.items():
             if name in datasets and np.shape(datasets[name]) != shape:
                 raise RunFileError(f"{where}: {name} shape {np.shape(datasets[name])}, expected {shape}")
+        for part, arrays in dict(datasets.get("elements", {})).items():
+            if part not in self._part_sizes:
+                raise RunFileError(f"{where}: elements/{part}: no such part; the mesh has {sorted(self._part_sizes)}")
+            for aname, arr in arrays.items():
+                expected = (self._part_sizes[part], 6) if aname == "stress" else (self._part_sizes[part],)
+                if np.shape(arr) != expected:
+                    raise RunFileError(f"{where}: elements/{part}/{aname} shape {np.shape(arr)}, expected {expected}")
         for pname, arrays in dict(datasets.get("contact", {})).items():
             if pname not in self._pass_sizes:
                 raise RunFileError(f"{where}: contact pass {pname!r} is not in /model/contact "

@@ -9,10 +9,13 @@ Every part is in each grid, with its cells. Fields are tables: a new field is on
   meniscus carries both, as the compartment forces count it); ``contact_normal_force`` (N), the
   same sum; ``contact_gap`` (mm), the smallest gap over those passes (0 at nodes of no pass);
 - cell data (:data:`CELL_FIELDS`): ``part_id`` (the part's index in the run file's part order;
-  the names are in the ``.pvd``'s comment and in :func:`export_vtk`'s return).
-
-Element stresses are not exported yet: the run file does not store them, and recomputing them
-from the displacements needs the material laws' NumPy twins per element formulation.
+  the names are in the ``.pvd``'s comment and in :func:`export_vtk`'s return); from the run
+  file's element stresses (``elements/<part>``, the solver's own, stored with each state):
+  ``stress`` (6 components, MPa, Voigt order xx, yy, zz, yz, xz, xy), ``von_mises`` and
+  ``max_principal`` (MPa), ``energy_density`` (MPa = mJ/mm^3) and ``fibre_stress`` (MPa, the
+  normal stress along the deformed fibre of the fibre-reinforced meniscus). Rigid parts, and a
+  part without a fibre for ``fibre_stress``, get zeros. A run file written before element
+  stresses were stored has none of these: only ``part_id`` is written then.
 """
 
 from __future__ import annotations
@@ -53,10 +56,45 @@ POINT_FIELDS = {
 }
 """Point data: name -> f(run, state) giving (n_nodes,) or (n_nodes, 3) values."""
 
+def von_mises(stress: np.ndarray) -> np.ndarray:
+    """Von Mises stress of Voigt stresses (..., 6) xx, yy, zz, yz, xz, xy."""
+    sxx, syy, szz, syz, sxz, sxy = np.moveaxis(stress, -1, 0)
+    normal = (sxx - syy) ** 2 + (syy - szz) ** 2 + (szz - sxx) ** 2
+    return np.sqrt(0.5 * normal + 3.0 * (syz ** 2 + sxz ** 2 + sxy ** 2))
+
+
+def max_principal(stress: np.ndarray) -> np.ndarray:
+    """Largest principal stress of Voigt stresses (..., 6)."""
+    sxx, syy, szz, syz, sxz, sxy = np.moveaxis(stress, -1, 0)
+    tensor = np.stack([np.stack([sxx, sxy, sxz], -1), np.stack([sxy, syy, syz], -1), np.stack([sxz, syz, szz], -1)],
+                      -2)
+    return np.linalg.eigvalsh(tensor)[..., -1]
+
+
+def _element(key: str, derive=None, width: int | None = None):
+    def field(run: RunFile, state: dict, index: int, part: str) -> np.ndarray | None:
+        stored = state.get("elements")
+        if stored is None:
+            return None
+        n = len(run.parts[part][1])
+        values = stored.get(part, {}).get(key)
+        if values is None:
+            return np.zeros((n, width) if width else n)
+        values = np.asarray(values, float)
+        return derive(values) if derive else values
+    return field
+
+
 CELL_FIELDS = {
     "part_id": lambda run, state, index, part: np.full(len(run.parts[part][1]), index, dtype=np.int32),
+    "stress": _element("stress", width=6),
+    "von_mises": _element("stress", von_mises),
+    "max_principal": _element("stress", max_principal),
+    "energy_density": _element("energy_density"),
+    "fibre_stress": _element("fibre_stress"),
 }
-"""Cell data: name -> f(run, state, part index, part name) giving the part's (n_cells,) values."""
+"""Cell data: name -> f(run, state, part index, part name) giving the part's (n_cells,) or
+(n_cells, k) values, or None where the run file does not hold the field."""
 
 
 def export_vtk(run_path: str | Path, out_dir: str | Path) -> dict:
@@ -73,7 +111,11 @@ def export_vtk(run_path: str | Path, out_dir: str | Path) -> dict:
         for i in range(run.n_states):
             state = run.state(i)
             point_data = {name: f(run, state) for name, f in POINT_FIELDS.items()}
-            cell_data = {name: [f(run, state, k, p) for k, p in enumerate(parts)] for name, f in CELL_FIELDS.items()}
+            cell_data = {}
+            for name, f in CELL_FIELDS.items():
+                values = [f(run, state, k, p) for k, p in enumerate(parts)]
+                if all(v is not None for v in values):
+                    cell_data[name] = values
             path = out / f"state_{i:04d}.vtu"
             meshio.write(path, meshio.Mesh(run.nodes, cells, point_data=point_data, cell_data=cell_data),
                          file_format="vtu")

@@ -61,13 +61,13 @@ def state_record(knee: KneeModel, res, out: dict) -> tuple[dict, dict]:
     """The attrs and datasets every knee scenario writes for a converged state (the caller adds
     ``moment_Nm``, ``axial_N`` and its own): the solver statistics every run carries
     (:func:`tiknee.runner.state_datasets`), displacements, contact, ligament and attachment
-    forces, kinematics, the tibia's motion."""
+    forces, kinematics, the tibia's motion, the element stresses."""
     attrs, _ = state_datasets(res)
     datasets = {"u": res.u, "contact": out["contact"], "ligament_force": out["ligament_force"],
                 "kinematics": out["kinematics"], "attachment_force": out["attachment_force"],
                 "tibial_contact_force": out["tibial_contact_force"],
                 "tibia_rotation": res.body["rotation"][knee.tibia], "tibia_u": res.body["u"][knee.tibia],
-                "femur_load": out["femur_load"]}
+                "femur_load": out["femur_load"], "elements": res.elements}
     return attrs, datasets
 
 

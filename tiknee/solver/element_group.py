@@ -76,7 +76,7 @@ class ElementGroup:
                 del self.ref[k]
         self.params = real_array(self._kernel_params(material))
         self.fibre = vec3_array(self._checked_fibre(fibre) if material.needs_fibre else np.array([[1.0, 0.0, 0.0]]))
-        self._forces, self._energies = module.kernels_for(type(material))
+        self._forces, self._energies, self._stresses = module.kernels_for(type(material))
         self._serial = serial_loop(self.n_elem, module.NS_PER_ELEMENT)  # one thread for a small group
 
     def _checked_fibre(self, fibre: np.ndarray | None) -> np.ndarray:
@@ -124,3 +124,23 @@ class ElementGroup:
         energy, J = scratch if scratch is not None else self.new_scratch()
         self._energies(self.conn, *self.data, self.params if params is None else params, self.fibre, u, energy, J)
         return energy.to_numpy()
+
+    def stresses(self, u, params=None) -> dict[str, np.ndarray]:
+        """Each element's Cauchy stress and strain energy density at displacements ``u``.
+
+        Returns ``stress`` (n_elem, 6) MPa, Voigt order xx, yy, zz, yz, xz, xy, the average over
+        the element's integration points weighted by their deformed volumes; ``energy_density``
+        (n_elem,) MPa = mJ/mm^3 of reference volume, the material's alone (without H8R's hourglass
+        energy); and, for a fibre-reinforced law, ``fibre_stress`` (n_elem,) MPa, the normal
+        Cauchy stress along the deformed fibre, n.sigma.n with n = F a0 / |F a0|.
+        """
+        sigma = ti.Matrix.ndarray(3, 3, float, self.n_elem)
+        fibre, w = ti.ndarray(float, self.n_elem), ti.ndarray(float, self.n_elem)
+        self._stresses(self.conn, *self.data, self.params if params is None else params, self.fibre, u,
+                       sigma, fibre, w)
+        s = sigma.to_numpy()
+        out = {"stress": np.stack([s[:, 0, 0], s[:, 1, 1], s[:, 2, 2], s[:, 1, 2], s[:, 0, 2], s[:, 0, 1]], axis=1),
+               "energy_density": w.to_numpy()}
+        if self.material.needs_fibre:
+            out["fibre_stress"] = fibre.to_numpy()
+        return out

@@ -21,7 +21,7 @@ import taichi as ti
 
 from ..materials.ti_math import inv_cbrt
 from .element_funcs import fibre_of, param_vector
-from .types import INT_2D, MAT3_2D, REAL, REAL_2D, VEC3
+from .types import INT_2D, MAT3, MAT3_2D, REAL, REAL_2D, VEC3
 
 # one thread's force-kernel time per element, float64 (tiknee.solver.launch): twice the two-thread
 # time of scenarios/bench_elements.py at 1e4 elements (1.0 us, neo-Hookean)
@@ -80,7 +80,9 @@ def reference_data(nodes: np.ndarray, conn: np.ndarray) -> dict[str, np.ndarray]
 
 @functools.cache
 def kernels_for(material_cls):
-    """(forces, energies) kernels of H8 F-bar elements of a material class, compiled once per process."""
+    """(forces, energies, stresses) kernels of H8 F-bar elements of a material class, compiled once per
+    process. The element's stress is the deformed-volume average of the Gauss points' Cauchy
+    stresses of Fbar (whose determinant is Jbar at every point, so the weights are w_g)."""
     pk1, energy = material_cls.ti_pk1, material_cls.ti_energy
     fib, n_par = material_cls.needs_fibre, material_cls.n_params
 
@@ -149,7 +151,30 @@ def kernels_for(material_cls):
             out[e] = w
             out_J[e] = Jbar
 
-    return forces, energies
+    @ti.kernel
+    def stresses(conn: INT_2D, Jinv: MAT3_2D, wdet: REAL_2D, dn: VEC3, params: REAL, fibre: VEC3, u: VEC3,
+                 out: MAT3, out_fibre: REAL, out_w: REAL):
+        for e in range(conn.shape[0]):
+            p = param_vector(params, n_par)
+            a0 = fibre_of(fibre, e, fib)
+            Ut = nodal_u(conn, u, e).transpose()
+            Jbar, vol = mean_dilatation(Ut, Jinv, wdet, dn, e)
+            sigma = ti.Matrix.zero(float, 3, 3)
+            s_f = 0.0
+            w = 0.0
+            for gp in range(8):
+                F = ti.Matrix.identity(float, 3) + (Ut @ gauss_gradients(dn, gp)) @ Jinv[e, gp]
+                Fb = inv_cbrt(F.determinant() / Jbar) * F
+                sg = pk1(Fb, a0, p) @ Fb.transpose() / Jbar
+                n = Fb @ a0
+                sigma += wdet[e, gp] * sg
+                s_f += wdet[e, gp] * n.dot(sg @ n) / n.dot(n)
+                w += wdet[e, gp] * energy(Fb, a0, p)
+            out[e] = sigma / vol
+            out_fibre[e] = s_f / vol
+            out_w[e] = w / vol
+
+    return forces, energies, stresses
 
 
 __all__ = ["NODES", "reference_data", "kernels_for", "shape", "shape_gradient"]

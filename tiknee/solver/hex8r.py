@@ -35,7 +35,7 @@ import taichi as ti
 
 from .element_funcs import fibre_of, param_vector
 from .hex8 import CORNERS, DN_GAUSS, GAUSS, shape
-from .types import INT_2D, REAL, REAL_2D, VEC3
+from .types import INT_2D, MAT3, REAL, REAL_2D, VEC3
 
 # one thread's force-kernel time per element, float64 (tiknee.solver.launch): twice the two-thread
 # time of scenarios/bench_elements.py at 1e4 elements (100 ns, neo-Hookean)
@@ -104,7 +104,10 @@ def kernel_params(material) -> np.ndarray:
 
 @functools.cache
 def kernels_for(material_cls):
-    """(forces, energies) kernels of H8R elements of a material class, compiled once per process."""
+    """(forces, energies, stresses) kernels of H8R elements of a material class, compiled once per process.
+
+    The stresses are those of the uniform strain; the hourglass forces are a stabilisation, not a
+    stress, and are left out of them (their energy is in ``energies``)."""
     pk1, energy = material_cls.ti_pk1, material_cls.ti_energy
     fib, n_par = material_cls.needs_fibre, material_cls.n_params
 
@@ -151,7 +154,21 @@ def kernels_for(material_cls):
             out[e] = w + 0.5 * hg[e] * params[n_par] * (q * q).sum()  # with the hourglass energy
             out_J[e] = F.determinant()
 
-    return forces, energies
+    @ti.kernel
+    def stresses(conn: INT_2D, B: REAL_2D, hx: REAL_2D, vol: REAL, hg: REAL, params: REAL, fibre: VEC3, u: VEC3,
+                 out: MAT3, out_fibre: REAL, out_w: REAL):
+        for e in range(conn.shape[0]):
+            H, HX, q = kinematics(conn, B, hx, u, e)
+            F = ti.Matrix.identity(float, 3) + H
+            a0 = fibre_of(fibre, e, fib)
+            p = param_vector(params, n_par)
+            sigma = pk1(F, a0, p) @ F.transpose() / F.determinant()  # Cauchy, (3, 3)
+            n = F @ a0
+            out[e] = sigma
+            out_fibre[e] = n.dot(sigma @ n) / n.dot(n)
+            out_w[e] = energy(F, a0, p)
+
+    return forces, energies, stresses
 
 
 __all__ = ["NODES", "DEVICE_FIELDS", "HOURGLASS_COEFFICIENT", "reference_data", "kernel_params", "kernels_for",

@@ -84,6 +84,7 @@ class StepResult:
     contact: dict = field(default_factory=dict)
     converged: bool = True
     energy_rise: float = 0.0  # the divergence test's margin used: its larger ratio is 1 at the limit (ENERGY_RISE)
+    elements: dict = field(default_factory=dict)  # part -> ElementGroup.stresses() at the converged state
 
     @property
     def ke_ie_ratio(self) -> float:
@@ -282,7 +283,8 @@ class Solver:
                     disp_change=disp_change, kinetic_energy=ke_prev, internal_energy=ie,
                     wall_s=time.perf_counter() - t0, u=u, reactions=reac, body=body,
                     spring_force=s.spring_force.to_numpy()[: spr.n], damping_c=float(s.sums[Sum.C]), dt=self.dt,
-                    contact=self._contact_results(u), converged=converged, energy_rise=energy.margin)
+                    contact=self._contact_results(u), converged=converged, energy_rise=energy.margin,
+                    elements=self.element_fields())
                 self._control = step.control.copy()
                 self.results.append(result)
                 return result
@@ -314,6 +316,12 @@ class Solver:
         if dt_max < self.dt:
             self.dt_history.append((self.time, dt_max, omega))
             self.dt = dt_max
+
+    def element_fields(self) -> dict[str, dict[str, np.ndarray]]:
+        """Per deformable part, its elements' stresses and energy densities at the current
+        displacements with the materials in force (:meth:`ElementGroup.stresses`)."""
+        s = self.state
+        return {g.part: g.stresses(s.node_u, s.params[i]) for i, g in enumerate(self.model.groups)}
 
     def _contact_results(self, u: np.ndarray) -> dict:
         m, s = self.model, self.state

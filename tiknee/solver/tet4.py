@@ -41,7 +41,7 @@ def reference_data(nodes: np.ndarray, conn: np.ndarray) -> dict[str, np.ndarray]
 
 @functools.cache
 def kernels_for(material_cls):
-    """(forces, energies) kernels of T4 elements of a material class, compiled once per process."""
+    """(forces, energies, stresses) kernels of T4 elements of a material class, compiled once per process."""
     pk1, energy = material_cls.ti_pk1, material_cls.ti_energy
     fib, n_par = material_cls.needs_fibre, material_cls.n_params
 
@@ -88,4 +88,17 @@ def kernels_for(material_cls):
             out[e] = vol[e] * energy(F, fibre_of(fibre, e, fib), param_vector(params, n_par))
             out_J[e] = F.determinant()
 
-    return forces, energies
+    @ti.kernel
+    def stresses(conn: INT_2D, Dm_inv: MAT3, vol: REAL, params: REAL, fibre: VEC3, u: VEC3, out: MAT3,
+                 out_fibre: REAL, out_w: REAL):
+        for e in range(conn.shape[0]):
+            F = deformation(conn, Dm_inv, u, e)
+            a0 = fibre_of(fibre, e, fib)
+            p = param_vector(params, n_par)
+            sigma = pk1(F, a0, p) @ F.transpose() / F.determinant()  # Cauchy, (3, 3)
+            n = F @ a0  # the fibre in the deformed configuration
+            out[e] = sigma
+            out_fibre[e] = n.dot(sigma @ n) / n.dot(n)
+            out_w[e] = energy(F, a0, p)
+
+    return forces, energies, stresses
