@@ -322,12 +322,24 @@ def build_parser(scenario: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("run", help="the run's HDF5 file, e.g. output/mootanah2014/run.h5")
     p.add_argument("--out", default=None, help="folder for report.md and the figures (default: the run file's folder)")
     p.add_argument("--debug", action="store_true", help="show the Python traceback of an error")
-    e = sub.add_parser("export", help="a run file as ParaView files (no Taichi)",
-                       description="Write every complete state of a run file as a VTK unstructured grid "
-                                   "(DIR/state_<i>.vtu: displacement, contact pressure, normal force and gap, part id) "
-                                   "and DIR/run.pvd, the collection ParaView plays with the moment as its time.")
-    e.add_argument("run", help="the run's HDF5 file")
-    e.add_argument("--vtk", required=True, metavar="DIR", help="folder for the .vtu files and run.pvd")
+    e = sub.add_parser("export", help="a run file as ParaView files; the knee as an FEBio 4 file",
+                       description="--vtk: write every complete state of a run file as a VTK unstructured grid "
+                                   "(DIR/state_<i>.vtu: displacement, contact pressure, normal force and gap; part id, "
+                                   "stress, von Mises, largest principal, energy density, fibre stress) and "
+                                   "DIR/run.pvd, the collection ParaView plays with the moment as its time (no "
+                                   "Taichi). --febio: write the knee sweep as an FEBio 4 input file, the run file's "
+                                   "scenario or, without a run file, --scenario-file's or mootanah2014's with "
+                                   "--element-size (docs/interop.md says what differs between the two models).")
+    e.add_argument("run", nargs="?", default=None, help="the run's HDF5 file")
+    e.add_argument("--vtk", default=None, metavar="DIR", help="folder for the .vtu files and run.pvd")
+    e.add_argument("--febio", default=None, metavar="FILE.feb", help="the FEBio 4 input file to write")
+    e.add_argument("--scenario-file", default=None, metavar="FILE", help="--febio without a run file: this "
+                   "scenario file's knee (a mootanah2014 scenario)")
+    e.add_argument("--element-size", type=float, default=None, metavar="MM", help="--febio without a run file or "
+                   "scenario file: the mootanah2014 knee at this element size (default: its 1 mm)")
+    e.add_argument("--febio-law", choices=("abaqus", "neo-Hookean"), default="abaqus",
+                   help="FEBio law of the neo-Hookean tissues: 'abaqus' (Mooney-Rivlin, c2 = 0, Abaqus pressure: "
+                        "the same law as tiknee's) or FEBio's 'neo-Hookean' with the same E and v (default: abaqus)")
     e.add_argument("--debug", action="store_true", help="show the Python traceback of an error")
     d = sub.add_parser("diagnose", help="measured data against the knee model: what is wrong, its cause, the gain",
                        description="Compare measured compartment data (a CSV with the columns of "
@@ -423,20 +435,7 @@ def _diagnose_baseline(args: argparse.Namespace, measured):
     from .diagnose import MeasuredDataError
 
     if args.run is not None:
-        from .io import RunFile
-        from .io.scenario_file import from_data
-
-        run = Path(args.run)
-        _check_run_file(run)
-        with RunFile(run) as rf:
-            name, stored = rf.meta.get("scenario_name"), rf.meta.get("scenario")
-        cls = registry.classes().get(name)
-        if cls is None or name != "mootanah2014":
-            raise UsageError(f"--run {run}: a '{name}' run; a diagnosis needs a mootanah2014 varus/valgus sweep")
-        try:
-            scenario = from_data(cls, stored, f"{run}: /scenario")
-        except ValueError as exc:
-            raise UsageError(f"--run {run}: its stored scenario cannot be read ({exc})") from None
+        scenario = _stored_sweep(Path(args.run), "a diagnosis")
     else:
         if args.scenario != "mootanah2014":
             raise UsageError(f"--scenario {args.scenario}: a diagnosis needs a varus/valgus sweep; expected "
@@ -574,17 +573,87 @@ def _diagnose_features(measured, run: Path, out: Path, noise) -> None:
 
 
 def _export(args: argparse.Namespace) -> None:
-    """``tiknee export RUN.h5 --vtk DIR``: every complete state as a .vtu and a run.pvd (no Taichi)."""
-    path, out = Path(args.run), Path(args.vtk)
-    if out.exists() and not out.is_dir():
+    """``tiknee export [RUN.h5] [--vtk DIR] [--febio FILE.feb]``: ParaView files of a run; the
+    knee as an FEBio 4 file. Every input is checked before anything is written."""
+    if args.vtk is None and args.febio is None:
+        raise UsageError("nothing to export: give --vtk DIR (with a run file) and/or --febio FILE.feb")
+    path = None if args.run is None else Path(args.run)
+    if path is None and args.vtk is not None:
+        raise UsageError("--vtk needs a run file: tiknee export RUN.h5 --vtk DIR")
+    if path is not None and (args.scenario_file is not None or args.element_size is not None):
+        raise UsageError("--scenario-file and --element-size are for an export without a run file; the run file "
+                         "gives its own scenario")
+    out = None if args.vtk is None else Path(args.vtk)
+    if out is not None and out.exists() and not out.is_dir():
         raise UsageError(f"--vtk {out}: is a file; expected a folder")
-    _check_run_file(path)
-    _prepare_out(out)
-    from .io.vtk_export import export_vtk
+    feb = None if args.febio is None else Path(args.febio)
+    if feb is not None:
+        if feb.suffix.lower() != ".feb":
+            raise UsageError(f"--febio {feb}: expected a file name ending in .feb")
+        if feb.is_dir() or not feb.parent.is_dir():
+            raise UsageError(f"--febio {feb}: expected a file in an existing folder")
+    if path is not None:
+        _check_run_file(path)
+    scenario = None if feb is None else _export_scenario(args, path)
+    if out is not None:
+        _prepare_out(out)
+        from .io.vtk_export import export_vtk
 
-    done = export_vtk(path, out)
-    print(f"{len(done['states'])} states, parts (part_id) {', '.join(done['parts'])}")
-    print(done["pvd"])
+        done = export_vtk(path, out)
+        print(f"{len(done['states'])} states, parts (part_id) {', '.join(done['parts'])}")
+        print(done["pvd"])
+    if feb is not None:
+        from .knee.febio import export_knee_febio
+
+        done = export_knee_febio(scenario, feb, isotropic=args.febio_law)
+        if path is not None:
+            import numpy as np
+
+            from .io import RunFile
+
+            with RunFile(path) as rf:
+                same = rf.nodes.shape == done["mesh"].nodes.shape and np.array_equal(rf.nodes, done["mesh"].nodes)
+            if not same:
+                feb.unlink()
+                raise UsageError(f"{path}: its stored scenario no longer builds the run's mesh (another tiknee "
+                                 "version?); no FEBio file written")
+        states = ", ".join(f"{t:g} ({m:+g} N m)" for t, m in zip(done["state_times"], scenario.moments_nm))
+        print(f"FEBio 4 file: {done['n_nodes']} nodes, {done['n_elements']} elements; states at t = {states}")
+        print(done["file"])
+
+
+def _export_scenario(args: argparse.Namespace, run: Path | None):
+    """The knee scenario an FEBio export writes: the run file's, the scenario file's, or the
+    registered mootanah2014 with --element-size."""
+    from . import registry
+
+    if run is not None:
+        return _stored_sweep(run, "--febio")
+    if args.scenario_file is not None:
+        return scenario_from_args(argparse.Namespace(scenario_file=args.scenario_file, scenario="mootanah2014"))
+    entry = registry.SCENARIOS["mootanah2014"]
+    try:
+        return registry.apply_options(argparse.Namespace(field_element_size=args.element_size), entry, entry.cls())
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+
+
+def _stored_sweep(run: Path, what: str):
+    """The mootanah2014 scenario stored in a run file (checked: one line if it is not one)."""
+    from . import registry
+    from .io import RunFile
+    from .io.scenario_file import from_data
+
+    _check_run_file(run)
+    with RunFile(run) as rf:
+        name, stored = rf.meta.get("scenario_name"), rf.meta.get("scenario")
+    cls = registry.classes().get(name)
+    if cls is None or name != "mootanah2014":
+        raise UsageError(f"{run}: a '{name}' run; {what} needs a mootanah2014 varus/valgus sweep")
+    try:
+        return from_data(cls, stored, f"{run}: /scenario")
+    except ValueError as exc:
+        raise UsageError(f"{run}: its stored scenario cannot be read ({exc})") from None
 
 
 def _check_run_file(path: Path) -> None:

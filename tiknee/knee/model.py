@@ -66,6 +66,72 @@ OUTPUT_PASSES = (
 )
 
 
+def model_inputs(km: KneeMesh, st: KneeModelSettings) -> dict:
+    """The keyword arguments of :meth:`Model.from_mesh` that make the knee of ``km`` (materials,
+    fibres, bodies, springs, contacts, ties, time-step and element settings); Taichi-free, so an
+    exporter (:mod:`tiknee.knee.febio`) describes the very model the solver builds. With
+    deformable bones it adds the ``tibial_attachments`` node set to ``km.mesh``."""
+    mesh = km.mesh
+    tissue = st.materials
+    unknown = sorted(set(LIGAMENTS) - set(tissue.ligament_moduli))
+    if unknown:
+        raise KeyError(f"KneeModelSettings.materials.ligament_moduli lacks ligaments {unknown}")
+    materials = {"femoral_cartilage": tissue.cartilage()}
+    for side in ("medial", "lateral"):
+        materials[f"{side}_tibial_cartilage"] = tissue.tibial_cartilage(side)
+        materials[f"{side}_meniscus"] = tissue.meniscus(side)
+    materials.update({name: tissue.stiffest_ligament(name) for name in LIGAMENTS})
+    sets = mesh.node_sets
+    knee_centre = km.geometry.knee_centre
+    anchors = np.concatenate([mesh.part_nodes(p) for p in TIBIA_PARTS[2:]])  # the anchor rings' nodes
+    fem_nodes = np.concatenate([sets["femoral_cartilage_bone"], sets["ligament_femoral_insertions"]])
+    bodies = [RigidBody("femur", part="femur", nodes=fem_nodes, fixed_dofs=(0, 1, 2, 3, 4, 5),
+                        density=tissue.bone_density)]
+    ties = []
+    if st.rigid_bones:
+        tib_nodes = [sets["tibial_cartilage_bone"], sets["ligament_tibial_insertions"],
+                     sets["ligament_fibular_insertions"]]
+        slid = None
+        if st.horns_slide:
+            slid = sets["meniscal_horns"]
+        else:
+            tib_nodes.append(sets["meniscal_horns"])
+        bodies.append(RigidBody("tibia", part=TIBIA_PARTS, nodes=np.concatenate(tib_nodes),
+                                ref_point=tuple(knee_centre), fixed_dofs=(3,), density=st.tibia_density,
+                                slide_nodes=slid, slide_axis=tuple(PROXIMAL_AXIS)))
+    else:
+        materials.update({p: tissue.bone() for p in TIBIA_PARTS})
+        # The anchor rings stand for the rim springs' far ends only. Their nodes follow the tibial
+        # surface through node ties, which pass translations and forces but not the moment of a
+        # force about a tie point up to 11 mm away; as stiff bone the tied rings strained under
+        # the bone's rotation and their offset forces took 5.6 N m of a 15 N m varus moment out of
+        # the balance (the femur received 8.1 N m). A negligible stiffness leaves them the spring
+        # ends they are meant to be.
+        materials.update({p: mats.ANCHOR_PLACEHOLDER for p in TIBIA_PARTS[2:]})
+        # the LCL's fibular insertion follows the tibia next to it: a node tie to the fibula would
+        # chain onto the fibula-tibia tie (not supported); the tied fibula barely moves relative to it
+        mesh.add_node_set("tibial_attachments", np.concatenate(
+            [sets["ligament_tibial_insertions"], sets["ligament_fibular_insertions"], sets["meniscal_horns"],
+             anchors]), replace=True)
+        ties = [Tie("medial_cartilage_tibia", "medial_tibial_cartilage_bottom", "tibia_plateau"),
+                Tie("lateral_cartilage_tibia", "lateral_tibial_cartilage_bottom", "tibia_plateau"),
+                Tie("fibula_tibia", "fibula_tibial_facet", "tibia_fibular_facet"),
+                Tie("tibial_attachments", "tibial_attachments", "tibia_surface", tolerance=15.0, method="node")]
+        bodies.append(RigidBody("tibia", nodes="tibia_distal", ref_point=tuple(knee_centre), fixed_dofs=(3,)))
+    k_total = km.geometry.meniscus_rim_spring
+    springs = [Springs(name, nodes_a=a, nodes_b=b, stiffness=k_total / len(a), tension_only=True)
+               for name, (a, b) in km.springs.items()]
+    contacts = [ContactPair(name, slave, master, multiplier_step=st.contact_multiplier_step,
+                             penalty=st.contact_penalty,
+                             damping=st.contact_damping, extension=st.contact_extension,
+                             two_pass="boundary" if st.meniscus_two_pass and name == "tibia_meniscus" else False)
+                for name, slave, master in CONTACTS]
+    extra = {} if st.soft_formulation == "h8" else {
+        "formulations": {p: "h8r" for p in materials if mesh.blocks[p].cell_type == "hexahedron"}}
+    return {"materials": materials, "fibres": km.fibres, "bodies": bodies, "springs": springs,
+            "contacts": contacts, "ties": ties, "dt_target_factor": st.dt_target_factor, **extra}
+
+
 class KneeModel:
     """A built knee: the solver :class:`~tiknee.solver.Model` plus what the scenario reads from it."""
 
@@ -76,67 +142,13 @@ class KneeModel:
         missing = [p for p in ("femur", "femoral_cartilage", *TIBIA_PARTS, *LIGAMENTS) if p not in mesh.blocks]
         if missing:
             raise KeyError(f"knee mesh lacks parts {missing}; it has {sorted(mesh.blocks)}")
-        tissue = st.materials
-        unknown = sorted(set(LIGAMENTS) - set(tissue.ligament_moduli))
-        if unknown:
-            raise KeyError(f"KneeModelSettings.materials.ligament_moduli lacks ligaments {unknown}")
-        materials = {"femoral_cartilage": tissue.cartilage()}
-        for side in ("medial", "lateral"):
-            materials[f"{side}_tibial_cartilage"] = tissue.tibial_cartilage(side)
-            materials[f"{side}_meniscus"] = tissue.meniscus(side)
-        materials.update({name: tissue.stiffest_ligament(name) for name in LIGAMENTS})
-        sets = mesh.node_sets
+        self.model = Model.from_mesh(mesh, **model_inputs(km, st))
         self.knee_centre = km.geometry.knee_centre
         self._anchors = np.concatenate([mesh.part_nodes(p) for p in TIBIA_PARTS[2:]])  # the anchor rings' nodes
-        fem_nodes = np.concatenate([sets["femoral_cartilage_bone"], sets["ligament_femoral_insertions"]])
-        bodies = [RigidBody("femur", part="femur", nodes=fem_nodes, fixed_dofs=(0, 1, 2, 3, 4, 5),
-                            density=tissue.bone_density)]
-        ties = []
-        if st.rigid_bones:
-            tib_nodes = [sets["tibial_cartilage_bone"], sets["ligament_tibial_insertions"],
-                         sets["ligament_fibular_insertions"]]
-            slid = None
-            if st.horns_slide:
-                slid = sets["meniscal_horns"]
-            else:
-                tib_nodes.append(sets["meniscal_horns"])
-            bodies.append(RigidBody("tibia", part=TIBIA_PARTS, nodes=np.concatenate(tib_nodes),
-                                    ref_point=tuple(self.knee_centre), fixed_dofs=(3,), density=st.tibia_density,
-                                    slide_nodes=slid, slide_axis=tuple(PROXIMAL_AXIS)))
-        else:
-            materials.update({p: tissue.bone() for p in TIBIA_PARTS})
-            # The anchor rings stand for the rim springs' far ends only. Their nodes follow the tibial
-            # surface through node ties, which pass translations and forces but not the moment of a
-            # force about a tie point up to 11 mm away; as stiff bone the tied rings strained under
-            # the bone's rotation and their offset forces took 5.6 N m of a 15 N m varus moment out of
-            # the balance (the femur received 8.1 N m). A negligible stiffness leaves them the spring
-            # ends they are meant to be.
-            materials.update({p: mats.ANCHOR_PLACEHOLDER for p in TIBIA_PARTS[2:]})
-            # the LCL's fibular insertion follows the tibia next to it: a node tie to the fibula would
-            # chain onto the fibula-tibia tie (not supported); the tied fibula barely moves relative to it
-            mesh.add_node_set("tibial_attachments", np.concatenate(
-                [sets["ligament_tibial_insertions"], sets["ligament_fibular_insertions"], sets["meniscal_horns"],
-                 self._anchors]), replace=True)
-            ties = [Tie("medial_cartilage_tibia", "medial_tibial_cartilage_bottom", "tibia_plateau"),
-                    Tie("lateral_cartilage_tibia", "lateral_tibial_cartilage_bottom", "tibia_plateau"),
-                    Tie("fibula_tibia", "fibula_tibial_facet", "tibia_fibular_facet"),
-                    Tie("tibial_attachments", "tibial_attachments", "tibia_surface", tolerance=15.0, method="node")]
-            bodies.append(RigidBody("tibia", nodes="tibia_distal", ref_point=tuple(self.knee_centre), fixed_dofs=(3,)))
-        k_total = km.geometry.meniscus_rim_spring
-        springs = [Springs(name, nodes_a=a, nodes_b=b, stiffness=k_total / len(a), tension_only=True)
-                   for name, (a, b) in km.springs.items()]
-        contacts = [ContactPair(name, slave, master, multiplier_step=st.contact_multiplier_step,
-                                 penalty=st.contact_penalty,
-                                 damping=st.contact_damping, extension=st.contact_extension,
-                                 two_pass="boundary" if st.meniscus_two_pass and name == "tibia_meniscus" else False)
-                    for name, slave, master in CONTACTS]
-        extra = {} if st.soft_formulation == "h8" else {
-            "formulations": {p: "h8r" for p in materials if mesh.blocks[p].cell_type == "hexahedron"}}
-        self.model = Model.from_mesh(mesh, materials, fibres=km.fibres, bodies=bodies, springs=springs,
-                                     contacts=contacts, ties=ties, dt_target_factor=st.dt_target_factor, **extra)
         self.tibia = self.model.body_names.index("tibia")
         self.femur = self.model.body_names.index("femur")
         self._femur_ref = np.asarray(self.model.bodies.rb_X.to_numpy()[self.femur], float)  # fixed: it stays there
+        sets = mesh.node_sets
         self._lig_nodes = {name: sets[f"{name}_tibial_insertion"] for name in LIGAMENTS}
         self._horns = sets["meniscal_horns"]
         lm = km.landmarks
