@@ -47,6 +47,7 @@ import meshio
 import numpy as np
 
 from .errors import MeshError
+from .imported import FaceIndex, abaqus_element_sets, abaqus_surfaces, gmsh_surfaces, read_meshio
 from .validate import validate_mesh
 
 CELL_NODES: dict[str, int] = {"tetra": 4, "hexahedron": 8}
@@ -421,18 +422,26 @@ class Mesh:
         points = np.asarray(m.points, dtype=np.float64)
         if points.ndim != 2 or points.shape[1] != 3:
             raise MeshError(f"Mesh.from_meshio: points.shape = {points.shape}, but expected (n_nodes, 3)")
-        for t in (c.type for c in m.cells):
-            if t not in CELL_NODES and t.startswith(_VOLUME_PREFIXES):
-                raise MeshError(
-                    f"Mesh.from_meshio: cell type {t!r} is not supported; volume cells must be {sorted(CELL_NODES)}"
-                )
+        m.cells = [meshio.CellBlock("tetra", c.data) if c.type == "tetra4" else c for c in m.cells]  # an alias
         tags = _collect_tags(m)  # tag -> list of per-block index arrays
+        for i, t in enumerate(c.type for c in m.cells):
+            if t not in CELL_NODES and t.startswith(_VOLUME_PREFIXES):
+                sets = sorted(k for k, v in tags.items() if i < len(v) and v[i].size)
+                raise MeshError(
+                    f"Mesh.from_meshio: cell type {t!r} (cell block {i}, {len(m.cells[i].data)} cells"
+                    + (f", in sets {sets}" if sets else "") + f") is not supported; volume cells must be "
+                    f"{sorted(CELL_NODES)}"
+                )
         mesh = cls(points, _blocks_from_tags(m, tags, part_sets), node_sets=_collect_node_sets(m))
         used = [c.type in CELL_NODES for c in m.cells]
         for tag, per_block in tags.items():
             if tag.startswith(f"{_SURFACE_TAG}:"):
                 mesh.add_surface(_surface_from_tag(m, tag, per_block))
                 used = [u or idx.size > 0 for u, idx in zip(used, per_block)]
+        surfaces, from_blocks = gmsh_surfaces(m, FaceIndex(mesh), "Mesh.from_meshio")
+        for surface in surfaces:
+            mesh.add_surface(surface)
+        used = [u or i in from_blocks for i, u in enumerate(used)]
         ignored = sorted({c.type for c, u in zip(m.cells, used) if not u})
         if ignored:
             warnings.warn(f"Mesh.from_meshio: ignoring untagged cells of types {ignored}", stacklevel=2)
@@ -442,8 +451,34 @@ class Mesh:
 
     @classmethod
     def read(cls, path: str | Path, validate: bool = True, **kwargs) -> Mesh:
-        """Read any file meshio reads (``.vtu``, ``.inp``, ``.msh``, ...); `kwargs` go to `from_meshio`."""
-        return cls.from_meshio(meshio.read(path), validate=validate, **kwargs)
+        """Read any file meshio reads (``.vtu``, ``.inp``, ``.msh``, ...); `kwargs` go to `from_meshio`.
+
+        An Abaqus file's parts are the element sets its ``*ELEMENT`` lines name (``ELSET=``), unless
+        ``part_sets`` says otherwise; its element-based ``*SURFACE`` definitions and a Gmsh file's physical
+        surfaces become surfaces, on the part their faces bound, ordered outward
+        (:mod:`tiknee.mesh.imported`). Every error names the file: a file meshio cannot read,
+        an unsupported cell type, a part or set that is not there, a surface naming no elements,
+        an inverted or degenerate element (with its part and ids).
+        """
+        path = Path(path)
+        try:
+            m = read_meshio(path)
+            abaqus = path.suffix.lower() == ".inp"
+            if abaqus and "part_sets" not in kwargs and abaqus_element_sets(path):
+                kwargs["part_sets"] = abaqus_element_sets(path)  # *ELEMENT, ELSET=...: the parts
+            mesh = cls.from_meshio(m, validate=False, **kwargs)
+            if abaqus:
+                faces = FaceIndex(mesh)
+                for surface in abaqus_surfaces(path, m, faces):
+                    mesh.add_surface(surface, replace=True)
+            if validate:
+                mesh.validate()
+        except MeshError as exc:
+            text = str(exc).removeprefix("Mesh.from_meshio: ")
+            if text.startswith(str(path)):
+                raise
+            raise MeshError(f"{path}: {text}") from None
+        return mesh
 
     def write(self, path: str | Path, encoding: str | None = None, **kwargs) -> None:
         """Write with meshio; ``encoding`` defaults to "sets" for ``.inp`` and "data" otherwise."""
