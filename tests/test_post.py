@@ -195,7 +195,7 @@ def test_report_full_sweep(tmp_path):
     path = _paper_fe_run(tmp_path / "run.h5")
     report = make_report(path, tmp_path / "out")
     text = report.read_text()
-    for png in ("fig10_pressure_maps.png", "fig11_normalised.png", "fig12_share.png"):
+    for png in ("fig10_pressure_maps.png", "fig11_normalised.png", "fig12_share.png", "fig13_knee.png"):
         _assert_png(tmp_path / "out" / png)
         assert png in text
     assert "Compared at all 31 Table 5 moments" in text
@@ -218,7 +218,7 @@ def test_report_coarse_run_from_command_line(tmp_path):
     assert proc.returncode == 0, proc.stderr
     text = (out / "report.md").read_text()
     assert "Compared at the 3 of 31 Table 5 moments with a state: 15, 0, -15 N m" in text
-    for png in ("fig10_pressure_maps.png", "fig11_normalised.png", "fig12_share.png"):
+    for png in ("fig10_pressure_maps.png", "fig11_normalised.png", "fig12_share.png", "fig13_knee.png"):
         _assert_png(out / png)
 
 

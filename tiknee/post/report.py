@@ -1,12 +1,13 @@
-"""A Markdown report of one run: metadata, the Table 5 comparison, lift-off, figures 10-12.
+"""A Markdown report of one run: metadata, the Table 5 comparison, lift-off, figures 10-13.
 
 Command line::
 
     python -m tiknee.post.report RUN.h5 --out DIR
 
-writes ``DIR/report.md``, ``DIR/fig10_pressure_maps.png``, ``DIR/fig11_normalised.png`` and
-``DIR/fig12_share.png``. A run with states at only some Table 5 moments (a coarse CI run) is compared
-over the common moments, and the report says which.
+writes ``DIR/report.md``, ``DIR/fig10_pressure_maps.png``, ``DIR/fig11_normalised.png``,
+``DIR/fig12_share.png`` and ``DIR/fig13_knee.png`` (the deformed knee at the largest varus
+moment). A run with states at only some Table 5 moments (a coarse CI run) is compared over the
+common moments, and the report says which.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from tiknee.post.compare import (
 from tiknee.post.compartments import CompartmentCurves, compartment_curves
 from tiknee.post.maps import moment_title, pressure_maps
 from tiknee.post.plots import plot_normalised, plot_share
+from tiknee.post.render import render_knee
 
 STATIC_LIFT_OFF_NM = TABLE5_AXIAL_N * (0.045 - 0.020)
 """The paper's frontal-plane static estimate of the lift-off moment: 374 N x (45 - 20) mm = 9.35 N m."""
@@ -347,7 +349,7 @@ def make_report(h5_path: str | Path, out_dir: str | Path, failure: str | None = 
         The run file.
     out_dir
         Folder for ``report.md``, ``fig10_pressure_maps.png``, ``fig11_normalised.png``,
-        ``fig12_share.png`` (created if needed).
+        ``fig12_share.png``, ``fig13_knee.png`` (created if needed).
 
     Returns
     -------
@@ -373,6 +375,8 @@ def make_report(h5_path: str | Path, out_dir: str | Path, failure: str | None = 
         plot_share(curves, out / "fig12_share.png")
         maps_states = figure10_states(curves)
         pressure_maps(run, maps_states, out / "fig10_pressure_maps.png")
+        varus = int(np.argmax(run.moments))  # the largest varus moment (15 N m in the main job)
+        render_knee(run, varus, out / "fig13_knee.png")
         comparison, rows = _comparison_section(curves)
         lines = [f"# tiknee run report: {run.meta.get('scenario_name')}", ""]
         status = completeness(run, failure)
@@ -401,6 +405,9 @@ def make_report(h5_path: str | Path, out_dir: str | Path, failure: str | None = 
                   "Figure 11: normalised peak pressure and force (markers measured, dashed paper FE, solid tiknee).",
                   "", "![normalised](fig11_normalised.png)", "",
                   "Figure 12: compartment force as % of the total.", "", "![share](fig12_share.png)", "",
+                  f"Figure 13: the deformed knee at {moment_title(float(run.moments[varus]))}, coloured by "
+                  "contact pressure (femur and femoral cartilage see-through; grey: no contact).", "",
+                  "![knee](fig13_knee.png)", "",
                   "## States", "",
                   "Kinematics (Grood-Suntay) are changes from the model's reference pose, the unloaded knee "
                   "as built at the scenario's flexion (20 deg): flexion 0 means the knee stays at 20 deg.", ""]
