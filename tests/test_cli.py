@@ -200,6 +200,11 @@ CASES = [
      "--element-size -1.0"),
     ("export, a run and --element-size", "run there", ["export", "{out}/run.h5", "--febio", "{out}.feb",
                                                       "--element-size", "2"], 2, "gives its own scenario"),
+    ("export, --scenario-file and --element-size", 'scenario text:{"tiknee_scenario": "mootanah2014"}',
+     ["export", "--scenario-file", "{out}", "--element-size", "2", "--febio", "{out}.feb"], 2, "give one"),
+    ("export, deformable bones to FEBio", 'scenario text:{"tiknee_scenario": "mootanah2014", "settings": '
+     '{"element_size": 3, "model": {"rigid_bones": false}}}', ["export", "--scenario-file", "{out}", "--febio",
+                                                              "{out}.feb"], 2, "deformable-bone knee cannot be"),
     ("export, a run whose scenario builds another mesh", "run there",
      ["export", "{out}/run.h5", "--febio", "{out}.feb"], 2, "no longer builds the run's mesh"),
     ("diagnose, unknown column", 'scenario text:moment_Nm,medial_forse_exp\n0,1\n', ["diagnose", "--measured", "{out}",

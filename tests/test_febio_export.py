@@ -75,6 +75,9 @@ PARAMETERS = {
     "tension-only linear spring": {"E"},
     "loadcurve": {"interpolate", "extend", "points"},
 }
+PLOT_VARIABLES = {"displacement", "stress", "strain energy density", "contact pressure", "contact gap",
+                  "contact force", "rigid force", "rigid torque", "reaction forces", "velocity", "relative volume",
+                  "Lagrange strain", "fiber vector", "contact traction", "element strain energy"}
 CONTROL = {"analysis", "time_steps", "step_size", "plot_zero_state", "plot_range", "plot_level", "output_level",
            "plot_stride", "output_stride", "adaptor_re_solve", "time_stepper", "solver"}
 TIME_STEPPER = {"max_retries", "opt_iter", "dtmin", "dtmax", "aggressiveness", "cutback", "dtforce"}
@@ -97,6 +100,8 @@ def validate(path) -> dict:
     for sec, allowed in CHILDREN.items():
         for s in root.findall(sec):
             assert {c.tag for c in s} <= allowed, (sec, {c.tag for c in s} - allowed)
+    for var in root.iter("var"):
+        assert var.get("type") in PLOT_VARIABLES, var.get("type")  # FEBio stops at an unknown one
     control = root.find("Control")
     assert {c.tag for c in control} <= CONTROL
     assert {c.tag for c in control.find("time_stepper")} <= TIME_STEPPER
@@ -421,3 +426,15 @@ def test_knee_file_holds_the_sweeps_loads_and_moduli(knee_file):
     # every state time is a must point (a point of the dtmax curve), so FEBio plots each state
     must = feb["curves"][int(root.find("Control/time_stepper/dtmax").get("lc"))][:, 0]
     assert set(done["state_times"]) <= set(must.tolist())
+
+
+def test_the_command_writes_a_valid_file_and_prints_the_state_times(tmp_path, capsys):
+    from tiknee.cli import main
+
+    path = tmp_path / "knee.feb"
+    assert main(["export", "--febio", str(path), "--element-size", "3", "--febio-law", "neo-Hookean"]) == 0
+    printed = capsys.readouterr().out
+    assert "states at t = 1 (+0 N m), 2 (+1 N m)" in printed and "18 (-1 N m)" in printed
+    feb = validate(path)
+    assert feb["materials"]["mcl"].get("type") == "neo-Hookean"
+    assert not (tmp_path / "knee.feb.part").exists()

@@ -28,7 +28,7 @@ def _two_blocks():
     return layer, indenter
 
 
-def _inp(path, *, element_type="C3D8R", flip=None, surface_lines=None, extra=()):
+def _inp(path, *, element_type="C3D8R", flip=None, surface_lines=None, extra=(), split=False, tail=()):
     """The two blocks as a flat Abaqus input file: node labels from 1001, element labels from 101
     (layer) and 201 (indenter), an NSET of the layer's base, ELSETs, element-based surfaces."""
     layer, indenter = _two_blocks()
@@ -40,8 +40,12 @@ def _inp(path, *, element_type="C3D8R", flip=None, surface_lines=None, extra=())
         lc[flip] = lc[flip][:, [4, 5, 6, 7, 0, 1, 2, 3]]  # a mirrored (inverted) element
     out = ["*HEADING", "two blocks", "** written by hand, as a mesher writes it", "*NODE"]
     out += [f"{1001 + i}, {x:.6f}, {y:.6f}, {z:.6f}" for i, (x, y, z) in enumerate(nodes)]
-    out.append(f"*ELEMENT, TYPE={element_type}, ELSET=CARTILAGE")
-    out += [f"{101 + e}, " + ", ".join(str(1001 + n) for n in row) for e, row in enumerate(lc)]
+    rows = [f"{101 + e}, " + ", ".join(str(1001 + n) for n in row) for e, row in enumerate(lc)]
+    if split:  # one part over two blocks of two hexahedron types, as meshers write reduced and full
+        out += ["*ELEMENT, TYPE=C3D8R, ELSET=CARTILAGE"] + rows[:5] + ["*Element, type=C3D8, elset=CARTILAGE"]
+        out += rows[5:]
+    else:
+        out += [f"*ELEMENT, TYPE={element_type}, ELSET=CARTILAGE"] + rows
     out.append("*ELEMENT, TYPE=C3D8, ELSET=INDENTER")
     out += [f"{201 + e}, " + ", ".join(str(1001 + n) for n in row) for e, row in enumerate(ic)]
     out += list(extra)
@@ -54,6 +58,7 @@ def _inp(path, *, element_type="C3D8R", flip=None, surface_lines=None, extra=())
     out += ["*SURFACE, NAME=CART_TOP, TYPE=ELEMENT", "CART_TOP_EL, S2"]
     out += surface_lines if surface_lines is not None else (
         ["*SURFACE, NAME=IND_BOTTOM"] + [f"{201 + e}, S1" for e in range(len(ic))])
+    out += list(tail)
     path.write_text("\n".join(out) + "\n")
     return path
 
@@ -121,6 +126,22 @@ def test_abaqus_file_reads_with_its_surfaces_and_solves(tmp_path):
     _check_solution(state, done)
 
 
+def test_abaqus_file_with_a_part_over_two_blocks_and_lookalike_keywords(tmp_path):
+    """One ELSET over a C3D8R and a C3D8 block; ``*Surface Interaction``, ``*Element Output`` and
+    a lower-case set name in a ``*SURFACE`` line, as Abaqus/CAE writes them."""
+    tail = ["*Surface Interaction, name=IntProp-1", "1.,", "*Surface Behavior, pressure-overclosure=HARD",
+            "*Step, name=Step-1", "*Static", "1., 1., 1e-05, 1.", "*Output, field", "*Element Output, directions=YES",
+            "S, E", "*Node Output", "U, RF", "*End Step"]
+    path = _inp(tmp_path / "cae.inp", split=True, tail=tail,
+                surface_lines=["*Surface, type=ELEMENT, name=IND_BOTTOM", "** the indenter's underside",
+                               "ind_el, S1", "*Elset, elset=IND_EL, generate", "201, 204, 1"])
+    mesh = Mesh.read(path)
+    layer, _ = _two_blocks()
+    np.testing.assert_array_equal(mesh.blocks["CARTILAGE"].conn, layer.blocks["block"].conn)
+    assert sorted(mesh.blocks) == ["CARTILAGE", "INDENTER"]
+    assert mesh.surfaces["IND_BOTTOM"].n_facets == 4 and mesh.surfaces["IND_BOTTOM"].part == "INDENTER"
+
+
 def test_gmsh_file_reads_with_its_surfaces_outward_and_solves(tmp_path):
     mesh = Mesh.read(_msh(tmp_path / "blocks.msh"))
     assert sorted(mesh.blocks) == ["CARTILAGE", "INDENTER"]
@@ -146,6 +167,8 @@ def test_gmsh_file_reads_with_its_surfaces_outward_and_solves(tmp_path):
                                                 {}), "element set 'NOPE'"),
     ("surface across parts", lambda p: (_inp(p, surface_lines=["*SURFACE, NAME=IND_BOTTOM", "201, S1", "101, S1"]),
                                         {}), r"spans parts \['CARTILAGE', 'INDENTER'\]"),
+    ("a face S0", lambda p: (_inp(p, surface_lines=["*SURFACE, NAME=IND_BOTTOM", "201, S0"]), {}),
+     "face 'S0'; expected S1..S6"),
 ])
 def test_a_bad_file_gets_one_error_naming_file_and_culprit(tmp_path, case, make, culprit):
     path, kwargs = make(tmp_path / "bad.inp")

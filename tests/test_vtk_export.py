@@ -60,7 +60,8 @@ def test_the_export_reads_back_as_the_run_file(tmp_path):
             ids = np.concatenate(m.cell_data["part_id"])  # meshio merges blocks of one cell type
             layer = ids == done["parts"].index("layer")
             cells = {k: np.concatenate(m.cell_data[k]) for k in ("stress", "energy_density", "von_mises")}
-            assert np.array_equal(cells["stress"][layer], state["elements"]["layer"]["stress"])
+            sv = state["elements"]["layer"]["stress"]  # Voigt xx, yy, zz, yz, xz, xy; VTK's order: xy, yz, xz
+            assert np.array_equal(cells["stress"][layer], sv[:, [0, 1, 2, 5, 3, 4]])
             assert np.array_equal(cells["energy_density"][layer], state["elements"]["layer"]["energy_density"])
             assert cells["von_mises"][layer].max() > 0
             assert not cells["von_mises"][~layer].any()  # the indenter is rigid

@@ -574,7 +574,8 @@ def _diagnose_features(measured, run: Path, out: Path, noise) -> None:
 
 def _export(args: argparse.Namespace) -> None:
     """``tiknee export [RUN.h5] [--vtk DIR] [--febio FILE.feb]``: ParaView files of a run; the
-    knee as an FEBio 4 file. Every input is checked before anything is written."""
+    knee as an FEBio 4 file. Every input is checked, and the FEBio file made (beside its name),
+    before anything is written where the user asked."""
     if args.vtk is None and args.febio is None:
         raise UsageError("nothing to export: give --vtk DIR (with a run file) and/or --febio FILE.feb")
     path = None if args.run is None else Path(args.run)
@@ -583,6 +584,8 @@ def _export(args: argparse.Namespace) -> None:
     if path is not None and (args.scenario_file is not None or args.element_size is not None):
         raise UsageError("--scenario-file and --element-size are for an export without a run file; the run file "
                          "gives its own scenario")
+    if args.scenario_file is not None and args.element_size is not None:
+        raise UsageError("--element-size with --scenario-file: the scenario file sets the element size; give one")
     out = None if args.vtk is None else Path(args.vtk)
     if out is not None and out.exists() and not out.is_dir():
         raise UsageError(f"--vtk {out}: is a file; expected a folder")
@@ -594,32 +597,63 @@ def _export(args: argparse.Namespace) -> None:
             raise UsageError(f"--febio {feb}: expected a file in an existing folder")
     if path is not None:
         _check_run_file(path)
-    scenario = None if feb is None else _export_scenario(args, path)
-    if out is not None:
-        _prepare_out(out)
-        from .io.vtk_export import export_vtk
-
-        done = export_vtk(path, out)
-        print(f"{len(done['states'])} states, parts (part_id) {', '.join(done['parts'])}")
-        print(done["pvd"])
+    made = None
     if feb is not None:
-        from .knee.febio import export_knee_febio
+        scenario = _export_scenario(args, path)
+        if not scenario.model.rigid_bones:
+            raise UsageError("--febio: the deformable-bone knee cannot be exported yet (FEBio has no counterpart of "
+                             "its node ties and its distal-tibia coupling); export the rigid-bone knee "
+                             "(docs/interop.md)")
+        made = _febio_file(scenario, feb, path, args.febio_law)
+    try:
+        if out is not None:
+            _prepare_out(out)
+            from .io.vtk_export import export_vtk
 
-        done = export_knee_febio(scenario, feb, isotropic=args.febio_law)
-        if path is not None:
-            import numpy as np
+            done = export_vtk(path, out)
+            print(f"{len(done['states'])} states, parts (part_id) {', '.join(done['parts'])}")
+            print(done["pvd"])
+    except BaseException:
+        if made is not None:
+            made["file"].unlink(missing_ok=True)
+        raise
+    if made is not None:
+        os.replace(made["file"], feb)
+        states = ", ".join(f"{t:g} ({m:+g} N m)" for t, m in zip(made["state_times"], scenario.moments_nm))
+        print(f"FEBio 4 file: {made['n_nodes']} nodes, {made['n_elements']} elements; states at t = {states}")
+        print(feb)
 
-            from .io import RunFile
 
-            with RunFile(path) as rf:
-                same = rf.nodes.shape == done["mesh"].nodes.shape and np.array_equal(rf.nodes, done["mesh"].nodes)
-            if not same:
-                feb.unlink()
-                raise UsageError(f"{path}: its stored scenario no longer builds the run's mesh (another tiknee "
-                                 "version?); no FEBio file written")
-        states = ", ".join(f"{t:g} ({m:+g} N m)" for t, m in zip(done["state_times"], scenario.moments_nm))
-        print(f"FEBio 4 file: {done['n_nodes']} nodes, {done['n_elements']} elements; states at t = {states}")
-        print(done["file"])
+def _febio_file(scenario, feb: Path, run: Path | None, law: str) -> dict:
+    """Write the FEBio file of ``scenario`` beside ``feb`` (``FILE.feb.part``, renamed by the
+    caller); with a run file, check that the scenario rebuilds the run's mesh."""
+    import numpy as np
+
+    from .io.febio_export import FebioExportError
+    from .knee.febio import export_knee_febio
+
+    part = feb.with_name(feb.name + ".part")
+    try:
+        done = export_knee_febio(scenario, part, isotropic=law)
+    except FebioExportError as exc:
+        part.unlink(missing_ok=True)
+        raise UsageError(f"--febio: {exc}") from None
+    except BaseException:
+        part.unlink(missing_ok=True)
+        raise
+    if run is not None:
+        from .io import RunFile
+
+        mesh = done["mesh"]
+        with RunFile(run) as rf:
+            same = (rf.nodes.shape == mesh.nodes.shape and np.array_equal(rf.nodes, mesh.nodes)
+                    and sorted(rf.parts) == sorted(mesh.blocks)
+                    and all(np.array_equal(rf.parts[p][1], mesh.blocks[p].conn) for p in mesh.blocks))
+        if not same:
+            part.unlink(missing_ok=True)
+            raise UsageError(f"{run}: its stored scenario no longer builds the run's mesh (another tiknee "
+                             "version?); no FEBio file written")
+    return {**done, "file": part}
 
 
 def _export_scenario(args: argparse.Namespace, run: Path | None):

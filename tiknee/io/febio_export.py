@@ -32,7 +32,8 @@ The mapping (``docs/interop.md`` gives what differs and why):
 
 What FEBio cannot express as tiknee does is refused with :class:`FebioExportError` naming the
 item: a rigid body without a part, springs to the ground or with a rest length of their own,
-node ties, prescribed non-zero displacements, a change of a law's parameters other than E.
+node ties, a change of a law's parameters other than an isotropic E. A :class:`LoadProgram`
+holds forces, moments and moduli, not prescribed motions: fixed DOFs are written as fixed.
 A rigid body's ``slide_nodes`` (nodes that follow it across an axis and slide along it) become
 part of its rigid node set: FEBio has no such coupling, so they are fully attached there.
 """
@@ -54,6 +55,10 @@ FEBIO_FACET = {"quad": "quad4", "triangle": "tri3"}
 
 RIGID_DOFS = ("Rx", "Ry", "Rz", "Ru", "Rv", "Rw")
 """FEBio's names of a rigid body's DOFs 0..5 (translations x, y, z, rotations about them)."""
+
+PLOT_VARIABLES = ("displacement", "stress", "strain energy density", "contact pressure", "contact gap",
+                  "contact force", "rigid force", "rigid torque")
+"""What the plot file records (FEBio 4.11's registered plot-variable names)."""
 
 
 ISOTROPIC = ("abaqus", "neo-Hookean")
@@ -189,18 +194,20 @@ class _Writer:
     def control(self) -> None:
         c = _sub(self.root, "Control")
         _sub(c, "analysis", "STATIC")
-        sub = 10
-        n = int(round(self.program.times[-1] * sub))
+        t_end = float(self.program.times[-1])
+        n = int(np.ceil(t_end * 10.0 - 1e-9))  # steps of at most 0.1 that end on the last time
+        step = t_end / n
         _sub(c, "time_steps", str(n))
-        _sub(c, "step_size", f"{1.0 / sub:.17g}")
+        _sub(c, "step_size", f"{step:.17g}")
         _sub(c, "plot_level", "PLOT_MUST_POINTS")
         ts = _sub(c, "time_stepper", type="default")
         _sub(ts, "max_retries", "10")
         _sub(ts, "opt_iter", "15")
         _sub(ts, "dtmin", f"{1e-4:.17g}")
-        # the must points: every time of the program is a point of the dtmax curve
-        must = self.curve("must points", np.full(self.program.times.size + 1, 1.0 / sub))
-        _sub(ts, "dtmax", f"{1.0 / sub:.17g}", lc=must)
+        # the must points: every time of the program is a point of the dtmax curve, whose values
+        # are then the largest step (FEBio ignores dtmax's own value beside a curve: 0 here)
+        must = self.curve("must points", np.full(self.program.times.size + 1, step))
+        _sub(ts, "dtmax", "0", lc=must)
         _sub(ts, "aggressiveness", "0")
         _sub(ts, "cutback", "0.5")
         solver = _sub(c, "solver", type="solid")
@@ -228,6 +235,9 @@ class _Writer:
             changing = self.program.materials.get(part)
             moduli = None
             if changing is not None:
+                if not hasattr(mat, "E") or not hasattr(mat, "nu"):
+                    raise FebioExportError(f"LoadProgram.materials[{part!r}]: the moduli of {type(mat).__name__} "
+                                           "cannot change along the program (only an isotropic E may)")
                 bad = [m for m in changing if type(m) is not type(mat) or
                        any(getattr(m, f) != getattr(mat, f) for f in ("nu", "density"))]
                 if bad:
@@ -484,8 +494,7 @@ class _Writer:
 
     def output(self) -> None:
         plot = _sub(_sub(self.root, "Output"), "plotfile", type="febio")
-        for var in ("displacement", "stress", "strain energy density", "contact pressure", "contact gap",
-                    "contact force", "rigid body force", "rigid body torque"):
+        for var in PLOT_VARIABLES:
             _sub(plot, "var", type=var)
 
     def build(self) -> ET.Element:

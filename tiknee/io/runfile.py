@@ -49,9 +49,10 @@ Optional root attrs: ``planned_states`` (int, the states the run means to write;
 shorter run knows it is incomplete) and ``failure`` (JSON: ``state``, ``name``, ``error``,
 ``message`` of the state that ended the run; removed when a later state is written).
 
-Element and restart arrays are stored gzip-compressed (lossless, with the byte shuffle) and only for the
-states a resume can start from: a writer told which (``write_state(keep_restarts=...)``, as the
-sweep does) drops the others, so a finished sweep keeps none.
+Element and restart arrays are stored gzip-compressed (lossless, with the byte shuffle). Every
+state keeps its element arrays; restart arrays are kept only for the states a resume can start
+from: a writer told which (``write_state(keep_restarts=...)``, as the sweep does) drops the
+others, so a finished sweep keeps none.
 
 Crash safety: the file on disk is only ever replaced whole. Every change (the file's creation,
 each state, a failure record) makes a new version of the file in memory, whose bytes are written

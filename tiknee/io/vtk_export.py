@@ -11,7 +11,8 @@ Every part is in each grid, with its cells. Fields are tables: a new field is on
 - cell data (:data:`CELL_FIELDS`): ``part_id`` (the part's index in the run file's part order;
   the names are in the ``.pvd``'s comment and in :func:`export_vtk`'s return); from the run
   file's element stresses (``elements/<part>``, the solver's own, stored with each state):
-  ``stress`` (6 components, MPa, Voigt order xx, yy, zz, yz, xz, xy), ``von_mises`` and
+  ``stress`` (6 components, MPa, in VTK's symmetric-tensor order xx, yy, zz, xy, yz, xz, which
+  ParaView's tensor filters assume; the run file keeps Voigt order), ``von_mises`` and
   ``max_principal`` (MPa), ``energy_density`` (MPa = mJ/mm^3) and ``fibre_stress`` (MPa, the
   normal stress along the deformed fibre of the fibre-reinforced meniscus). Rigid parts, and a
   part without a fibre for ``fibre_stress``, get zeros. A run file written before element
@@ -56,6 +57,10 @@ POINT_FIELDS = {
 }
 """Point data: name -> f(run, state) giving (n_nodes,) or (n_nodes, 3) values."""
 
+VTK_FROM_VOIGT = [0, 1, 2, 5, 3, 4]
+"""Columns of a Voigt stress (xx, yy, zz, yz, xz, xy) in VTK's 6-component order (xx, yy, zz, xy, yz, xz)."""
+
+
 def von_mises(stress: np.ndarray) -> np.ndarray:
     """Von Mises stress of Voigt stresses (..., 6) xx, yy, zz, yz, xz, xy."""
     sxx, syy, szz, syz, sxz, sxy = np.moveaxis(stress, -1, 0)
@@ -87,7 +92,7 @@ def _element(key: str, derive=None, width: int | None = None):
 
 CELL_FIELDS = {
     "part_id": lambda run, state, index, part: np.full(len(run.parts[part][1]), index, dtype=np.int32),
-    "stress": _element("stress", width=6),
+    "stress": _element("stress", lambda s: s[:, VTK_FROM_VOIGT], width=6),
     "von_mises": _element("stress", von_mises),
     "max_principal": _element("stress", max_principal),
     "energy_density": _element("energy_density"),

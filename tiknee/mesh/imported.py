@@ -82,42 +82,6 @@ class FaceIndex:
         return Surface(name, part, kind, out)
 
 
-def abaqus_surfaces(path, m, faces: FaceIndex) -> list:
-    """The element-based ``*SURFACE`` definitions of the Abaqus file ``path`` (meshio mesh ``m`` of
-    it), as Surfaces. Node-based surfaces (TYPE=NODE) are not facets and are refused."""
-    text = open(path, encoding="utf-8", errors="replace").read()
-    if not re.search(r"^\s*\*SURFACE\b", text, flags=re.IGNORECASE | re.MULTILINE):
-        return []
-    labels = _element_labels(text, m)
-    out, lines = [], text.splitlines()
-    i = 0
-    while i < len(lines):
-        head = lines[i].strip()
-        i += 1
-        if not re.match(r"\*SURFACE\b", head, flags=re.IGNORECASE):
-            continue
-        params = _params(head)
-        name = params.get("NAME")
-        where = f"{path}: line {i}"
-        if not name:
-            raise MeshError(f"{where}: *SURFACE without NAME=")
-        if params.get("TYPE", "ELEMENT").upper() != "ELEMENT":
-            raise MeshError(f"{where}: surface {name!r} is TYPE={params['TYPE']}; only element-based surfaces "
-                            "(TYPE=ELEMENT, faces S1..S6) are read")
-        facets = []
-        while i < len(lines):
-            row = lines[i].strip()
-            if row.startswith("*") and not row.startswith("**"):
-                break  # the next keyword
-            i += 1
-            if not row or row.startswith("**"):
-                continue
-            target, _, face = (s.strip() for s in row.partition(","))
-            facets += _facets(target, face.upper(), labels, m, name, f"{path}: line {i}")
-        out.append(faces.surface(name, facets, str(path)))
-    return out
-
-
 def read_meshio(path):
     """``meshio.read(path)``, with a failure as MeshError carrying meshio's reason: meshio itself
     prints the reason and exits the process when its reader fails, so its readers are called
@@ -143,16 +107,113 @@ def read_meshio(path):
     raise MeshError(f"cannot be read by meshio ({'; '.join(reasons)})")
 
 
-def abaqus_element_sets(path) -> list[str]:
-    """The ELSET names given on the ``*ELEMENT`` lines of an Abaqus file, in order: the file's
-    parts (other element sets, which may overlap them, stay sets)."""
+def _keyword(line: str) -> str | None:
+    """The keyword of an Abaqus line, upper case (``*ELEMENT``, ``*SURFACE INTERACTION``), or None
+    for a data or comment line."""
+    s = line.strip()
+    if not s.startswith("*") or s.startswith("**"):
+        return None
+    return " ".join(s.split(",")[0].upper().split())
+
+
+def read_text(path) -> str:
+    with open(path, encoding="utf-8", errors="replace") as f:
+        return f.read()
+
+
+def abaqus_element_blocks(text: str) -> list[dict]:
+    """Each ``*ELEMENT`` block of an Abaqus file, in order: its TYPE, its ELSET (or None) and the
+    element labels, as meshio makes one cell block of each."""
+    blocks, current, numbers = [], None, []
+    for line in text.splitlines() + ["*END"]:
+        key = _keyword(line)
+        if key is None:
+            s = line.strip()
+            if current is not None and s and not s.startswith("**"):
+                numbers += s.strip(",").split(",")
+            continue
+        if current is not None:
+            per = _NODES_PER_TYPE.get(current["type"].upper())
+            labels = [int(v) for v in numbers[::per]] if per else []
+            blocks.append({**current, "labels": np.array(labels, dtype=np.int64)})
+            current, numbers = None, []
+        if key == "*ELEMENT":
+            params = _params(line.strip())
+            current = {"type": params.get("TYPE", ""), "elset": params.get("ELSET")}
+    return blocks
+
+
+# nodes per element of the Abaqus types meshio reads as volume cells, + 1 for the label
+_NODES_PER_TYPE = {**{t: 9 for t in ("C3D8", "C3D8R", "C3D8H", "C3D8I", "C3D8IH", "C3D8RH")},
+                   **{t: 5 for t in ("C3D4", "C3D4H")}, **{t: 21 for t in ("C3D20", "C3D20H", "C3D20R", "C3D20RH")},
+                   **{t: 11 for t in ("C3D10", "C3D10H", "C3D10I", "C3D10M", "C3D10MH")},
+                   "C3D6": 7, "C3D15": 16, "S3": 4, "S3R": 4, "S4": 5, "S4R": 5, "CPS3": 4, "CPS4": 5,
+                   "CPS4R": 5, "R3D3": 4, "STRI3": 4}
+
+
+def abaqus_element_sets(text: str) -> list[str]:
+    """The ELSET names given on the ``*ELEMENT`` lines, in order: the file's parts (other element
+    sets, which may overlap them, stay sets)."""
     names = []
-    for line in open(path, encoding="utf-8", errors="replace"):
-        if re.match(r"\s*\*ELEMENT\b", line, flags=re.IGNORECASE):
-            name = _params(line.strip()).get("ELSET")
-            if name and name not in names:
-                names.append(name)
+    for b in abaqus_element_blocks(text):
+        if b["elset"] and b["elset"] not in names:
+            names.append(b["elset"])
     return names
+
+
+def fix_element_sets(m, blocks: list[dict]) -> None:
+    """Set ``m.cell_sets[name]`` of every ELSET named on an ``*ELEMENT`` line to that line's whole
+    blocks: meshio pairs the i-th such name with the i-th cell block, which is wrong where a
+    block has no ELSET= or one ELSET spans several blocks."""
+    if len(blocks) != len(m.cells):
+        return  # blocks from *INCLUDE files: left as meshio read them
+    sets = dict(m.cell_sets or {})
+    for name in {b["elset"] for b in blocks if b["elset"]}:
+        sets[name] = [np.arange(len(c.data)) if b["elset"] == name else np.zeros(0, dtype=np.int64)
+                      for b, c in zip(blocks, m.cells)]
+    m.cell_sets = sets
+
+
+def abaqus_surfaces(path, m, faces: FaceIndex, text: str | None = None) -> list:
+    """The element-based ``*SURFACE`` definitions of the Abaqus file ``path`` (meshio mesh ``m`` of
+    it), as Surfaces. Node-based surfaces (TYPE=NODE) are not facets and are refused."""
+    text = read_text(path) if text is None else text
+    lines = text.splitlines()
+    if not any(_keyword(line) == "*SURFACE" for line in lines):
+        return []
+    blocks = abaqus_element_blocks(text)
+    if len(blocks) != len(m.cells):
+        raise MeshError(f"{path}: {len(blocks)} *ELEMENT blocks here but {len(m.cells)} cell blocks read (from "
+                        "*INCLUDE files?): its *SURFACE element labels cannot be matched")
+    labels = {int(label): (b, row) for b, block in enumerate(blocks) for row, label in enumerate(block["labels"])}
+    sets = {k.upper(): v for k, v in (m.cell_sets or {}).items()}  # Abaqus names are case-insensitive
+    out = []
+    i = 0
+    while i < len(lines):
+        head = lines[i].strip()
+        i += 1
+        if _keyword(head) != "*SURFACE":
+            continue
+        params = _params(head)
+        name = params.get("NAME")
+        where = f"{path}: line {i}"
+        if not name:
+            raise MeshError(f"{where}: *SURFACE without NAME=")
+        if params.get("TYPE", "ELEMENT").upper() != "ELEMENT":
+            raise MeshError(f"{where}: surface {name!r} is TYPE={params['TYPE']}; only element-based surfaces "
+                            "(TYPE=ELEMENT, faces S1..S6) are read")
+        facets = []
+        while i < len(lines):
+            row = lines[i].strip()
+            if _keyword(row) is not None:
+                break  # the next keyword
+            i += 1
+            if not row or row.startswith("**"):
+                continue
+            target, _, face = (s.strip() for s in row.partition(","))
+            facets += _facets(target, face.upper(), labels, sets, m, name, f"{path}: line {i}")
+        out.append(faces.surface(name, facets, str(path)))
+    return out
 
 
 def _params(head: str) -> dict[str, str]:
@@ -163,41 +224,8 @@ def _params(head: str) -> dict[str, str]:
     return out
 
 
-def _element_labels(text: str, m) -> dict[int, tuple[int, int]]:
-    """Abaqus element label -> (meshio cell block, row), the blocks in the order of *ELEMENT."""
-    out: dict[int, tuple[int, int]] = {}
-    block = -1
-    reading = False
-    numbers: list[int] = []
-    for line in text.splitlines():
-        s = line.strip()
-        if s.startswith("**"):
-            continue
-        if s.startswith("*"):
-            if reading:
-                _label_rows(numbers, m, block, out)
-            reading = bool(re.match(r"\*ELEMENT\b", s, flags=re.IGNORECASE))
-            if reading:
-                block += 1
-                numbers = []
-            continue
-        if reading and s:
-            numbers += [int(v) for v in s.strip(",").split(",") if v.strip()]
-    if reading:
-        _label_rows(numbers, m, block, out)
-    return out
-
-
-def _label_rows(numbers: list[int], m, block: int, out: dict) -> None:
-    if block >= len(m.cells):
-        return
-    per = m.cells[block].data.shape[1] + 1
-    for row, label in enumerate(numbers[::per]):
-        out[int(label)] = (block, row)
-
-
-def _facets(target: str, face: str, labels, m, name: str, where: str) -> list[np.ndarray]:
-    match = re.fullmatch(r"S(\d)", face)
+def _facets(target: str, face: str, labels, sets, m, name: str, where: str) -> list[np.ndarray]:
+    match = re.fullmatch(r"S([1-6])", face)
     if match is None:
         raise MeshError(f"{where}: surface {name!r}: face {face!r}; expected S1..S6")
     k = int(match.group(1)) - 1
@@ -207,11 +235,10 @@ def _facets(target: str, face: str, labels, m, name: str, where: str) -> list[np
             raise MeshError(f"{where}: surface {name!r} names element {label}, which the file lacks")
         rows = [labels[label]]
     else:
-        sets = m.cell_sets or {}
-        if target not in sets:
+        if target.upper() not in sets:
             raise MeshError(f"{where}: surface {name!r} names element set {target!r}, which the file lacks "
-                            f"(it has {sorted(sets)})")
-        rows = [(b, int(r)) for b, idx in enumerate(sets[target]) for r in np.asarray(idx).ravel()]
+                            f"(it has {sorted(m.cell_sets or {})})")
+        rows = [(b, int(r)) for b, idx in enumerate(sets[target.upper()]) for r in np.asarray(idx).ravel()]
         if not rows:
             raise MeshError(f"{where}: surface {name!r}: element set {target!r} names no elements")
     out = []

@@ -47,7 +47,8 @@ import meshio
 import numpy as np
 
 from .errors import MeshError
-from .imported import FaceIndex, abaqus_element_sets, abaqus_surfaces, gmsh_surfaces, read_meshio
+from .imported import (FaceIndex, abaqus_element_blocks, abaqus_element_sets, abaqus_surfaces, fix_element_sets,
+                       gmsh_surfaces, read_meshio, read_text)
 from .validate import validate_mesh
 
 CELL_NODES: dict[str, int] = {"tetra": 4, "hexahedron": 8}
@@ -464,12 +465,15 @@ class Mesh:
         try:
             m = read_meshio(path)
             abaqus = path.suffix.lower() == ".inp"
-            if abaqus and "part_sets" not in kwargs and abaqus_element_sets(path):
-                kwargs["part_sets"] = abaqus_element_sets(path)  # *ELEMENT, ELSET=...: the parts
+            if abaqus:
+                text = read_text(path)
+                fix_element_sets(m, abaqus_element_blocks(text))
+                if "part_sets" not in kwargs and abaqus_element_sets(text):
+                    kwargs["part_sets"] = abaqus_element_sets(text)  # *ELEMENT, ELSET=...: the parts
             mesh = cls.from_meshio(m, validate=False, **kwargs)
             if abaqus:
                 faces = FaceIndex(mesh)
-                for surface in abaqus_surfaces(path, m, faces):
+                for surface in abaqus_surfaces(path, m, faces, text):
                     mesh.add_surface(surface, replace=True)
             if validate:
                 mesh.validate()

@@ -9,6 +9,7 @@ is, show through it. The camera looks from anterior, above the joint line. No Ta
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -55,7 +56,9 @@ def render_knee(run: RunFile | str | Path, state: int, out_png: str | Path, *, s
                 grid = pv.UnstructuredGrid(np.hstack([np.full((len(cells), 1), cells.shape[1]), cells]).ravel(),
                                            np.full(len(cells), VTK_CELL[kind], dtype=np.uint8), x)
                 grid.point_data["contact pressure (MPa)"] = pressure
-                surface = grid.extract_surface(algorithm="dataset_surface")
+                with warnings.catch_warnings():  # newer pyvista asks for an algorithm= that older ones lack
+                    warnings.simplefilter("ignore")
+                    surface = grid.extract_surface()
                 see_through = name in TRANSLUCENT
                 # no contact (below 0.5 % of the peak) in grey, so the loaded areas stand out
                 plotter.add_mesh(surface, scalars="contact pressure (MPa)", cmap="jet", clim=(0.005 * vmax, vmax),
