@@ -188,6 +188,9 @@ class _Writer:
             pieces.append((FEBIO_FACET[s.cell_type], np.asarray(s.facets)))
         name = names[0] if len(names) == 1 else as_name
         self.surfaces[name] = pieces
+        if len(names) > 1:  # each piece on its own too, for FEBio's surface output (face_data)
+            for n, piece in zip(names, pieces):
+                self.surfaces.setdefault(n, [piece])
         return name
 
     # -- sections -----------------------------------------------------------------------------
