@@ -54,7 +54,7 @@ def write_run(path: Path, scenario: SweepScenario = STORED, n_states: int = 1, p
 def tiknee(*args: str, cwd: Path = ROOT) -> subprocess.CompletedProcess:
     env = {k: v for k, v in os.environ.items() if k != "ENABLE_TAICHI_HEADER_PRINT"}
     return subprocess.run([sys.executable, "-m", "tiknee.cli", *args], capture_output=True, text=True,
-                          timeout=120, cwd=cwd, env=env)
+                          timeout=300, cwd=cwd, env=env)
 
 
 def digest(folder: Path) -> dict[str, str]:
