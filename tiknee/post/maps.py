@@ -7,6 +7,7 @@ nodal pressure summed over the tibial passes, one panel per state, one shared co
 
 from __future__ import annotations
 
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Sequence
 
@@ -113,10 +114,7 @@ def pressure_maps(
 
     out = Path(out_png)
     out.parent.mkdir(parents=True, exist_ok=True)
-    was_off_screen = pv.OFF_SCREEN
-    pv.OFF_SCREEN = True
-    logger = _quiet_vtk_warnings()
-    try:
+    with off_screen("pressure_maps", out):
         plotter = pv.Plotter(shape=(1, len(panels)), off_screen=True,
                              window_size=(panel_size[0] * len(panels), panel_size[1]), border=False)
         try:
@@ -140,14 +138,27 @@ def pressure_maps(
             plotter.screenshot(str(out))
         finally:
             plotter.close()
+    return out
+
+
+@contextmanager
+def off_screen(what: str, out: Path):
+    """pyvista off screen for the block inside, VTK's warnings quiet (:func:`_quiet_vtk_warnings`);
+    a failure becomes one RuntimeError naming ``what`` and the picture ``out``."""
+    import pyvista as pv
+
+    was_off_screen, logger = pv.OFF_SCREEN, _quiet_vtk_warnings()
+    pv.OFF_SCREEN = True
+    try:
+        yield
     except Exception as exc:
-        raise RuntimeError(f"pressure_maps: off-screen rendering to {out} failed ({type(exc).__name__}: {exc}); "
+        raise RuntimeError(f"{what}: off-screen rendering to {out} failed ({type(exc).__name__}: {exc}); "
                            "a VTK with OSMesa/EGL or an X server is needed") from exc
     finally:
         pv.OFF_SCREEN = was_off_screen
         if logger is not None:
             logger[0].SetStderrVerbosity(logger[1])
-    return out
+
 
 
 def _quiet_vtk_warnings():

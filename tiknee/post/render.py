@@ -16,7 +16,7 @@ import numpy as np
 
 from tiknee.io import RunFile
 from tiknee.io.vtk_export import POINT_FIELDS
-from tiknee.post.maps import _quiet_vtk_warnings, moment_title
+from tiknee.post.maps import moment_title, off_screen
 
 VTK_CELL = {"hexahedron": 12, "tetra": 10}
 """VTK cell type ids of the volume cells."""
@@ -44,9 +44,7 @@ def render_knee(run: RunFile | str | Path, state: int, out_png: str | Path, *, s
             rf.close()
     out = Path(out_png)
     out.parent.mkdir(parents=True, exist_ok=True)
-    was_off_screen, logger = pv.OFF_SCREEN, _quiet_vtk_warnings()
-    pv.OFF_SCREEN = True
-    try:
+    with off_screen("render_knee", out):
         plotter = pv.Plotter(off_screen=True, window_size=list(window))
         try:
             vmax = max(float(pressure.max()), 1e-12)
@@ -76,11 +74,4 @@ def render_knee(run: RunFile | str | Path, state: int, out_png: str | Path, *, s
             plotter.screenshot(str(out))
         finally:
             plotter.close()
-    except Exception as exc:
-        raise RuntimeError(f"render_knee: off-screen rendering to {out} failed ({type(exc).__name__}: {exc}); "
-                           "a VTK with OSMesa/EGL or an X server is needed") from exc
-    finally:
-        pv.OFF_SCREEN = was_off_screen
-        if logger is not None:
-            logger[0].SetStderrVerbosity(logger[1])
     return out
