@@ -67,3 +67,53 @@ def test_serial_and_parallel_loops_agree_and_each_repeats_bitwise(monkeypatch):
     assert np.abs(s.spring_force - p.spring_force).max() <= 1e-10 * np.abs(s.spring_force).max()
     assert np.array_equal(s.u, again.u)
     assert np.array_equal(s.contact["press"]["pressure"], again.contact["press"]["pressure"])
+
+
+def test_prepared_launch_gives_taichis_results_bitwise(monkeypatch):
+    """Every per-increment kernel launched through prepared contexts and through Taichi's own
+    path: the same relaxation, bitwise."""
+    monkeypatch.setattr(launch, "LOOPS", "auto")
+    runs = []
+    for mode in ("taichi", "prepared"):
+        monkeypatch.setattr(launch, "LAUNCH", mode)
+        runs.append(_solve(monkeypatch, "auto"))
+    a, b = runs
+    assert a.n_steps == b.n_steps and np.abs(a.u).max() > 0.01
+    assert np.array_equal(a.u, b.u)
+    assert np.array_equal(a.spring_force, b.spring_force)
+    assert np.array_equal(a.contact["press"]["pressure"], b.contact["press"]["pressure"])
+
+
+def test_prepared_launch_follows_its_arguments():
+    """New scalars every call, arrays replaced (a context is never reused for an array that is
+    gone, whatever id a new one takes), template variants, and a kernel that returns a value
+    (Taichi's path)."""
+    import taichi as ti
+
+    @launch.kernel
+    def axpy(y: ti.types.ndarray(ndim=1), x: ti.types.ndarray(ndim=1), a: float, k: ti.i32, serial: ti.template()):
+        ti.loop_config(serialize=serial)
+        for i in range(y.shape[0]):
+            y[i] += a * x[i] + k
+
+    @launch.kernel
+    def total(x: ti.types.ndarray(ndim=1)) -> float:
+        s = 0.0
+        for i in range(x.shape[0]):
+            s += x[i]
+        return s
+
+    rng = np.random.default_rng(3)
+    for n in (5, 7, 5, 300, 5):  # arrays made and dropped: ids come back
+        xs = rng.standard_normal(n)
+        x, y = ti.ndarray(float, n), ti.ndarray(float, n)
+        x.from_numpy(xs)
+        y.fill(1.0)
+        expect = np.ones(n)
+        for a, k, serial in ((0.5, 2, True), (-1.25, 0, False), (3.0, -1, True)):
+            axpy(y, x, a, k, serial)
+            expect = expect + a * xs + k
+        assert np.allclose(y.to_numpy(), expect, rtol=0, atol=1e-12)
+        assert total(x) == pytest.approx(xs.sum())
+    assert len(axpy.prepared.entries) <= launch._CACHED_CONTEXTS
+    assert not total.prepared.ok  # a returned value: Taichi's own launch

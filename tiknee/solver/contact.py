@@ -43,7 +43,7 @@ import taichi as ti
 from .contact_geometry import boundary_flags, closest_on_triangle, triangles_of
 from ..mesh import Surface
 from .csr import group_by_key
-from .launch import serial_loop
+from .launch import kernel, serial_loop
 from .types import INT, REAL, VEC3, int_array, real_array, vec3_array
 
 
@@ -390,7 +390,7 @@ def _exclusive_scan(count: ti.template(), start: ti.template()):
     return total
 
 
-@ti.kernel
+@kernel
 def _grid_count(tri: ti.types.ndarray(ndim=1), X: VEC3, u: VEC3, count: INT, start: INT, ox: float, oy: float,
                 oz: float, h: float, nx: ti.i32, ny: ti.i32, nz: ti.i32, pad: float) -> ti.i32:
     for c in range(count.shape[0]):
@@ -402,7 +402,7 @@ def _grid_count(tri: ti.types.ndarray(ndim=1), X: VEC3, u: VEC3, count: INT, sta
     return _exclusive_scan(count, start)
 
 
-@ti.kernel
+@kernel
 def _grid_fill(tri: ti.types.ndarray(ndim=1), X: VEC3, u: VEC3, count: INT, start: INT, items: INT, ox: float,
                oy: float, oz: float, h: float, nx: ti.i32, ny: ti.i32, nz: ti.i32, pad: float):
     for t in range(tri.shape[0]):
@@ -412,7 +412,7 @@ def _grid_fill(tri: ti.types.ndarray(ndim=1), X: VEC3, u: VEC3, count: INT, star
             items[start[cell] + ti.atomic_add(count[cell], 1)] = t
 
 
-@ti.kernel
+@kernel
 def _sort_lists(start: INT, items: INT, serial: ti.template()):
     """Sort each list start[c]..start[c+1] ascending (insertion sort: the lists are short), so the
     order left by the atomic fill does not matter."""
@@ -427,20 +427,20 @@ def _sort_lists(start: INT, items: INT, serial: ti.template()):
             items[b + 1] = key
 
 
-@ti.kernel
+@kernel
 def _copy_nodes(ids: INT, u: VEC3, out: VEC3):
     for j in range(ids.shape[0]):
         out[j] = u[ids[j]]
 
 
-@ti.kernel
+@kernel
 def _max_moved(ids: INT, u: VEC3, u_build: VEC3, out: REAL):
     out[0] = 0.0
     for j in range(ids.shape[0]):
         ti.atomic_max(out[0], (u[ids[j]] - u_build[j]).norm())  # max is order-independent
 
 
-@ti.kernel
+@kernel
 def _triangle_geometry(tri: ti.types.ndarray(ndim=1), X: VEC3, u: VEC3, tri_x: VEC3,
                        sphere: ti.types.ndarray(ndim=1), serial: ti.template()):
     """Current vertices, contiguous per triangle, and a bounding sphere for early rejection."""
@@ -457,7 +457,7 @@ def _triangle_geometry(tri: ti.types.ndarray(ndim=1), X: VEC3, u: VEC3, tri_x: V
         sphere[t] = ti.Vector([m[0], m[1], m[2], r])
 
 
-@ti.kernel
+@kernel
 def _corner_normals(mn_start: INT, mn_adj: INT, tri_x: VEC3, tri_cn: VEC3, smooth: ti.i32, serial: ti.template()):
     """Each triangle corner's normal: the area-weighted mean of the facet normals around its node
     (smooth), or its own facet's normal. The node lists are in a fixed order: deterministic."""
@@ -477,7 +477,7 @@ def _corner_normals(mn_start: INT, mn_adj: INT, tri_x: VEC3, tri_cn: VEC3, smoot
                 tri_cn[mn_adj[e]] = nj
 
 
-@ti.kernel
+@kernel
 def _narrow_phase(sl_node: INT, X: VEC3, u: VEC3, v: VEC3, mass: REAL, minv: REAL, tri: ti.types.ndarray(ndim=1),
                   tri_x: VEC3, tri_cn: VEC3, sphere: ti.types.ndarray(ndim=1), start: INT,
                   items: INT, ox: float, oy: float, oz: float, h: float, nx: ti.i32, ny: ti.i32, nz: ti.i32,
@@ -563,7 +563,7 @@ def _narrow_phase(sl_node: INT, X: VEC3, u: VEC3, v: VEC3, mass: REAL, minv: REA
         slot[off + s] = -f * n  # internal-force convention: the slave is pushed out along n
 
 
-@ti.kernel
+@kernel
 def _bucket(facet: INT, count: INT, start: INT, bucket: INT, serial: ti.template()):
     # the slaves of each facet, in any order (_sort_lists orders them); integer atomics
     ti.loop_config(serialize=serial)
@@ -580,7 +580,7 @@ def _bucket(facet: INT, count: INT, start: INT, bucket: INT, serial: ti.template
             bucket[start[facet[s]] + ti.atomic_add(count[facet[s]], 1)] = s
 
 
-@ti.kernel
+@kernel
 def _master_reactions(mn_start: INT, mn_adj: INT, tri_start: INT, bucket: INT, fn: REAL, w: VEC3, n: VEC3,
                       slot: VEC3, off: ti.i32, serial: ti.template()):
     ti.loop_config(serialize=serial)

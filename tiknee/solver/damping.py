@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import taichi as ti
 
+from .launch import kernel
 from .kernels import Sum
 from .types import REAL
 
@@ -65,13 +66,13 @@ class KineticDamping:
         _kinetic(sums)
 
 
-@ti.kernel
+@kernel
 def _fixed(sums: REAL, c: float):
     sums[Sum.C] = c
     sums[Sum.RESET] = 0.0
 
 
-@ti.kernel
+@kernel
 def _adaptive(sums: REAL, dt: float):
     mv2 = sums[Sum.MV2]
     vdf = sums[Sum.VDF]
@@ -80,7 +81,7 @@ def _adaptive(sums: REAL, dt: float):
     sums[Sum.RESET] = 0.0
 
 
-@ti.kernel
+@kernel
 def _kinetic(sums: REAL):
     sums[Sum.C] = 0.0
     ke = sums[Sum.KE]

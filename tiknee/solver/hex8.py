@@ -19,6 +19,7 @@ import functools
 import numpy as np
 import taichi as ti
 
+from .launch import kernel
 from ..materials.ti_math import inv_cbrt
 from .element_funcs import fibre_of, param_vector
 from .types import INT_2D, MAT3, MAT3_2D, REAL, REAL_2D, VEC3
@@ -106,7 +107,7 @@ def kernels_for(material_cls):
             vj += wdet[e, gp] * F.determinant()
         return vj / vol, vol
 
-    @ti.kernel
+    @kernel
     def forces(conn: INT_2D, Jinv: MAT3_2D, wdet: REAL_2D, dn: VEC3, params: REAL, fibre: VEC3, u: VEC3,
                slot: VEC3, off: ti.i32, serial: ti.template()):
         ti.loop_config(serialize=serial)  # small groups on one thread (tiknee.solver.launch)
@@ -136,7 +137,7 @@ def kernels_for(material_cls):
             for a in ti.static(range(8)):
                 slot[base + a] = ti.Vector([fm[0, a], fm[1, a], fm[2, a]])
 
-    @ti.kernel
+    @kernel
     def energies(conn: INT_2D, Jinv: MAT3_2D, wdet: REAL_2D, dn: VEC3, params: REAL, fibre: VEC3, u: VEC3,
                  out: REAL, out_J: REAL):
         for e in range(conn.shape[0]):
@@ -151,7 +152,7 @@ def kernels_for(material_cls):
             out[e] = w
             out_J[e] = Jbar
 
-    @ti.kernel
+    @kernel
     def stresses(conn: INT_2D, Jinv: MAT3_2D, wdet: REAL_2D, dn: VEC3, params: REAL, fibre: VEC3, u: VEC3,
                  out: MAT3, out_fibre: REAL, out_w: REAL):
         for e in range(conn.shape[0]):

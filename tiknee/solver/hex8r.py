@@ -33,6 +33,7 @@ import functools
 import numpy as np
 import taichi as ti
 
+from .launch import kernel
 from .element_funcs import fibre_of, param_vector
 from .hex8 import CORNERS, DN_GAUSS, GAUSS, shape
 from .types import INT_2D, MAT3, REAL, REAL_2D, VEC3
@@ -126,7 +127,7 @@ def kernels_for(material_cls):
         HX = ti.Matrix([[hx[e, 3 * k + i] for k in ti.static(range(4))] for i in ti.static(range(3))])
         return H, HX, hu - H @ HX
 
-    @ti.kernel
+    @kernel
     def forces(conn: INT_2D, B: REAL_2D, hx: REAL_2D, vol: REAL, hg: REAL, params: REAL, fibre: VEC3, u: VEC3,
                slot: VEC3, off: ti.i32, serial: ti.template()):
         ti.loop_config(serialize=serial)  # small groups on one thread (tiknee.solver.launch)
@@ -144,7 +145,7 @@ def kernels_for(material_cls):
                     f += (k * _HG[kk][a]) * ti.Vector([q[0, kk], q[1, kk], q[2, kk]])
                 slot[base + a] = f
 
-    @ti.kernel
+    @kernel
     def energies(conn: INT_2D, B: REAL_2D, hx: REAL_2D, vol: REAL, hg: REAL, params: REAL, fibre: VEC3, u: VEC3,
                  out: REAL, out_J: REAL):
         for e in range(conn.shape[0]):
@@ -154,7 +155,7 @@ def kernels_for(material_cls):
             out[e] = w + 0.5 * hg[e] * params[n_par] * (q * q).sum()  # with the hourglass energy
             out_J[e] = F.determinant()
 
-    @ti.kernel
+    @kernel
     def stresses(conn: INT_2D, B: REAL_2D, hx: REAL_2D, vol: REAL, hg: REAL, params: REAL, fibre: VEC3, u: VEC3,
                  out: MAT3, out_fibre: REAL, out_w: REAL):
         for e in range(conn.shape[0]):

@@ -10,6 +10,7 @@ increment's totals and the damping scheme's state, indexed by the names of :clas
 
 import taichi as ti
 
+from .launch import kernel
 from .types import INT, REAL, VEC3
 
 
@@ -30,7 +31,7 @@ NS_PER_NODE_UPDATE = 8  # update_nodes
 BLOCK = 128
 
 
-@ti.kernel
+@kernel
 def gather_residual(n_nodes: ti.i32, load_factor: float, slot: VEC3, adj_start: INT, adj: INT, f: VEC3, fprev: VEC3,
                     r: VEC3, fext_a: VEC3, fext_b: VEC3, v: VEC3, mass: REAL, free: VEC3, body: INT,
                     block_sums: VEC3, sums: REAL, serial: ti.template()):
@@ -67,7 +68,7 @@ def gather_residual(n_nodes: ti.i32, load_factor: float, slot: VEC3, adj_start: 
         sums[Sum.KE] = 0.5 * t[0]
 
 
-@ti.kernel
+@kernel
 def update_nodes(n_nodes: ti.i32, dt: float, load_factor_next: float, u: VEC3, v: VEC3, r: VEC3, minv: REAL,
                  free: VEC3, body: INT, up_a: VEC3, up_b: VEC3, sums: REAL, serial: ti.template()):
     h = 0.5 * sums[Sum.C] * dt
@@ -88,7 +89,7 @@ def update_nodes(n_nodes: ti.i32, dt: float, load_factor_next: float, u: VEC3, v
             u[i] = un
 
 
-@ti.kernel
+@kernel
 def nodal_sum(slot: VEC3, adj_start: INT, adj: INT, f: VEC3):
     """f_i = sum of node i's slot forces (the gather alone, for diagnostics)."""
     for i in range(f.shape[0]):

@@ -51,3 +51,128 @@ def serial_loop(n_items: int, ns_per_item: float) -> bool:
         return True
     threads = max(1, ti.lang.impl.current_cfg().cpu_max_num_threads)
     return n_items * ns_per_item * (1.0 - 1.0 / threads) < PARALLEL_START_NS
+
+
+# -- prepared launches -------------------------------------------------------------------------
+# Taichi's own launch of a kernel (``Kernel.__call__``) converts and checks every argument in
+# Python on every call and builds a new launch context: a 5-argument kernel over 100 items took
+# 44 us a call on this machine, and 8 us through a prepared context (measured one after the
+# other in one process, 20 000 calls each). An increment launches about 40 kernels, so Taichi's
+# path cost about 1.5 ms of an increment of the 3 mm knee. A :func:`kernel` keeps, per distinct
+# set of array identities and template values, the compiled kernel and a launch context; each
+# call sets the arguments into that context (the arrays too: Taichi's CPU launcher replaces an
+# array's allocation in the context by its address during the launch, so a context launched a
+# second time without them would pass the allocation record's address as the array's) and
+# launches it. It is the same compiled code on the same data, so the results are bitwise those
+# of Taichi's own launch (tested). Kernels that return values, and arguments of other kinds,
+# take Taichi's path. ``LAUNCH = "taichi"`` (environment variable ``TIKNEE_LAUNCH``) turns the
+# prepared path off, for comparisons.
+
+LAUNCH = os.environ.get("TIKNEE_LAUNCH", "prepared")
+_CACHED_CONTEXTS = 16  # per kernel: the models and contact grids in use at once, with room
+
+
+class _Prepared:
+    """One kernel's launch contexts, keyed by the identities of its array arguments and the values
+    of its template arguments (a weak reference per array: a context is never used once one of
+    its arrays is gone, even if another array takes its id)."""
+
+    __slots__ = ("kernel", "primal", "kinds", "arrays", "entries", "ok", "_ndarray")
+
+    def __init__(self, kernel):
+        from taichi.lang import _ndarray
+        from taichi.types import primitive_types
+        from taichi.lang.util import cook_dtype
+        from taichi.types import ndarray_type
+        from taichi.types.annotations import template
+        from taichi.types.utils import is_signed
+
+        self.kernel = kernel
+        self.primal = kernel._primal
+        self.entries: dict = {}
+        kinds = []  # per argument: "array", "template", "float", "int" (anything else: Taichi's path)
+        for arg in self.primal.arguments:
+            a = arg.annotation
+            if isinstance(a, template):
+                kinds.append("template")
+            elif isinstance(a, ndarray_type.NdarrayType):
+                kinds.append("array")
+            elif id(a) in primitive_types.real_type_ids:
+                kinds.append("float")
+            elif id(a) in primitive_types.integer_type_ids and is_signed(cook_dtype(a)):
+                kinds.append("int")
+            else:
+                kinds.append(None)
+        self.kinds = tuple(kinds)
+        self.arrays = tuple(i for i, k in enumerate(kinds) if k == "array")
+        self.ok = None not in kinds and self.primal.return_type is None
+        self._ndarray = _ndarray.Ndarray
+
+    def __call__(self, *args):
+        if not self.ok or LAUNCH != "prepared" or len(args) != len(self.kinds):
+            return self.kernel(*args)
+        key = []
+        for kind, v in zip(self.kinds, args):
+            if kind == "array":
+                if not isinstance(v, self._ndarray) or v.grad is not None:
+                    return self.kernel(*args)
+                key.append(id(v))
+            elif kind == "template":
+                if type(v) not in (bool, int):
+                    return self.kernel(*args)
+                key.append(v)
+        key = tuple(key)
+        entry = self.entries.get(key)
+        if entry is not None:
+            for ref, i in zip(entry[0], self.arrays):
+                if ref() is not args[i]:
+                    entry = None
+                    break
+        if entry is None:
+            entry = self._prepare(key, args)
+        refs, ctx, arrays, setters, launch, data = entry
+        for slot, i in arrays:  # every launch: the CPU launcher turns the bound allocation into a raw pointer
+            ctx.set_arg_ndarray(slot, args[i].arr)
+        for set_arg, i, slot in setters:
+            set_arg(slot, args[i])
+        launch(data, ctx)
+
+    def _prepare(self, key, args):
+        import weakref
+
+        from taichi.lang import impl
+
+        compiled = self.primal.ensure_compiled(*args)
+        t_kernel = self.primal.compiled_kernels[compiled]
+        ctx = t_kernel.make_launch_context()
+        setters, arrays, refs, j = [], [], [], 0
+        for i, (kind, v) in enumerate(zip(self.kinds, args)):
+            if kind == "template":
+                continue
+            if kind == "array":
+                arrays.append(((j,), i))
+                refs.append(weakref.ref(v))
+            elif kind == "float":
+                setters.append((lambda s, x, c=ctx: c.set_arg_float(s, float(x)), i, (j,)))
+            else:
+                setters.append((lambda s, x, c=ctx: c.set_arg_int(s, int(x)), i, (j,)))
+            j += 1
+        prog = impl.get_runtime().prog
+        data = prog.compile_kernel(prog.config(), prog.get_device_caps(), t_kernel)
+        entry = (tuple(refs), ctx, tuple(arrays), tuple(setters), prog.launch_kernel, data)
+        live = {k: e for k, e in self.entries.items() if all(r() is not None for r in e[0])}
+        while len(live) >= _CACHED_CONTEXTS:
+            live.pop(next(iter(live)))
+        live[key] = entry
+        self.entries = live
+        return entry
+
+
+def kernel(func):
+    """``ti.kernel(func)`` launched through a prepared context (above); called as the kernel is."""
+    prepared = _Prepared(ti.kernel(func))
+    wrapper = lambda *args: prepared(*args)  # noqa: E731
+    wrapper.__name__ = wrapper.__qualname__ = func.__name__
+    wrapper.__doc__ = func.__doc__
+    wrapper.prepared = prepared
+    return wrapper

@@ -22,7 +22,7 @@ import numpy as np
 import taichi as ti
 
 from .kernels import Sum
-from .launch import serial_loop
+from .launch import kernel, serial_loop
 from .types import INT, MAT3, REAL, VEC3, VEC6, int_array, mat3_array, real_array, vec3_array
 
 NS_PER_BODY_NODE = 10  # one thread's _place_members time per body node, float64, estimated (tiknee.solver.launch)
@@ -176,7 +176,7 @@ class BodyState:
                 "residual": self.rb_res.to_numpy()}
 
 
-@ti.kernel
+@kernel
 def _bodies_step(dt: float, load_factor: float, load_factor_next: float, sums: REAL, node_X: VEC3, node_u: VEC3,
                  node_v: VEC3, node_r: VEC3, node_minv: REAL, rb_X: VEC3, rb_u: VEC3, rb_R: MAT3, rb_v: VEC3,
                  rb_w: VEC3, rb_m: REAL, rb_I0: MAT3, rb_free: VEC6, rb_start: INT, rb_end: INT, rb_res: VEC6,
@@ -242,7 +242,7 @@ def _bodies_step(dt: float, load_factor: float, load_factor_next: float, sums: R
         rb_R[b] = orthonormalise(rotation_from_vector(dt * w) @ R)
 
 
-@ti.kernel
+@kernel
 def _place_members(node_X: VEC3, node_u: VEC3, node_v: VEC3, rb_X: VEC3, rb_u: VEC3, rb_R: MAT3, rb_v: VEC3,
                    rb_w: VEC3, rbn_node: INT, rbn_body: INT, rbn_r0: VEC3, rbn_axis: VEC3, slide_s: REAL,
                    slide_sv: REAL,

@@ -3,7 +3,7 @@
 import numpy as np
 import taichi as ti
 
-from .launch import serial_loop
+from .launch import kernel, serial_loop
 from .types import INT, REAL, VEC3, int_array, real_array, vec3_array
 
 NS_PER_SPRING = 20  # one thread's _spring_forces time per spring, float64, estimated (tiknee.solver.launch)
@@ -74,7 +74,7 @@ class SpringData:
                            self.spr_k, self.spr_L0, self.spr_tension_only, force, slot, self._serial)
 
 
-@ti.kernel
+@kernel
 def _spring_forces(off: ti.i32, X: VEC3, u: VEC3, spr_a: INT, spr_b: INT, spr_anchor: VEC3, spr_k: REAL,
                    spr_L0: REAL, spr_tension_only: INT, spr_force: REAL, slot: VEC3, serial: ti.template()):
     ti.loop_config(serialize=serial)

@@ -11,6 +11,7 @@ import functools
 import numpy as np
 import taichi as ti
 
+from .launch import kernel
 from .element_funcs import fibre_of, param_vector
 from .types import INT_2D, MAT3, REAL, VEC3
 
@@ -51,7 +52,7 @@ def kernels_for(material_cls):
         Du = ti.Matrix.cols([u[conn[e, 1]] - u0, u[conn[e, 2]] - u0, u[conn[e, 3]] - u0])
         return ti.Matrix.identity(float, 3) + Du @ Dm_inv[e]
 
-    @ti.kernel
+    @kernel
     def forces(conn: INT_2D, Dm_inv: MAT3, vol: REAL, params: REAL, fibre: VEC3, u: VEC3, slot: VEC3,
                off: ti.i32, serial: ti.template()):
         # LANES elements per iteration, their stress updates written one after the other: each
@@ -80,7 +81,7 @@ def kernels_for(material_cls):
                     slot[base + 2] = f2
                     slot[base + 3] = f3
 
-    @ti.kernel
+    @kernel
     def energies(conn: INT_2D, Dm_inv: MAT3, vol: REAL, params: REAL, fibre: VEC3, u: VEC3, out: REAL,
                  out_J: REAL):
         for e in range(conn.shape[0]):
@@ -88,7 +89,7 @@ def kernels_for(material_cls):
             out[e] = vol[e] * energy(F, fibre_of(fibre, e, fib), param_vector(params, n_par))
             out_J[e] = F.determinant()
 
-    @ti.kernel
+    @kernel
     def stresses(conn: INT_2D, Dm_inv: MAT3, vol: REAL, params: REAL, fibre: VEC3, u: VEC3, out: MAT3,
                  out_fibre: REAL, out_w: REAL):
         for e in range(conn.shape[0]):

@@ -12,7 +12,7 @@ from scipy.spatial import cKDTree
 
 from .contact_geometry import closest_on_triangle_np, triangles_of
 from .csr import group_by_key
-from .launch import serial_loop
+from .launch import kernel, serial_loop
 from .mortar import mortar_weights
 from .types import INT, REAL, VEC3, int_array, real_array
 
@@ -126,7 +126,7 @@ def _check_gap(spec, s_nodes, tri, nodes):
     _node_to_surface_rows(spec, np.setdiff1d(s_nodes, np.unique(tri)), tri, nodes)
 
 
-@ti.kernel
+@kernel
 def _transfer(tm_node: INT, tm_start: INT, tm_entry: INT, tm_entry_slave: INT, row_w: REAL, r: VEC3,
               serial: ti.template()):
     ti.loop_config(serialize=serial)
@@ -137,7 +137,7 @@ def _transfer(tm_node: INT, tm_start: INT, tm_entry: INT, tm_entry_slave: INT, r
         r[tm_node[j]] += f
 
 
-@ti.kernel
+@kernel
 def _place(slave: INT, row_start: INT, row_node: INT, row_w: REAL, u: VEC3, v: VEC3, serial: ti.template()):
     ti.loop_config(serialize=serial)
     for t in range(slave.shape[0]):
