@@ -64,9 +64,47 @@ def test_power_iteration_frequency_matches_eigensolver():
     w = diags(1 / np.sqrt(m))
     lam = eigsh(w @ K @ w, k=1, which="LA", return_eigenvectors=False)[0]
     omega = np.sqrt(lam)
-    # the Rayleigh quotient approaches from below; the 0.9 safety factor covers it with margin
-    assert 0.97 * omega <= model.omega_max <= omega * (1 + 1e-9)
+    # Lanczos stops at a Ritz residual of 1e-4 of the Ritz value: omega^2 within 1e-4 of the
+    # operator's, from below. The operator is the force difference at an amplitude of 1e-4 of the
+    # smallest element, one-sided, so a nonlinear law's quadratic term shifts it by a strain of
+    # that order, and the quotient of the opposite sign (taken too) by as much the other way:
+    # 4e-5 of omega above the small-strain matrix here
+    assert (1 - 1e-4) * omega <= model.omega_max <= omega * (1 + 2e-4)
     assert model.dt <= 2.0 / omega
+
+
+def test_frequency_estimate_on_a_piecewise_linear_model():
+    """Ties, two-pass contact, tension-only springs and rigid bodies: the Lanczos estimate against
+    the dense eigenvalues of the operator assembled column by column from the same force
+    differences, and against the power iteration it replaced (which approaches from below, so
+    never above it by more than the estimate's 1e-4 of omega^2)."""
+    from test_launch import _model
+    from tiknee.solver.state import ForceBuffers
+    from tiknee.solver.timestep import max_frequency, power_iteration
+
+    model = _model()
+    buf = ForceBuffers(model)
+    mass, free, scale = model.node_mass_np, model.node_free_np, model.power_iteration_scale
+    apply_k = lambda u: model.constrained_force_np(u, buf)  # noqa: E731
+    active = np.flatnonzero(((mass[:, None] > 0) & (free != 0)).ravel())
+    w = 1.0 / np.sqrt(np.repeat(mass, 3)[active])
+    cols = []
+    for j in range(active.size):  # the stretching direction of each DOF: the stiffer branch of a spring
+        u = np.zeros(3 * mass.size)
+        u[active[j]] = scale
+        cols.append(w * apply_k(u.reshape(-1, 3)).ravel()[active] / scale * w[j])
+    A = np.array(cols).T
+    top = np.sqrt(np.linalg.eigvalsh(0.5 * (A + A.T)).max())
+    omega, mode = max_frequency(apply_k, mass, free, scale)
+    again, _ = max_frequency(apply_k, mass, free, scale)
+    assert omega == again  # seeded: bitwise the same
+    assert omega == pytest.approx(top, rel=1e-3)
+    assert mode.shape == (mass.size, 3) and np.all(mode[free == 0] == 0.0)
+    omega_power, _ = power_iteration(apply_k, mass, free, scale)
+    assert omega_power <= omega * (1 + 1e-4)
+    # started from the mode of a nearby estimate, the same value
+    start, _ = max_frequency(apply_k, mass * 1.01, free, scale)
+    assert max_frequency(apply_k, mass, free, scale, start=mode)[0] == pytest.approx(omega, rel=1e-4)
 
 
 @pytest.mark.slow

@@ -148,8 +148,9 @@ class Model:
         sets ``dt``, ``omega_max`` and ``time_step``; returns the lumped nodal mass and the added
         mass per part (the bodies' contact mass joins it later).
 
-        The element estimate L / c ranks the elements; the model's own largest frequency (power
-        iteration) calibrates it, since L / c is not conservative for fully integrated hexahedra.
+        The element estimate L / c ranks the elements; the model's own largest frequency
+        (:func:`~tiknee.solver.timestep.max_frequency`, each mass-scaling round started from the
+        last round's mode) calibrates it, since L / c is not conservative for fully integrated hexahedra.
         """
         dt_min, ctrl, ctrl_len, ctrl_c = np.inf, "nothing", 0.0, 0.0
         for part, (g, dt_e, c) in per_part.items():
@@ -180,7 +181,7 @@ class Model:
                 factor = {part: density_scale_to(calibration * dt_e, dt_safety, dt_target)
                           for part, (_, dt_e, _) in per_part.items()}
                 node_mass = self._lumped_mass(per_part, factor)
-                omega, _ = self._max_frequency(node_mass, free, buffers)
+                omega, mode = self._max_frequency(node_mass, free, buffers, start=mode)
                 dt = min(dt_target, dt_safety * 2.0 / omega)
                 if dt >= dt_target * (1.0 - 1e-9):
                     break
@@ -207,7 +208,7 @@ class Model:
     def _spring_time_step(self, node_mass: np.ndarray, bodies) -> tuple[float, int | None]:
         """The springs' own stable step 2 / omega (s) and the spring that sets it (None: no springs).
 
-        Springs are in the power iteration; their own limit is kept as a check (and for the report).
+        Springs are in the frequency estimate; their own limit is kept as a check (and for the report).
         An end on a rigid body or tied to a surface moves with that body's or master's mass, not
         its own (a tied node's own mass has passed to its masters): it adds no 1/m here.
         """
@@ -353,9 +354,9 @@ class Model:
         nodal_sum(buffers.slot_f, self.adj_start, self.adj, f_dev)
         return f_dev.to_numpy()
 
-    def _max_frequency(self, node_mass: np.ndarray, free: np.ndarray, buffers) -> tuple[float, np.ndarray]:
+    def _max_frequency(self, node_mass: np.ndarray, free: np.ndarray, buffers, start=None) -> tuple[float, np.ndarray]:
         return max_frequency(lambda u: self.constrained_force_np(u, buffers), node_mass, free,
-                             self.power_iteration_scale)
+                             self.power_iteration_scale, start=start)
 
     def constrained_force_np(self, u: np.ndarray, buffers: ForceBuffers | None = None) -> np.ndarray:
         """Internal forces as the integrator sees them: tied slaves placed by T, their forces passed
@@ -372,7 +373,7 @@ class Model:
 
     @property
     def power_iteration_scale(self) -> float:
-        """Displacement size (mm) of the power iteration's linearisation: 1e-4 of the smallest element."""
+        """Displacement size (mm) of the frequency estimate's linearisation: 1e-4 of the smallest element."""
         lengths = np.concatenate([g.ref["length"] for g in self.groups]) if self.groups else np.ones(1)
         return 1e-4 * float(lengths.min())
 

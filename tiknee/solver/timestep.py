@@ -55,16 +55,73 @@ def density_scale_to(dt_elem: np.ndarray, safety: float, dt_target: float) -> np
     return np.maximum(1.0, (dt_target / (safety * dt_elem)) ** 2)
 
 
-def max_frequency(apply_k, mass: np.ndarray, free: np.ndarray, scale: float, iterations: int = 300,
-                  rtol: float = 1e-6, seed: int = 0, min_iterations: int = 50) -> tuple[float, np.ndarray]:
+def max_frequency(apply_k, mass: np.ndarray, free: np.ndarray, scale: float, *, tol: float = 1e-4,
+                  start: np.ndarray | None = None, seed: int = 0) -> tuple[float, np.ndarray]:
+    """Largest circular frequency (rad/s) of the lumped-mass system, and its mode shape.
+
+    The top eigenpair of M^-1/2 K M^-1/2 on the free DOFs by Lanczos (ARPACK through
+    ``scipy.sparse.linalg.eigsh``), with K x taken from the model's own internal-force kernel,
+    linearised about its state by a displacement of size ``scale`` (mm). ``start`` (n, 3), a
+    displacement such as a previous estimate's mode, starts the iteration (a seeded random vector
+    otherwise: the result repeats bitwise). Returns omega_max and the mode (n, 3) as a displacement.
+
+    Accuracy: ARPACK stops when the Ritz pair's residual is below ``tol`` times the Ritz value,
+    which bounds the eigenvalue's error by the same fraction (1e-4 of omega^2: 5e-5 of omega, far
+    inside the time step's safety factor); a Ritz value of a symmetric operator never exceeds its
+    top eigenvalue. The operator is piecewise linear where a spring is tension-only or a contact
+    opens, and the difference K x is one-sided: the mode's Rayleigh quotient is also taken with
+    the opposite sign, and the larger of the three values is returned. Where ARPACK does not
+    converge, the power iteration (:func:`power_iteration`) answers instead.
+    """
+    from scipy.sparse.linalg import ArpackNoConvergence, LinearOperator, eigsh
+
+    mass3 = np.repeat(np.asarray(mass, float)[:, None], 3, axis=1)
+    active = (mass3 > 0) & (np.asarray(free) != 0)
+    n_act = int(active.sum())
+    if n_act == 0:
+        return 0.0, np.zeros(mass3.shape)
+    w = 1.0 / np.sqrt(mass3[active])
+
+    def shape(x):  # a vector of the active DOFs as a displacement (n, 3)
+        u = np.zeros(mass3.shape)
+        u[active] = w * x
+        return u
+
+    def matvec(x):
+        u = shape(np.ravel(x))
+        eps = scale / max(np.abs(u).max(), 1e-300)
+        return w * apply_k(eps * u)[active] / eps
+
+    if n_act <= 3:  # too small for ARPACK: the dense operator
+        A = np.column_stack([matvec(e) for e in np.eye(n_act)])
+        lam, vec = np.linalg.eigh(0.5 * (A + A.T))
+        x = vec[:, -1]
+    else:
+        if start is not None and np.any(np.asarray(start)[active]):
+            v0 = np.asarray(start, float)[active] / w
+        else:
+            v0 = np.random.default_rng(seed).standard_normal(n_act)
+        try:
+            lam, vec = eigsh(LinearOperator((n_act, n_act), matvec=matvec, dtype=float), k=1, which="LA", tol=tol,
+                             v0=v0, maxiter=50)
+        except ArpackNoConvergence:
+            return power_iteration(apply_k, mass, free, scale, seed=seed)
+        x = vec[:, 0]
+    x = x / np.linalg.norm(x)
+    rq = max(float(lam[-1]), float(x @ matvec(x)), float(x @ -matvec(-x)))
+    return float(np.sqrt(max(rq, 0.0))), shape(x)
+
+
+def power_iteration(apply_k, mass: np.ndarray, free: np.ndarray, scale: float, iterations: int = 300,
+                    rtol: float = 1e-6, seed: int = 0, min_iterations: int = 50) -> tuple[float, np.ndarray]:
     """Largest circular frequency (rad/s) of the lumped-mass system by power iteration.
 
-    Iterates x <- M^-1/2 K M^-1/2 x on the free DOFs, with K x taken from the model's own
-    internal-force kernel, linearised about the reference state by a displacement of size
-    ``scale`` (mm). Returns omega_max = sqrt(Rayleigh quotient) and the mode shape (n, 3) as a
-    displacement. At least ``min_iterations`` are taken, since a slowly rising quotient can look
-    settled early. The Rayleigh quotient approaches the top eigenvalue from below, so the caller's
-    safety factor must cover the last iterations' shortfall (checked in the tests by running at it).
+    Iterates x <- M^-1/2 K M^-1/2 x on the free DOFs, with K x as in :func:`max_frequency`.
+    Returns omega_max = sqrt(Rayleigh quotient) and the mode shape (n, 3) as a displacement. At
+    least ``min_iterations`` are taken, since a slowly rising quotient can look settled early. The
+    Rayleigh quotient approaches the top eigenvalue from below, and slowly where the top of the
+    spectrum is dense (the knee: 150-280 products to settle to 1e-6): :func:`max_frequency`'s
+    fallback and its reference in the tests.
     """
     rng = np.random.default_rng(seed)
     w = 1.0 / np.sqrt(np.where(mass > 0, mass, np.inf))[:, None] * free
