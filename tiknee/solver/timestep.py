@@ -71,9 +71,10 @@ def max_frequency(apply_k, mass: np.ndarray, free: np.ndarray, scale: float, *, 
     top eigenvalue. The operator is piecewise linear where a spring is tension-only or a contact
     opens, and the difference K x is one-sided: the mode's Rayleigh quotient is also taken with
     the opposite sign, and the larger of the three values is returned. Where ARPACK does not
-    converge, the power iteration (:func:`power_iteration`) answers instead.
+    converge, the power iteration (:func:`power_iteration`) answers instead; where the forces
+    are not finite (a state that has blown up), omega is NaN.
     """
-    from scipy.sparse.linalg import ArpackNoConvergence, LinearOperator, eigsh
+    from scipy.sparse.linalg import ArpackError, LinearOperator, eigsh
 
     mass3 = np.repeat(np.asarray(mass, float)[:, None], 3, axis=1)
     active = (mass3 > 0) & (np.asarray(free) != 0)
@@ -90,26 +91,36 @@ def max_frequency(apply_k, mass: np.ndarray, free: np.ndarray, scale: float, *, 
     def matvec(x):
         u = shape(np.ravel(x))
         eps = scale / max(np.abs(u).max(), 1e-300)
-        return w * apply_k(eps * u)[active] / eps
+        y = w * apply_k(eps * u)[active] / eps
+        if not np.isfinite(y).all():
+            raise _NotFinite
+        return y
 
-    if n_act <= 3:  # too small for ARPACK: the dense operator
-        A = np.column_stack([matvec(e) for e in np.eye(n_act)])
-        lam, vec = np.linalg.eigh(0.5 * (A + A.T))
-        x = vec[:, -1]
-    else:
-        if start is not None and np.any(np.asarray(start)[active]):
-            v0 = np.asarray(start, float)[active] / w
+    try:
+        if n_act <= 3:  # too small for ARPACK: the dense operator
+            A = np.column_stack([matvec(e) for e in np.eye(n_act)])
+            lam, vec = np.linalg.eigh(0.5 * (A + A.T))
+            x = vec[:, -1]
         else:
-            v0 = np.random.default_rng(seed).standard_normal(n_act)
-        try:
-            lam, vec = eigsh(LinearOperator((n_act, n_act), matvec=matvec, dtype=float), k=1, which="LA", tol=tol,
-                             v0=v0, maxiter=50)
-        except ArpackNoConvergence:
-            return power_iteration(apply_k, mass, free, scale, seed=seed)
-        x = vec[:, 0]
-    x = x / np.linalg.norm(x)
-    rq = max(float(lam[-1]), float(x @ matvec(x)), float(x @ -matvec(-x)))
+            if start is not None and np.any(np.asarray(start)[active]):
+                v0 = np.asarray(start, float)[active] / w
+            else:
+                v0 = np.random.default_rng(seed).standard_normal(n_act)
+            try:
+                lam, vec = eigsh(LinearOperator((n_act, n_act), matvec=matvec, dtype=float), k=1, which="LA",
+                                 tol=tol, v0=v0, maxiter=50)
+            except ArpackError:  # no convergence, or no Krylov space to build
+                return power_iteration(apply_k, mass, free, scale, seed=seed)
+            x = vec[:, 0]
+        x = x / np.linalg.norm(x)
+        rq = max(float(lam[-1]), float(x @ matvec(x)), float(x @ -matvec(-x)))
+    except _NotFinite:  # a state that has blown up: no frequency (the divergence checks report it)
+        return float("nan"), np.zeros(mass3.shape)
     return float(np.sqrt(max(rq, 0.0))), shape(x)
+
+
+class _NotFinite(Exception):
+    pass
 
 
 def power_iteration(apply_k, mass: np.ndarray, free: np.ndarray, scale: float, iterations: int = 300,
