@@ -138,7 +138,8 @@ def main(argv=None) -> None:
                     sys.exit(f"{r}: the sweep failed (exit {proc.returncode}):\n{proc.stderr[-3000:]}")
                 timing = json.loads(proc.stdout.strip().splitlines()[-1])
                 run = read_run(path)
-                entry = timing | run | {"solve_s": float(np.sum(run["wall_s"])), "increments": int(np.sum(run["n_steps"])),
+                entry = timing | run | {"solve_s": float(np.sum(run["wall_s"])),
+                                        "increments": int(np.sum(run["n_steps"])),
                                         "other_cores_mean": other["other_cores_mean"]}
                 entry["ms_per_increment"] = 1e3 * entry["solve_s"] / entry["increments"]
                 if i:
