@@ -84,10 +84,22 @@ def _solve(scenario, path: str, threads: int | None) -> str:
     return ""
 
 
+def sweeps_per_worker(scenario) -> int:
+    """Sweeps a local worker process runs before it is replaced by a fresh one.
+
+    A process keeps what Taichi allocated for every model it built, and pays Taichi's start and
+    the compilation of every kernel once (measured on the 3 mm knee, 5 states: the first sweep of
+    a process 18.2 s, the next three 10.0-11.6 s; the resident memory grew by 0.14 GB a sweep,
+    0.35 to 0.76 GB over four). Coarse knees (elements of 2 mm and more) run 8 sweeps a process,
+    about 1.5 GB at most; finer ones, whose models are 10-30 times larger, one."""
+    return 8 if getattr(scenario, "element_size", 0.0) >= 2.0 else 1
+
+
 class Evaluator:
     """Runs and reads the sweeps of scenarios under ``cache``.
 
-    Each local sweep runs in a process of its own. A Dask worker keeps its process: Taichi then
+    Local sweeps run in worker processes replaced after :func:`sweeps_per_worker` sweeps. A Dask
+    worker keeps its process: Taichi then
     holds every model it built, so start long-running Dask workers with a lifetime
     (``dask worker --lifetime 30m --lifetime-restart``) or a memory limit.
 
@@ -102,7 +114,7 @@ class Evaluator:
         self.dask = dask
         self.progress = progress
         self.sweeps_run = 0  # jobs this evaluator ran (not read back from the cache)
-        self._pool = None
+        self._pools = {}  # local worker pools by sweeps per worker process (sweeps_per_worker)
         self._client = None
         self._data = {}
         self._inflight = {}
@@ -143,7 +155,7 @@ class Evaluator:
                     p.parent.mkdir(parents=True, exist_ok=True)
                     text = scenario_text(name_of(sc), sc)
                     (p.parent / "scenario.json").write_text(text)
-                    fut = self._submit(text, key)
+                    fut = self._submit(text, key, sweeps_per_worker(sc))
                     self._inflight[key] = fut
                     waits.append((i, key, fut, True))
         for i, key, fut, mine in waits:
@@ -154,8 +166,8 @@ class Evaluator:
                 msg = f"the sweep's worker failed: {type(exc).__name__}: {str(exc).strip()[:200]}"
                 lost = True
                 if isinstance(exc, BrokenProcessPool):
-                    with self._lock:
-                        self._pool = None  # the next job starts a fresh pool
+                    with self._lock:  # the next job starts a fresh pool
+                        self._pools = {k: p for k, p in self._pools.items() if not getattr(p, "_broken", False)}
             out[i] = msg
             if mine:
                 with self._lock:
@@ -167,7 +179,7 @@ class Evaluator:
                     self.progress(1)
         return out
 
-    def _submit(self, text: str, path: str):
+    def _submit(self, text: str, path: str, per_worker: int = 1):
         if self.dask is not None:
             from distributed import Client
 
@@ -177,25 +189,23 @@ class Evaluator:
         for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
             os.environ.setdefault(name, "1")  # each worker one thread throughout, as Dask's workers run
         for _ in range(2):
-            if self._pool is None:
+            if per_worker not in self._pools:
                 import multiprocessing
 
-                # a fresh process per sweep: Taichi keeps every model's fields until the process
-                # ends (two long-lived workers reached 10 GB each after a dozen 3 mm sweeps, and a
-                # ti.reset() between sweeps met an "invalid DeviceAllocation" later, measured)
-                fresh = {"max_tasks_per_child": 1} if sys.version_info >= (3, 11) else {}  # 3.10: kept
-                self._pool = ProcessPoolExecutor(max_workers=self.workers, **fresh,
-                                                 mp_context=multiprocessing.get_context("spawn"))
+                # 3.10 has no limit: its workers are kept
+                limit = {"max_tasks_per_child": per_worker} if sys.version_info >= (3, 11) else {}
+                self._pools[per_worker] = ProcessPoolExecutor(max_workers=self.workers, **limit,
+                                                              mp_context=multiprocessing.get_context("spawn"))
             try:
-                return self._pool.submit(solve, text, path)
+                return self._pools[per_worker].submit(solve, text, path)
             except BrokenProcessPool:  # a worker died (memory, a signal): a fresh pool, once
-                self._pool = None
+                self._pools.pop(per_worker, None)
         raise RuntimeError("the local worker processes keep dying; see the system log (memory?)")
 
     def close(self) -> None:
-        if self._pool is not None:
-            self._pool.shutdown()
-            self._pool = None
+        for pool in self._pools.values():
+            pool.shutdown()
+        self._pools = {}
         if self._client is not None and self._client is not self.dask:
             self._client.close()
         self._client = None
