@@ -33,13 +33,13 @@ from tiknee.bench.env import OtherLoad, code_version
 
 
 def child(root: Path, path: Path, threads: int, element_size: float, moments: str | None,
-          tol_force: float | None) -> None:
+          tol_force: float | None, precision: str = "f64") -> None:
     """Run the sweep with ``root``'s tiknee into ``path``; print one JSON line of timings."""
     t0 = time.perf_counter()
     sys.path[:0] = [str(root)]
     from tiknee.runtime import init_taichi
 
-    init_taichi("cpu", "f64", cpu_max_num_threads=threads)
+    init_taichi("cpu", precision, cpu_max_num_threads=threads)
     from tiknee.knee import sweep
     from tiknee.knee.scenario import SweepScenario
 
@@ -58,7 +58,7 @@ def child(root: Path, path: Path, threads: int, element_size: float, moments: st
 
     sweep.build = timed_build
     sweep.run_sweep(SweepScenario(**kw), path, resume=False, progress=False,
-                    metadata={"backend": "cpu", "precision": "f64"})
+                    metadata={"backend": "cpu", "precision": precision})
     print(json.dumps(timed | {"process_s": time.perf_counter() - t0}))
 
 
@@ -108,12 +108,14 @@ def main(argv=None) -> None:
     ap.add_argument("--element-size", type=float, default=1.0)
     ap.add_argument("--moments", type=str, default=None, help="N m, comma separated (default: the scenario's 31)")
     ap.add_argument("--tol-force", type=float, default=None, help="the equilibrium tolerance (default: the scenario's)")
+    ap.add_argument("--precision", choices=("f64", "f32"), default="f64")
     ap.add_argument("--out", type=Path, default=Path("output/bench_sweep_ab/"))
     ap.add_argument("--child", type=Path, help=argparse.SUPPRESS)
     ap.add_argument("--run-file", type=Path, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.child is not None:
-        child(args.child, args.run_file, args.threads, args.element_size, args.moments, args.tol_force)
+        child(args.child, args.run_file, args.threads, args.element_size, args.moments, args.tol_force,
+              args.precision)
         return
     roots = [r.resolve() for r in (args.roots or [Path(__file__).resolve().parent.parent])]
     for r in roots:
@@ -127,7 +129,8 @@ def main(argv=None) -> None:
             for i, r in enumerate(roots):
                 path = Path(tmp) / f"r{k}_{i}.h5"
                 cmd = [sys.executable, str(Path(__file__).resolve()), "--child", str(r), "--run-file", str(path),
-                       "--threads", str(args.threads), "--element-size", str(args.element_size)]
+                       "--threads", str(args.threads), "--element-size", str(args.element_size),
+                       "--precision", args.precision]
                 cmd += ["--moments", args.moments] if args.moments else []
                 cmd += ["--tol-force", str(args.tol_force)] if args.tol_force is not None else []
                 load = OtherLoad()
@@ -165,9 +168,9 @@ def main(argv=None) -> None:
     for s in summary[1:]:
         print(f"{s['root']} against the first: {json.dumps(s['against_first'])}")
     args.out.mkdir(parents=True, exist_ok=True)
-    path = args.out / f"bench_sweep_ab_{args.element_size:g}mm.json"
-    meta = {"threads": args.threads, "rounds": args.rounds, "element_size": args.element_size,
-            "moments": args.moments, "tol_force": args.tol_force,
+    path = args.out / f"bench_sweep_ab_{args.element_size:g}mm_{args.precision}.json"
+    meta = {"threads": args.threads, "precision": args.precision, "rounds": args.rounds,
+            "element_size": args.element_size, "moments": args.moments, "tol_force": args.tol_force,
             "checkouts": [{"root": str(r)} | code_version(r) for r in roots],
             "date": time.strftime("%Y-%m-%d %H:%M:%S %Z")}
     path.write_text(json.dumps({"meta": meta, "summary": summary, "rounds": rounds}, indent=1))

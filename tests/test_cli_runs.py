@@ -105,3 +105,27 @@ def test_ctrl_c_keeps_the_finished_states_and_resume_finishes(tmp_path):
     again = tiknee(*args, "--resume")  # nothing left: reported again, no model built
     assert again.returncode == 0 and "nothing to resume" in again.stderr
     assert "Starting on arch" not in again.stdout and "states: 6" in again.stdout
+
+
+def test_a_single_precision_run_converges_near_the_double_one(tmp_path):
+    """``--precision f32`` on the coarse knee: every state converges to the same tolerance, and
+    the compartment forces lie within 3 N of float64's. (The rigid bodies' rotations are
+    orthonormal to 1e-7 in float32; the host takes the nearest rotation before the kinematics'
+    1e-8 check, which once failed the run.) 3 N: float64's own moves between two valid
+    relaxation paths at this tolerance (docs/benchmarks.md)."""
+    import numpy as np
+
+    from tiknee.io import RunFile
+    from tiknee.post.compartments import compartment_curves
+
+    curves = {}
+    for p in ("f64", "f32"):
+        out = tmp_path / p
+        proc = tiknee("run", "mootanah2014", "--element-size", "3", "--moments", "0,4,-4", "--precision", p,
+                      "--out", str(out), "--quiet")
+        assert proc.returncode == 0, proc.stderr
+        assert "states: 3, every one converged" in proc.stdout
+        with RunFile(out / "run.h5") as run:
+            curves[p] = compartment_curves(run)
+    for k in ("medial_force", "lateral_force"):
+        assert np.abs(getattr(curves["f32"], k) - getattr(curves["f64"], k)).max() < 3.0

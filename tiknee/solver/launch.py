@@ -65,8 +65,11 @@ def serial_loop(n_items: int, ns_per_item: float) -> bool:
 # second time without them would pass the allocation record's address as the array's) and
 # launches it. It is the same compiled code on the same data, so the results are bitwise those
 # of Taichi's own launch (tested). Kernels that return values, and arguments of other kinds,
-# take Taichi's path. ``LAUNCH = "taichi"`` (environment variable ``TIKNEE_LAUNCH``) turns the
-# prepared path off, for comparisons.
+# take Taichi's path, and so does every kernel on CUDA: there Taichi's launcher replaces the
+# context's argument buffer by a device copy that it frees after the launch, and does not put the
+# host buffer back, so a context cannot be launched twice (read in Taichi's CUDA kernel launcher;
+# no GPU has been lent to test it). ``LAUNCH = "taichi"`` (environment variable
+# ``TIKNEE_LAUNCH``) turns the prepared path off, for comparisons.
 
 LAUNCH = os.environ.get("TIKNEE_LAUNCH", "prepared")
 _CACHED_CONTEXTS = 16  # per kernel: the models and contact grids in use at once, with room
@@ -129,6 +132,8 @@ class _Prepared:
                     entry = None
                     break
         if entry is None:
+            if not on_cpu():  # CUDA: Taichi's path (above)
+                return self.kernel(*args)
             entry = self._prepare(key, args)
         refs, ctx, arrays, setters, launch, data = entry
         for slot, i in arrays:  # every launch: the CPU launcher turns the bound allocation into a raw pointer

@@ -172,6 +172,9 @@ class BodyState:
             return {"u": np.zeros((0, 3)), "rotation": np.zeros((0, 3)), "R": np.zeros((0, 3, 3)),
                     "residual": np.zeros((0, 6))}
         R = self.rb_R.to_numpy()
+        if R.dtype != np.float64:  # single precision: orthonormal to 1e-7 only; the nearest rotation, in float64
+            U, _, Vt = np.linalg.svd(R.astype(np.float64))
+            R = U @ Vt
         return {"u": self.rb_u.to_numpy(), "rotation": rotation_vector_np(R), "R": R,
                 "residual": self.rb_res.to_numpy()}
 
