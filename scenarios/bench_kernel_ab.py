@@ -28,12 +28,11 @@ import json
 import os
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 
-from tiknee.bench.env import OtherLoad, code_version
+from tiknee.bench.env import OtherLoad, write_ab_json
 
 # cell, material, elements: the T4 neo-Hookean target case, a hexahedron, and a control
 DEFAULT_CASES = ("T4:neo_hookean:100000", "H8:neo_hookean:10000", "T4:st_venant:100000")
@@ -125,14 +124,8 @@ def main(argv=None) -> None:
     print("best = fastest repetition over all rounds; median = median over rounds of each round's fastest;"
           " ratio = best / first checkout's best")
 
-    args.out.mkdir(parents=True, exist_ok=True)
-    path = args.out / f"bench_kernel_ab_t{args.threads}.json"
-    meta = {"threads": args.threads, "rounds": args.rounds, "reps": args.reps, "cases": cases,
-            "checkouts": [{"root": str(r)} | code_version(r) for r in roots],
-            "date": time.strftime("%Y-%m-%d %H:%M:%S %Z")}
-    path.write_text(json.dumps({"meta": meta, "summary": summary, "rounds": rounds}, indent=1))
-    print(f"wrote {path}")
-
+    meta = {"threads": args.threads, "rounds": args.rounds, "reps": args.reps, "cases": cases}
+    write_ab_json(args.out / f"bench_kernel_ab_t{args.threads}.json", meta, roots, summary=summary, rounds=rounds)
 
 if __name__ == "__main__":
     main()

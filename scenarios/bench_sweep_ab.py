@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tiknee.bench.env import OtherLoad, code_version
+from tiknee.bench.env import OtherLoad, write_ab_json
 
 
 def child(root: Path, path: Path, threads: int, element_size: float, moments: str | None,
@@ -167,15 +167,10 @@ def main(argv=None) -> None:
     print("\n".join(lines))
     for s in summary[1:]:
         print(f"{s['root']} against the first: {json.dumps(s['against_first'])}")
-    args.out.mkdir(parents=True, exist_ok=True)
-    path = args.out / f"bench_sweep_ab_{args.element_size:g}mm_{args.precision}.json"
     meta = {"threads": args.threads, "precision": args.precision, "rounds": args.rounds,
-            "element_size": args.element_size, "moments": args.moments, "tol_force": args.tol_force,
-            "checkouts": [{"root": str(r)} | code_version(r) for r in roots],
-            "date": time.strftime("%Y-%m-%d %H:%M:%S %Z")}
-    path.write_text(json.dumps({"meta": meta, "summary": summary, "rounds": rounds}, indent=1))
-    print(f"wrote {path}")
-
+            "element_size": args.element_size, "moments": args.moments, "tol_force": args.tol_force}
+    write_ab_json(args.out / f"bench_sweep_ab_{args.element_size:g}mm_{args.precision}.json", meta, roots,
+                  summary=summary, rounds=rounds)
 
 if __name__ == "__main__":
     main()

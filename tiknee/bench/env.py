@@ -7,6 +7,7 @@ this process's and its children's).
 """
 
 import hashlib
+import json
 import os
 import resource
 import subprocess
@@ -64,3 +65,13 @@ class OtherLoad:
             return {"wall_s": wall, "other_cpu_s": None, "other_cores_mean": None}
         other = max(0.0, (busy - self.busy0) - (_own_s() - self.own0))
         return {"wall_s": wall, "other_cpu_s": other, "other_cores_mean": other / wall if wall > 0 else 0.0}
+
+
+def write_ab_json(path: Path, meta: dict, roots: list[Path], **parts) -> None:
+    """Write an A/B benchmark's JSON: ``meta`` with each checkout's version and the date, then
+    ``parts`` (summary, rounds, ...); say where."""
+    meta = meta | {"checkouts": [{"root": str(r)} | code_version(r) for r in roots],
+                   "date": time.strftime("%Y-%m-%d %H:%M:%S %Z")}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps({"meta": meta} | parts, indent=1))
+    print(f"wrote {path}")
