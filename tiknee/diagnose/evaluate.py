@@ -88,10 +88,11 @@ def sweeps_per_worker(scenario) -> int:
     """Sweeps a local worker process runs before it is replaced by a fresh one.
 
     A process keeps what Taichi allocated for every model it built, and pays Taichi's start and
-    the compilation of every kernel once (measured on the 3 mm knee, 5 states: the first sweep of
-    a process 18.2 s, the next three 10.0-11.6 s; the resident memory grew by 0.14 GB a sweep,
-    0.35 to 0.76 GB over four). Coarse knees (elements of 2 mm and more) run 8 sweeps a process,
-    about 1.5 GB at most; finer ones, whose models are 10-30 times larger, one."""
+    the compilation of every kernel once per process (measured on the 3 mm knee, 5 states: the
+    first sweep of a process 18.2 s, the next three 10.0-11.6 s; the resident memory grew by
+    0.14 GB a sweep, 0.35 to 0.76 GB over four). Coarse knees (elements of 2 mm and more): 8,
+    about 1.1 GB; the pool is replaced when it is idle past that share, so one large batch of jobs
+    can take a process beyond it. Finer ones, whose models are 10-30 times larger: one."""
     return 8 if getattr(scenario, "element_size", 0.0) >= 2.0 else 1
 
 
@@ -114,7 +115,7 @@ class Evaluator:
         self.dask = dask
         self.progress = progress
         self.sweeps_run = 0  # jobs this evaluator ran (not read back from the cache)
-        self._pools = {}  # local worker pools by sweeps per worker process (sweeps_per_worker)
+        self._pools = {}  # sweeps per worker (sweeps_per_worker) -> [local pool, jobs given, jobs running]
         self._client = None
         self._data = {}
         self._inflight = {}
@@ -167,7 +168,7 @@ class Evaluator:
                 lost = True
                 if isinstance(exc, BrokenProcessPool):
                     with self._lock:  # the next job starts a fresh pool
-                        self._pools = {k: p for k, p in self._pools.items() if not getattr(p, "_broken", False)}
+                        self._pools = {k: e for k, e in self._pools.items() if not getattr(e[0], "_broken", False)}
             out[i] = msg
             if mine:
                 with self._lock:
@@ -189,22 +190,34 @@ class Evaluator:
         for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
             os.environ.setdefault(name, "1")  # each worker one thread throughout, as Dask's workers run
         for _ in range(2):
-            if per_worker not in self._pools:
+            entry = self._pools.get(per_worker)
+            if entry is not None and entry[1] >= self.workers * per_worker and all(f.done() for f in entry[2]):
+                entry[0].shutdown()  # idle and past its share: its processes end, fresh ones follow
+                del self._pools[per_worker]
+                entry = None
+            if entry is None:
                 import multiprocessing
 
-                # 3.10 has no limit: its workers are kept
-                limit = {"max_tasks_per_child": per_worker} if sys.version_info >= (3, 11) else {}
-                self._pools[per_worker] = ProcessPoolExecutor(max_workers=self.workers, **limit,
-                                                              mp_context=multiprocessing.get_context("spawn"))
+                # Fine knees: a fresh process per sweep (max_tasks_per_child=1; 3.10 has no limit
+                # and keeps its workers). Coarse ones: the pool is replaced when it is idle and has
+                # run its share, since max_tasks_per_child above 1 deadlocked a diagnosis in 3.11
+                # (a worker that reached its limit was not replaced while jobs waited).
+                limit = {"max_tasks_per_child": 1} if per_worker == 1 and sys.version_info >= (3, 11) else {}
+                entry = self._pools[per_worker] = [ProcessPoolExecutor(
+                    max_workers=self.workers, mp_context=multiprocessing.get_context("spawn"), **limit), 0, []]
             try:
-                return self._pools[per_worker].submit(solve, text, path)
+                fut = entry[0].submit(solve, text, path)
             except BrokenProcessPool:  # a worker died (memory, a signal): a fresh pool, once
                 self._pools.pop(per_worker, None)
+                continue
+            entry[1] += 1
+            entry[2] = [f for f in entry[2] if not f.done()] + [fut]
+            return fut
         raise RuntimeError("the local worker processes keep dying; see the system log (memory?)")
 
     def close(self) -> None:
-        for pool in self._pools.values():
-            pool.shutdown()
+        for entry in self._pools.values():
+            entry[0].shutdown()
         self._pools = {}
         if self._client is not None and self._client is not self.dask:
             self._client.close()
