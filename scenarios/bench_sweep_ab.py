@@ -64,18 +64,15 @@ def child(root: Path, path: Path, threads: int, element_size: float, moments: st
 
 def read_run(path: Path) -> dict:
     """Per state solving time and increments, and the compartment curves (this checkout's reader)."""
-    import h5py
-
     from tiknee.io.runfile import RunFile
     from tiknee.post.compartments import compartment_curves
     from tiknee.post.compare import lift_off_moment
 
-    with h5py.File(path, "r") as f:
-        names = sorted(f["states"])
-        wall = [float(f["states"][k].attrs["wall_s"]) for k in names]
-        steps = [int(f["states"][k].attrs["n_steps"]) for k in names]
     with RunFile(path) as run:
+        attrs = [run.state_attrs(i) for i in range(run.n_states)]
         c = compartment_curves(run)
+    wall = [float(a["wall_s"]) for a in attrs]
+    steps = [int(a["n_steps"]) for a in attrs]
     out = {"wall_s": wall, "n_steps": steps, "moment_Nm": c.moment_Nm.tolist()}
     for k in ("medial_force", "lateral_force", "medial_peak_pressure", "lateral_peak_pressure", "medial_share"):
         out[k] = getattr(c, k).tolist()

@@ -103,8 +103,8 @@ def test_frequency_estimate_on_a_piecewise_linear_model():
     omega_power, _ = power_iteration(apply_k, mass, free, scale)
     assert omega_power <= omega * (1 + 1e-4)
     # started from the mode of a nearby estimate, the same value
-    start, _ = max_frequency(apply_k, mass * 1.01, free, scale)
-    assert max_frequency(apply_k, mass, free, scale, start=mode)[0] == pytest.approx(omega, rel=1e-4)
+    _, near = max_frequency(apply_k, mass * 1.01, free, scale)
+    assert max_frequency(apply_k, mass, free, scale, start=near)[0] == pytest.approx(omega, rel=1e-4)
 
 
 @pytest.mark.slow
