@@ -5,13 +5,14 @@ import numpy as np
 import pytest
 import taichi as ti
 
-from tiknee.materials import (LinearElastic, NeoHookean, StVenantKirchhoff, TransverselyIsotropic, c10_d1_from_e_nu,
-                              circumferential_fibres)
+from tiknee.materials import (LigamentBundle, LinearElastic, NeoHookean, StVenantKirchhoff, TransverselyIsotropic,
+                              c10_d1_from_e_nu, circumferential_fibres)
 from tiknee.materials import ti_math
 from tiknee.verify.linear_reference import isotropic_voigt, transversely_isotropic_voigt
 
 MATERIALS = [LinearElastic(25.0, 0.3, 1e-9), NeoHookean(25.0, 0.45, 1e-9), StVenantKirchhoff(1000.0, 0.3, 2e-9),
-             TransverselyIsotropic(1e-9)]
+             TransverselyIsotropic(1e-9), LigamentBundle(25.0, 0.45, 1e-9, prestrain=0.04, compression=0.2),
+             LigamentBundle(25.0, 0.45, 1e-9, prestrain=-0.03, compression=0.0)]
 FIBRE = np.array([0.36, 0.48, 0.8])
 
 
@@ -161,3 +162,74 @@ def test_circumferential_fibres():
     assert np.allclose(f, [[0, 1, 0], [-1, 0, 0], [0, -1, 0]])
     with pytest.raises(ValueError, match="on the axis"):
         circumferential_fibres(np.array([[0, 0, 3.0]]), np.zeros(3), np.array([0, 0, 1.0]))
+
+
+def _uniaxial_stress(mat, stretch, axis):
+    """(axial nominal stress, lateral stretch) of ``mat`` stretched by ``stretch`` along ``axis``
+    with its lateral faces free (the lateral stretch solving zero lateral stress, by bisection)."""
+    a = axis / np.linalg.norm(axis)
+    aa = np.outer(a, a)
+    lateral = np.linalg.svd(np.eye(3) - aa)[0][:, 0]
+
+    def P(s):
+        return mat.pk1_np(stretch * aa + s * (np.eye(3) - aa), a)
+
+    lo, hi = 0.5, 1.5
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (lo, mid) if lateral @ P(mid) @ lateral > 0 else (mid, hi)
+    s = 0.5 * (lo + hi)
+    return float(a @ P(s) @ a), s
+
+
+def test_ligament_bundle_is_the_neo_hookean_without_prestrain_and_with_all_its_compression():
+    a = FIBRE / np.linalg.norm(FIBRE)
+    F = _random_F(200, np.random.default_rng(3))
+    bundle, solid = LigamentBundle(25.0, 0.45, 1e-9), NeoHookean(25.0, 0.45, 1e-9)
+    P_ti, W_ti = _taichi_pk1_energy(bundle, F, a)
+    Pn_ti, Wn_ti = _taichi_pk1_energy(solid, F, a)
+    assert np.allclose(P_ti, Pn_ti, rtol=1e-13, atol=1e-13 * np.abs(Pn_ti).max())
+    assert np.allclose(W_ti, Wn_ti, rtol=1e-13, atol=1e-15)
+
+
+def test_ligament_bundle_prestrain_sets_its_stress_free_length():
+    """The stress-free state is the mesh shortened by 1 + e0 along the axis (F = G^-1); held at
+    the mesh's length with its sides free, the bundle pulls with the neo-Hookean's uniaxial stress
+    at the stretch 1 + e0 (a slack one pushes, unless its compression is taken away)."""
+    axis = np.array([0.2, -0.5, 0.84])
+    a = axis / np.linalg.norm(axis)
+    aa = np.outer(a, a)
+    for e0 in (0.05, -0.04):
+        for c in (1.0, 0.3):
+            bundle = LigamentBundle(40.0, 0.45, 1e-9, prestrain=e0, compression=c)
+            G_inv = aa / (1.0 + e0) + np.sqrt(1.0 + e0) * (np.eye(3) - aa)
+            assert np.abs(bundle.pk1_np(G_inv, a)).max() < 1e-12
+            held, _ = _uniaxial_stress(bundle, 1.0, axis)
+            solid = LigamentBundle(40.0, 0.45, 1e-9, compression=c)
+            free, _ = _uniaxial_stress(solid, 1.0 + e0, axis)  # the same stress-free bundle, stretched to the mesh
+            # nominal stresses: the held one per mesh section, which is the stress-free section
+            # over lam0 (G's lateral stretch lam0^-1/2, squared)
+            assert held == pytest.approx(free * (1.0 + e0), rel=1e-6)
+            assert np.sign(held) == np.sign(e0)
+
+
+def test_ligament_bundle_without_compression_carries_no_small_compression():
+    """With c = 0 a bundle free to bulge carries no axial load in small compression (second order
+    in the strain), with c = 1 the solid's E times the strain; in tension both are the solid."""
+    axis = np.array([0.6, 0.0, 0.8])
+    E, strain = 40.0, 1e-3
+    slack = LigamentBundle(E, 0.45, 1e-9, compression=0.0)
+    solid = LigamentBundle(E, 0.45, 1e-9)
+    assert _uniaxial_stress(solid, 1.0 - strain, axis)[0] == pytest.approx(-E * strain, rel=5e-3)
+    assert abs(_uniaxial_stress(slack, 1.0 - strain, axis)[0]) < 5e-3 * E * strain
+    assert _uniaxial_stress(slack, 1.0 + strain, axis)[0] == pytest.approx(
+        _uniaxial_stress(solid, 1.0 + strain, axis)[0], rel=1e-12)
+    half = LigamentBundle(E, 0.45, 1e-9, compression=0.5)
+    assert _uniaxial_stress(half, 1.0 - strain, axis)[0] == pytest.approx(-0.5 * E * strain, rel=1e-2)
+
+
+def test_ligament_bundle_refuses_bad_settings_by_name():
+    with pytest.raises(ValueError, match="prestrain"):
+        LigamentBundle(40.0, 0.45, 1e-9, prestrain=0.7)
+    with pytest.raises(ValueError, match="compression"):
+        LigamentBundle(40.0, 0.45, 1e-9, compression=1.5)

@@ -8,11 +8,13 @@ and ``ti_energy(F, a, p)`` (``@ti.func``), and ``pk1_np`` / ``energy_np`` twins.
 from .conversions import (bulk_shear_from_e_nu, c10_d1_from_e_nu, lame_from_e_nu,
                           ti_invariant_constants_from_engineering)
 from .fibres import circumferential_fibres, element_centroids
+from .ligament import LigamentBundle
 from .linear_elastic import LinearElastic
 from .neo_hooke import NeoHookean
 from .st_venant import StVenantKirchhoff
 from .trans_iso import TransverselyIsotropic
 
-__all__ = ["LinearElastic", "NeoHookean", "StVenantKirchhoff", "TransverselyIsotropic", "c10_d1_from_e_nu",
+__all__ = ["LigamentBundle", "LinearElastic", "NeoHookean", "StVenantKirchhoff", "TransverselyIsotropic",
+           "c10_d1_from_e_nu",
            "lame_from_e_nu", "bulk_shear_from_e_nu", "ti_invariant_constants_from_engineering",
            "circumferential_fibres", "element_centroids"]
