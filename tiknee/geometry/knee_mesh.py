@@ -36,7 +36,8 @@ class KneeMesh:
     Attributes
     ----------
     mesh : the mesh (parts, node sets, surfaces)
-    fibres : part -> (n_elem, 3) circumferential fibre of each meniscus element
+    fibres : part -> (n_elem, 3) circumferential fibre of each meniscus element, and each ligament's
+        axis (tibial to femoral insertion) for the bundle laws that need it
     springs : name -> (rim nodes, anchor nodes) of the meniscal rim springs
     landmarks : Grood-Suntay landmarks (mm, reference pose)
     geometry, settings : what was meshed
@@ -238,7 +239,7 @@ def _ligament(lig, geom: KneeGeometry, h: float):
     i, j = np.meshgrid(np.arange(nw + 1), np.arange(nd + 1), indexing="ij")
     tib = blk.node_index(i.ravel(), j.ravel(), 0)
     fem = blk.node_index(i.ravel(), j.ravel(), nl)
-    return blk, tib, fem, length
+    return blk, tib, fem, length, axis
 
 
 def _bone_interfaces(mesh: Mesh, geom: KneeGeometry) -> None:
@@ -333,8 +334,9 @@ def build_knee_mesh(geom: KneeGeometry | None = None, settings: KneeMeshSettings
 
     # ligaments
     for lig in geom.ligaments:
-        blk, tib, fem, length = _ligament(lig, geom, st.ligament_size)
+        blk, tib, fem, length, axis = _ligament(lig, geom, st.ligament_size)
         off = asm.add_part(lig.name, blk.nodes, blk.cells)
+        fibres[lig.name] = np.tile(axis, (len(blk.cells), 1))
         asm.add_node_set(f"{lig.name}_tibial_insertion", tib, off)
         asm.add_node_set(f"{lig.name}_femoral_insertion", fem, off)
         asm.add_node_set("ligament_tibial_insertions" if not lig.on_fibula else "ligament_fibular_insertions", tib, off)

@@ -24,11 +24,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..materials import NeoHookean, StVenantKirchhoff, TransverselyIsotropic
+from ..materials import LigamentBundle, NeoHookean, StVenantKirchhoff, TransverselyIsotropic
 
 SOFT_DENSITY = 1.1e-9
 BONE_DENSITY = 1.9e-9
 LIGAMENT_NU = 0.45
+COLLATERALS, CRUCIATES = ("mcl", "lcl"), ("acl", "pcl")
 FACTORS = ("medial_tibial_cartilage_factor", "lateral_tibial_cartilage_factor", "medial_meniscus_factor",
            "lateral_meniscus_factor")
 
@@ -64,6 +65,13 @@ class KneeMaterials:
         ``cartilage_modulus`` mechanism of :mod:`tiknee.diagnose.mechanisms`
     medial_meniscus_factor, lateral_meniscus_factor : multiply every modulus of that meniscus
         (E1, E2, G12, G23; 1: Table 3); the ``meniscus`` mechanism
+    collateral_prestrain, cruciate_prestrain : reference strain of the collateral (MCL, LCL) and
+        cruciate (ACL, PCL) bundles (0: the mesh is their stress-free length, as in the paper;
+        > 0: taut in the mesh, pre-tensioned; < 0: slack); :class:`~tiknee.materials.LigamentBundle`
+    ligament_compression : the fraction of the bundles' axial compressive stiffness kept (1: the
+        solid bundles of the paper, which carry compression; 0: tension-only at small strain)
+    The ``ligament_prestrain`` mechanism sets the last three; at 0, 0 and 1 the ligaments are the
+    plain neo-Hookean solid.
     """
 
     bone_E: float = 1000.0
@@ -84,6 +92,9 @@ class KneeMaterials:
     lateral_tibial_cartilage_factor: float = 1.0
     medial_meniscus_factor: float = 1.0
     lateral_meniscus_factor: float = 1.0
+    collateral_prestrain: float = 0.0
+    cruciate_prestrain: float = 0.0
+    ligament_compression: float = 1.0
 
     def __post_init__(self) -> None:
         for name in FACTORS:
@@ -105,7 +116,13 @@ class KneeMaterials:
             if keys != [-15.0, 0.0, 15.0] or not all(np.isfinite(float(e)) and float(e) > 0 for e in table.values()):
                 raise ValueError(f"KneeMaterials.ligament_moduli['{name}'] = {table}: expected moduli > 0 MPa at "
                                  "-15, 0 and 15 N m")
+        for name in ("collateral_prestrain", "cruciate_prestrain", "ligament_compression"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v)):
+                raise ValueError(f"KneeMaterials.{name} = {v!r}: expected a finite number")
         self.bone(), self.cartilage(), self.meniscus()  # the laws check their own constants
+        for name in (*COLLATERALS, *CRUCIATES):
+            self._ligament_law(name, 1.0)
 
     def bone(self) -> StVenantKirchhoff:
         return StVenantKirchhoff(E=self.bone_E, nu=self.bone_nu, density=self.bone_density)
@@ -142,14 +159,29 @@ class KneeMaterials:
         s = min(abs(moment_nm) / 15.0, 1.0)
         return t[0.0] + s * (t[end] - t[0.0])
 
-    def ligament(self, name: str, moment_nm: float, tuned: bool = True) -> NeoHookean:
-        return NeoHookean(E=self.ligament_modulus(name, moment_nm, tuned), nu=self.ligament_nu,
-                          density=self.soft_density)
+    def prestrain(self, name: str) -> float:
+        """The reference strain of a ligament (its group's: collateral or cruciate; 0 for others)."""
+        return (self.collateral_prestrain if name in COLLATERALS else
+                self.cruciate_prestrain if name in CRUCIATES else 0.0)
 
-    def stiffest_ligament(self, name: str) -> NeoHookean:
+    def _ligament_law(self, name: str, E: float):
+        e0 = self.prestrain(name)
+        if e0 == 0.0 and self.ligament_compression == 1.0:
+            return NeoHookean(E=E, nu=self.ligament_nu, density=self.soft_density)
+        try:
+            return LigamentBundle(E=E, nu=self.ligament_nu, density=self.soft_density, prestrain=e0,
+                                  compression=self.ligament_compression)
+        except ValueError as e:
+            raise ValueError(f"KneeMaterials ({name}): {e}") from None
+
+    def ligament(self, name: str, moment_nm: float, tuned: bool = True):
+        """The law of a ligament at a moment: neo-Hookean, or a :class:`~tiknee.materials.LigamentBundle`
+        where a prestrain or a reduced compression is set."""
+        return self._ligament_law(name, self.ligament_modulus(name, moment_nm, tuned))
+
+    def stiffest_ligament(self, name: str):
         """The largest modulus over the sweep: the model is built with it so its time step holds for all states."""
-        return NeoHookean(E=max(float(e) for e in self.ligament_moduli[name].values()), nu=self.ligament_nu,
-                          density=self.soft_density)
+        return self._ligament_law(name, max(float(e) for e in self.ligament_moduli[name].values()))
 
 
 DEFAULT_MATERIALS = KneeMaterials()

@@ -355,7 +355,13 @@ class Model:
         return f_dev.to_numpy()
 
     def _max_frequency(self, node_mass: np.ndarray, free: np.ndarray, buffers, start=None) -> tuple[float, np.ndarray]:
-        return max_frequency(lambda u: self.constrained_force_np(u, buffers), node_mass, free,
+        # the operator is the force difference about the reference state, which carries forces of
+        # its own where a part is prestressed (a ligament's reference strain)
+        f0 = self.constrained_force_np(np.zeros((self.n_nodes, 3)), buffers)
+        if not np.any(f0):
+            return max_frequency(lambda u: self.constrained_force_np(u, buffers), node_mass, free,
+                                 self.power_iteration_scale, start=start)
+        return max_frequency(lambda u: self.constrained_force_np(u, buffers) - f0, node_mass, free,
                              self.power_iteration_scale, start=start)
 
     def constrained_force_np(self, u: np.ndarray, buffers: ForceBuffers | None = None) -> np.ndarray:
