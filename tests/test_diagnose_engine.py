@@ -157,7 +157,6 @@ def test_a_medial_load_line_is_a_varus_moment():
 
 @pytest.mark.parametrize("names, message", [
     ("sensor,nonsense", "no mechanism 'nonsense'"),
-    ("ligament_prestrain", "not built yet"),
     (",", "no name"),
 ])
 def test_candidate_names_are_checked(names, message):

@@ -11,7 +11,7 @@ the finder's baseline and
 sensitivity sweeps are shared by every case through a session fixture (its cache on disk).
 The noise model of the data is a good sensor's, 5 % relative with floors of 2 N and 0.05 MPa,
 and the finder is told it. Each case's seed is ``base + its index``, base 2026 (the listed set:
-2026-2032), or ``TIKNEE_DIAG_SEED`` to run any other.
+2026-2034), or ``TIKNEE_DIAG_SEED`` to run any other.
 
 Criteria (the issue's): the hidden mechanism named; each parameter within 20 % of its true value,
 or its reported 95 % interval covering the truth while narrower than 40 % of its prior range; a
@@ -42,7 +42,8 @@ pytestmark = pytest.mark.slow
 BASELINE = SweepScenario(element_size=3.0, moments_nm=(0.0, 4.0, 8.0, -4.0, -8.0), max_steps=15_000, tol_force=5e-3)
 NOISE = NoiseModel(force_rel=0.05, force_abs=2.0, pressure_rel=0.05, pressure_abs=0.05)
 BASE_SEED = int(os.environ.get("TIKNEE_DIAG_SEED", "2026"))
-CASES = ("load_line", "cartilage_modulus", "meniscus", "sensor", "null", "outside", "sensor+load_line")
+CASES = ("load_line", "cartilage_modulus", "meniscus", "sensor", "null", "outside", "sensor+load_line",
+         "ligament_prestrain", "ligament_compression")
 
 
 @pytest.fixture(scope="session")
@@ -88,7 +89,18 @@ PAIR_XFAIL = pytest.mark.xfail(strict=True, reason=(
     "unexplained: neither single fit's held-out gain is significant at 0.01 (sensor 603, p = 0.018, its "
     "offset at +8 mm against -7.56 hidden; load line -4.42 +- 0.19 mm against -4.95, gain 155, p = 0.12), "
     "so no pair is tried (seed 2032)"))
-KNOWN = {"sensor": SENSOR_XFAIL, "sensor+load_line": PAIR_XFAIL}
+PRESTRAIN_XFAIL = pytest.mark.xfail(strict=True, reason=(
+    "partly explained: the fit ends at collateral 0.79 %, cruciate 1.17 % against -3.03 % and 1.79 % hidden "
+    "(seed 2033); the truth sits in a basin of its own (chi^2 37 at the fit, 89, 160 and 221 a quarter, half and "
+    "three quarters of the way to the truth, 25 at it): the valgus states' medial force jumps between the two "
+    "(77 N at the baseline, 96 N at -2.24 %, 130 N at -3.03 %) and no local fit crosses that ridge"))
+COMPRESSION_XFAIL = pytest.mark.xfail(strict=True, reason=(
+    "unexplained (held-out gain 32, p = 0.028): the effect is at the noise; chi^2 over the prior falls "
+    "smoothly from 65 at the solid bundle to 15 at tension-only, 16.6 at the hidden 0.176 (seed 2034): its "
+    "minimum, near 0 with a standard error of 0.13, is neither within 20 % nor a 95 % interval narrower than "
+    "40 % of the prior; the fit stopped at 0.70 +- 0.14"))
+KNOWN = {"sensor": SENSOR_XFAIL, "sensor+load_line": PAIR_XFAIL, "ligament_prestrain": PRESTRAIN_XFAIL,
+         "ligament_compression": COMPRESSION_XFAIL}
 
 
 @pytest.mark.parametrize("case", [pytest.param(c, marks=KNOWN[c]) if c in KNOWN and BASE_SEED == 2026 else c

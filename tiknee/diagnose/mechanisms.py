@@ -8,10 +8,8 @@ model is an ordinary scenario that ``tiknee run --scenario-file`` runs, and a se
 post-processing of its run file. Each has a prior range, and an "off" value: the baseline's own
 setting, at which the mechanism reproduces the baseline exactly (tested).
 
-Built (see :data:`CATALOGUE`): ``sensor``, ``load_line``, ``cartilage_modulus``, ``meniscus``,
-``plateau_shape``. Not built: ``ligament_prestrain`` (a reference strain of the solid ligament
-bundles, with tension-only bundles, needs a prestrain in the element kernels; see
-``docs/diagnosis.md``).
+Built (see :data:`CATALOGUE`): ``sensor``, ``load_line``, ``ligament_prestrain``,
+``ligament_compression``, ``cartilage_modulus``, ``meniscus``, ``plateau_shape``.
 """
 
 from __future__ import annotations
@@ -28,7 +26,8 @@ class Parameter:
     """One parameter: its name, unit and meaning, its prior range [low, high], and where it sets.
 
     ``path``: ``sensor.<field>`` (the virtual sensor) or a dotted path into the scenario;
-    ``curvature``: the value is a curvature in 1/m and the setting the radius 1000 / value, mm.
+    ``curvature``: the value is a curvature in 1/m and the setting the radius 1000 / value, mm;
+    ``percent``: the value is in percent and the setting a fraction.
     ``off`` (:meth:`off`) is the baseline's own setting (the ideal sensor's, for the sensor)."""
 
     name: str
@@ -38,15 +37,16 @@ class Parameter:
     high: float
     path: str
     curvature: bool = False
+    percent: bool = False
 
     def off(self, baseline) -> float:
         if self.path.startswith("sensor."):
             return float(getattr(VirtualSensor(), self.path.split(".", 1)[1]))
         v = float(get_path(baseline, self.path))
-        return 1000.0 / v if self.curvature else v
+        return 1000.0 / v if self.curvature else 100.0 * v if self.percent else v
 
     def setting(self, value: float) -> float:
-        return 1000.0 / value if self.curvature else float(value)
+        return 1000.0 / value if self.curvature else float(value) / 100.0 if self.percent else float(value)
 
     @property
     def width(self) -> float:
@@ -82,13 +82,16 @@ class Mechanism:
 
 def apply(baseline, mechanisms: list[Mechanism], values: dict) -> tuple[object, VirtualSensor]:
     """The scenario and the sensor of ``baseline`` with the mechanisms' parameters set to
-    ``values`` (``"mechanism.parameter" -> value``; a parameter not given stays off)."""
+    ``values`` (``"mechanism.parameter" -> value``, each held to its prior range; a parameter not
+    given stays off)."""
     scenario, sensor = baseline, VirtualSensor()
     for mech in mechanisms:
         for p, key in zip(mech.parameters, mech.names):
             if key not in values:
                 continue
-            v = p.setting(values[key])
+            # a fit's point lies in the prior; a step's round-off past a bound (1 + 1e-15 of a
+            # fraction) is put back on it
+            v = p.setting(min(max(float(values[key]), p.low), p.high))
             if p.path.startswith("sensor."):
                 import dataclasses
 
@@ -110,6 +113,24 @@ CATALOGUE: dict[str, Mechanism] = {m.name: m for m in (
               "specimen alignment): a frontal moment of the axial load times the offset", (
                   Parameter("offset_ml", "mm", "medio-lateral offset of the axial load's line (medial > 0)",
                             -10.0, 10.0, "load_offset_ml"),)),
+    Mechanism("ligament_prestrain", "the ligaments' stress-free lengths are not the model's: taut (pre-tensioned) "
+              "or slack in the knee at rest (tiknee.materials.LigamentBundle)", (
+                  # priors: these bundles are linear from zero strain (no toe region), so a strain is a
+                  # force; 1 % is 11 N in the MCL (43 MPa x 25 mm^2), 11 N in the LCL, 69 N in the ACL
+                  # (154 MPa x 45 mm^2) and 24 N in the PCL at 0 N m: the ranges bound the pretension of
+                  # each pair at about half the axial load (collaterals 44 N each at 4 %, cruciates
+                  # 230 N together at 2.5 %)
+                  Parameter("collateral_strain", "%", "reference strain of the MCL and LCL (> 0: pre-tensioned)",
+                            -4.0, 4.0, "model.materials.collateral_prestrain", percent=True),
+                  Parameter("cruciate_strain", "%", "reference strain of the ACL and PCL (> 0: pre-tensioned)",
+                            -2.5, 2.5, "model.materials.cruciate_prestrain", percent=True))),
+    # a mechanism of its own, not a third parameter of the prestrain: for a slack bundle the two
+    # act through their product (the compressive force is about c E e0), so together they are
+    # not identified on a moment sweep
+    Mechanism("ligament_compression", "the solid ligament bundles carry axial compression that a real ligament, "
+              "which buckles, does not (tiknee.materials.LigamentBundle)", (
+                  Parameter("fraction", "-", "fraction of the bundles' axial compressive stiffness kept (1: solid, "
+                            "0: tension-only)", 0.0, 1.0, "model.materials.ligament_compression"),)),
     Mechanism("cartilage_modulus", "the tibial cartilage of a compartment is softer or stiffer than Table 3 "
               "(degeneration softens it)", (
                   Parameter("medial_factor", "-", "medial tibial cartilage modulus / Table 3", 0.25, 2.5,
@@ -132,10 +153,6 @@ CATALOGUE: dict[str, Mechanism] = {m.name: m for m in (
 """The built mechanisms by name."""
 
 
-NOT_BUILT = {"ligament_prestrain": "a reference strain of the ligament bundles needs a prestrain in the element "
-                                   "kernels, not built yet"}
-
-
 def select(names: str | None, baseline) -> list[Mechanism]:
     """The mechanisms of a ``--candidates`` list (``a,b``; None: the whole catalogue), each checked
     against the baseline."""
@@ -144,9 +161,6 @@ def select(names: str | None, baseline) -> list[Mechanism]:
     else:
         chosen = []
         for n in filter(None, (t.strip() for t in names.split(","))):
-            if n in NOT_BUILT:
-                raise ValueError(f"--candidates: {n!r} is not built yet ({NOT_BUILT[n]}); expected any of "
-                                 f"{', '.join(CATALOGUE)}")
             if n not in CATALOGUE:
                 raise ValueError(f"--candidates: no mechanism {n!r}; expected any of {', '.join(CATALOGUE)}")
             if CATALOGUE[n] not in chosen:
