@@ -299,7 +299,8 @@ def test_the_whole_diagnosis_writes_its_report_and_a_scenario_file_that_reads_ba
 
     ev = WithMaps()
     measured = _measured_of(ev.curves(dataclasses.replace(base, load_offset_ml=3.21), VirtualSensor()), 11, noise)
-    summ = run_diagnosis(measured, base, noise, tmp_path, ev, candidates="sensor,load_line,cartilage_modulus")
+    summ = run_diagnosis(measured, base, noise, tmp_path, ev, candidates="sensor,load_line,cartilage_modulus",
+                         baseline_run="given/run.h5")
     assert summ["verdict"] == "explained" and summ["chosen"] == ["load_line"]
     stored = json.loads((tmp_path / "diagnosis.json").read_text())
     assert {c["name"] for c in stored["candidates"]} == {"sensor", "load_line", "cartilage_modulus"}
@@ -309,6 +310,8 @@ def test_the_whole_diagnosis_writes_its_report_and_a_scenario_file_that_reads_ba
     assert sc == dataclasses.replace(base, load_offset_ml=fitted) and fitted == pytest.approx(3.21, rel=0.2)
     text = (tmp_path / "diagnosis.md").read_text()
     assert "**Verdict: explained**: load_line." in text and "## The extended model" in text
+    assert "Baseline run: `given/run.h5 (copied into the cache)`" in text  # the user's file, named
+    assert text.splitlines()[0].endswith(f" against {base.name}")
     for name in ("diagnosis_curves.png", "diagnosis_residuals.png", "diagnosis_residuals_extended.png",
                  "diagnosis_pressure_map.png"):
         assert (tmp_path / name).stat().st_size > 0, name

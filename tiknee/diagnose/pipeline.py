@@ -39,10 +39,12 @@ def _subset(measured, moments):
 
 
 def run_diagnosis(measured, baseline, noise, out: Path, evaluator, *, screen=None, candidates: str | None = None,
-                  refine: int | None = None, max_evals: int = 4, confirm: bool = True, log=None) -> dict:
+                  refine: int | None = None, max_evals: int = 4, confirm: bool = True, log=None,
+                  baseline_run: str | None = None) -> dict:
     """The whole diagnosis into ``out`` (see the module docstring); returns diagnosis.json's content.
 
-    ``baseline``: the final scenario; ``screen``: the screening scenario (None: the baseline)."""
+    ``baseline``: the final scenario; ``screen``: the screening scenario (None: the baseline);
+    ``baseline_run``: the user's run file of the baseline, if one was given (the report names it)."""
     from .report import write_report
 
     say = log or (lambda *_: None)
@@ -112,6 +114,9 @@ def run_diagnosis(measured, baseline, noise, out: Path, evaluator, *, screen=Non
     summ["catalogue"] = {name: m.meaning for name, m in CATALOGUE.items()}
     summ["sweeps_run"] = evaluator.sweeps_run
     sensor = ext_sensor if result.get("final") is not None else VirtualSensor()
+    run_label = (f"{baseline_run} (copied into the cache)" if baseline_run is not None
+                 else f"{evaluator.path(baseline)} (run for this diagnosis, or found in the cache)")
     write_report(out, measured, noise, summ, base_curves, extended,
-                 sensor_maps=(evaluator.sensor_data(baseline), sensor))
+                 sensor_maps=(evaluator.sensor_data(baseline), sensor), baseline_run=run_label,
+                 baseline_scenario=baseline.name)
     return summ

@@ -239,9 +239,10 @@ def _cause_lines(s: dict) -> list[str]:
 
 
 def write_report(out: Path, measured: MeasuredData, noise: NoiseModel, summ: dict, base_curves: dict,
-                 ext_curves: dict | None, sensor_maps=None) -> Path:
+                 ext_curves: dict | None, sensor_maps=None, *, baseline_run: str, baseline_scenario: str) -> Path:
     """diagnosis.md / .json with the features against the final baseline and the cause, and the
-    figures: measured vs baseline vs extended, the residuals before and after."""
+    figures: measured vs baseline vs extended, the residuals before and after. ``baseline_run``:
+    where the baseline's run file came from; ``baseline_scenario``: its name."""
     from .sensor import curves_of as _curves_obj
 
     out = Path(out)
@@ -265,8 +266,8 @@ def write_report(out: Path, measured: MeasuredData, noise: NoiseModel, summ: dic
         summ["residuals_extended"] = [r.as_dict() for r in after]
         figures.append(plot_residuals(after, out / "diagnosis_residuals_extended.png", title="extended model"))
     (out / "diagnosis.json").write_text(json.dumps(summ, indent=2, default=float) + "\n", encoding="utf-8")
-    step1 = {"measured": measured.source, "baseline_run": "the baseline sweep (cache)",
-             "baseline_scenario": "mootanah2014", "noise": noise.__dict__, "level": LEVEL, "consistency": test,
+    step1 = {"measured": measured.source, "baseline_run": baseline_run,
+             "baseline_scenario": baseline_scenario, "noise": noise.__dict__, "level": LEVEL, "consistency": test,
              "verdict": ("no discrepancy beyond noise" if test["p"] >= LEVEL else
                          "the baseline is not consistent with the noise model"), "cause_status": ": "}
     text = _markdown(step1, feats, [])
