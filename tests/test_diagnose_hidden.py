@@ -79,22 +79,22 @@ def _close(p: dict, truth: float) -> bool:
     return p["ci95"] is not None and p["ci95"][0] <= truth <= p["ci95"][1] and p["ci95"][1] - p["ci95"][0] < 0.4 * width
 
 
-SENSOR_XFAIL = pytest.mark.xfail(strict=True, reason=(
+SENSOR_XFAIL = pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
     "the sensor is named (explained, held-out gain 351, p = 0.006), but its two parameters trade off "
     "on these data: uncovered 1.70 +- 3.5 mm and offset_ml -8.0 +- 4.4 mm against 2.98 and -6.39 hidden "
     "(seed 2029); neither within 20 % nor a 95 % interval narrower than 40 % of the prior"))
 
 
-PAIR_XFAIL = pytest.mark.xfail(strict=True, reason=(
+PAIR_XFAIL = pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
     "unexplained: neither single fit's held-out gain is significant at 0.01 (sensor 603, p = 0.018, its "
     "offset at +8 mm against -7.56 hidden; load line -4.42 +- 0.19 mm against -4.95, gain 155, p = 0.12), "
     "so no pair is tried (seed 2032)"))
-PRESTRAIN_XFAIL = pytest.mark.xfail(strict=True, reason=(
+PRESTRAIN_XFAIL = pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
     "partly explained: the fit ends at collateral 0.79 %, cruciate 1.17 % against -3.03 % and 1.79 % hidden "
     "(seed 2033); the truth sits in a basin of its own (chi^2 37 at the fit, 89, 160 and 221 a quarter, half and "
     "three quarters of the way to the truth, 25 at it): the valgus states' medial force jumps between the two "
     "(77 N at the baseline, 96 N at -2.24 %, 130 N at -3.03 %) and no local fit crosses that ridge"))
-COMPRESSION_XFAIL = pytest.mark.xfail(strict=True, reason=(
+COMPRESSION_XFAIL = pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
     "unexplained (held-out gain 32, p = 0.028): the effect is at the noise; chi^2 over the prior falls "
     "smoothly from 65 at the solid bundle to 15 at tension-only, 16.6 at the hidden 0.176 (seed 2034): its "
     "minimum, near 0 with a standard error of 0.13, is neither within 20 % nor a 95 % interval narrower than "

@@ -135,6 +135,10 @@ def test_every_tissue_parameter_and_dimension_reaches_the_model():
     assert stored["model"]["materials"]["cartilage_E"] == 30.0 and stored["geometry"]["meniscus_rim_spring"] == 50.0
     with pytest.raises(ValueError, match=r"ligament_moduli\['mcl'\]"):
         KneeMaterials(ligament_moduli={**moduli, "mcl": {0.0: 43.0, 15.0: 10.0}})
+    for name, bad in (("collateral_prestrain", 0.6), ("cruciate_prestrain", float("nan")),
+                      ("ligament_compression", 1.5)):  # the field named, not the bundle it reaches
+        with pytest.raises(ValueError, match=rf"^KneeMaterials\.{name} = .*: expected a (strain|fraction) in"):
+            KneeMaterials(**{name: bad})
 
 
 @pytest.fixture(scope="module")

@@ -54,6 +54,26 @@ def test_relaxation_equals_sparse_direct_solve_and_mass_scaling_does_not_change_
     assert np.abs(res_s.u - u).max() / np.abs(u).max() < 5e-3
 
 
+def test_a_prestrained_bundle_keeps_its_stable_time_step():
+    """A reference strain makes the reference state's forces non-zero; the frequency estimate
+    linearises about them. A 5 % prestretch changes the neo-Hookean tangent by O(10 %), so omega
+    moves by well under 20 % (estimating from f(u) / |u| instead gave 3.6 times omega on the
+    knee). Without a prestrain the bundle is the neo-Hookean solid, omega the same to 1e-9."""
+    from tiknee.materials import LigamentBundle
+
+    mesh = box("hexahedron", (4, 2, 2), (8.0, 2.0, 2.0), distort_amplitude=0.1)
+    axis = {"block": np.tile([1.0, 0.0, 0.0], (mesh.blocks["block"].n_elements, 1))}
+    fixed = [FixedDofs("xmin")]
+
+    def omega(mat, fibres=None):
+        return Model.from_mesh(mesh, {"block": mat}, fibres=fibres, fixed=fixed).omega_max
+
+    solid = omega(NeoHookean(40.0, 0.45, RHO))
+    assert omega(LigamentBundle(40.0, 0.45, RHO), axis) == pytest.approx(solid, rel=1e-9)
+    for e0 in (0.05, -0.05):
+        assert 0.8 < omega(LigamentBundle(40.0, 0.45, RHO, prestrain=e0), axis) / solid < 1.2, e0
+
+
 def test_power_iteration_frequency_matches_eigensolver():
     from scipy.sparse import diags
     from scipy.sparse.linalg import eigsh

@@ -228,6 +228,39 @@ def test_ligament_bundle_without_compression_carries_no_small_compression():
     assert _uniaxial_stress(half, 1.0 - strain, axis)[0] == pytest.approx(-0.5 * E * strain, rel=1e-2)
 
 
+def test_ligament_bundle_tangent_is_positive_semi_definite_at_the_reference_state():
+    """At F = I the correction takes away at most E along the axis, the isotropic solid's least
+    axial stiffness, so the tangent over symmetric strains keeps no negative eigenvalue, on the
+    compressed side of the kink (where the correction acts) and on the stretched one. (Away from
+    F = I it can: see the module docstring.) Finite differences of the stress, step 1e-8."""
+    axis = np.array([0.2, -0.5, 0.84])
+    a = axis / np.linalg.norm(axis)
+    sym = []
+    for i in range(3):
+        for j in range(i, 3):
+            m = np.zeros((3, 3))
+            m[i, j] = m[j, i] = 1.0
+            sym.append(m.ravel() / np.linalg.norm(m))
+    sym = np.array(sym).T
+    E, h = 40.0, 1e-8
+    for c in (0.0, 0.5, 1.0):
+        bundle = LigamentBundle(E, 0.45, 1e-9, compression=c)
+        for side in (-1.0, 1.0):
+            F0 = np.eye(3) + side * 1e-6 * np.outer(a, a)
+            H = np.zeros((9, 9))
+            for k in range(9):
+                d = np.zeros(9)
+                d[k] = h
+                H[:, k] = (bundle.pk1_np((F0.ravel() + d).reshape(3, 3), a)
+                           - bundle.pk1_np((F0.ravel() - d).reshape(3, 3), a)).ravel() / (2 * h)
+            least = np.linalg.eigvalsh(sym.T @ (0.5 * (H + H.T)) @ sym).min()
+            # c = 0 on the compressed side: the uniaxial mode keeps no stiffness (7e-6 E here, from
+            # the 1e-6 offset); stretched, the correction is off and the least is the solid's 2 mu
+            assert least > -1e-5 * E, (c, side, least)
+            if side > 0:
+                assert least == pytest.approx(E / (1.0 + 0.45), rel=1e-4), (c, least)
+
+
 def test_ligament_bundle_refuses_bad_settings_by_name():
     with pytest.raises(ValueError, match="prestrain"):
         LigamentBundle(40.0, 0.45, 1e-9, prestrain=0.7)

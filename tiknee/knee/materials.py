@@ -70,8 +70,8 @@ class KneeMaterials:
         > 0: taut in the mesh, pre-tensioned; < 0: slack); :class:`~tiknee.materials.LigamentBundle`
     ligament_compression : the fraction of the bundles' axial compressive stiffness kept (1: the
         solid bundles of the paper, which carry compression; 0: tension-only at small strain)
-    The ``ligament_prestrain`` mechanism sets the last three; at 0, 0 and 1 the ligaments are the
-    plain neo-Hookean solid.
+    The ``ligament_prestrain`` mechanism sets the two strains, ``ligament_compression`` the
+    fraction; at 0, 0 and 1 the ligaments are the plain neo-Hookean solid.
     """
 
     bone_E: float = 1000.0
@@ -116,10 +116,13 @@ class KneeMaterials:
             if keys != [-15.0, 0.0, 15.0] or not all(np.isfinite(float(e)) and float(e) > 0 for e in table.values()):
                 raise ValueError(f"KneeMaterials.ligament_moduli['{name}'] = {table}: expected moduli > 0 MPa at "
                                  "-15, 0 and 15 N m")
-        for name in ("collateral_prestrain", "cruciate_prestrain", "ligament_compression"):
+        for name, ok, expected in (("collateral_prestrain", lambda v: -0.5 < v < 0.5, "a strain in (-0.5, 0.5)"),
+                                   ("cruciate_prestrain", lambda v: -0.5 < v < 0.5, "a strain in (-0.5, 0.5)"),
+                                   ("ligament_compression", lambda v: 0.0 <= v <= 1.0,
+                                    "a fraction in [0, 1] (1: solid bundles, 0: tension-only)")):
             v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v)):
-                raise ValueError(f"KneeMaterials.{name} = {v!r}: expected a finite number")
+            if not (isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v) and ok(v)):
+                raise ValueError(f"KneeMaterials.{name} = {v!r}: expected {expected}")
         self.bone(), self.cartilage(), self.meniscus()  # the laws check their own constants
         for name in (*COLLATERALS, *CRUCIATES):
             self._ligament_law(name, 1.0)

@@ -12,12 +12,15 @@ Two departures from :class:`~tiknee.materials.NeoHookean`, both along the bundle
 * **Compression** c, the fraction of the axial compressive stiffness kept: the energy
   W_c = -(1 - c) E / 8 (I4 - 1)^2 for I4 = a.(Fe^T Fe)a < 1 (zero in tension; Fe = F G) is added.
   Its stiffness along a at I4 = 1 is -(1 - c) E, and E is the least axial stiffness of the
-  isotropic solid over all lateral strains (uniaxial stress), so the tangent stays positive
-  semi-definite for every c in [0, 1]: c = 1 is the solid bundle, c = 0 a bundle that carries no
-  compression at small strain when it is free to bulge (its slack). Away from I4 = 1 the
-  neo-Hookean's uniaxial stiffness grows in compression, (1 + 2 lam^-3) against 3 at lam = 1,
-  while the correction's shrinks, (3 lam^2 - 1) / 2, so it stays positive there too. W and P are
-  continuous at I4 = 1; the tangent jumps, as a tension-only fibre's does.
+  isotropic solid at F = I over all lateral strains (uniaxial stress), so there the tangent is
+  positive semi-definite for every c in [0, 1] (tested): c = 1 is the solid bundle, c = 0 a
+  bundle that carries no compression at small strain when it is free to bulge (its slack). Away
+  from F = I that bound does not hold everywhere: at c = 0, under axial compression with the
+  section swelling (J > 1), the neo-Hookean's least stiffness falls below E and the tangent loses
+  positivity (E = 40 MPa, nu = 0.45: least eigenvalue over symmetric strains -0.07 MPa at
+  F = diag(0.99, 1.01, 1.01), -5.3 MPa at diag(0.999, 1.02, 1.02), against +26 and +21 MPa for
+  the solid; c = 0.5 stays positive there). Such a bundle may buckle in the model, as a real
+  one does. W and P are continuous at I4 = 1; the tangent jumps, as a tension-only fibre's does.
 
 At e0 = 0 and c = 1 the stress is the neo-Hookean's to round-off; the knee keeps the plain
 :class:`~tiknee.materials.NeoHookean` there (:meth:`tiknee.knee.materials.KneeMaterials.ligament`),

@@ -356,11 +356,14 @@ class Model:
 
     def _max_frequency(self, node_mass: np.ndarray, free: np.ndarray, buffers, start=None) -> tuple[float, np.ndarray]:
         # the operator is the force difference about the reference state, which carries forces of
-        # its own where a part is prestressed (a ligament's reference strain)
-        f0 = self.constrained_force_np(np.zeros((self.n_nodes, 3)), buffers)
-        if not np.any(f0):
+        # its own where a part is prestressed (a ligament's reference strain, springs with rest
+        # lengths of their own); the branch is taken from the settings, not from f(0), whose
+        # round-off need not be exactly zero without a prestress
+        prestressed = any(float(getattr(g.material, "prestrain", 0.0)) != 0.0 for g in self.groups)
+        if not (prestressed or getattr(getattr(self, "springs", None), "prestressed", False)):
             return max_frequency(lambda u: self.constrained_force_np(u, buffers), node_mass, free,
                                  self.power_iteration_scale, start=start)
+        f0 = self.constrained_force_np(np.zeros((self.n_nodes, 3)), buffers)
         return max_frequency(lambda u: self.constrained_force_np(u, buffers) - f0, node_mass, free,
                              self.power_iteration_scale, start=start)
 

@@ -42,6 +42,8 @@ class SpringData:
             L0.append(rest)
             tens.append(np.full(na.shape, int(s.tension_only)))
         self.n = int(sum(len(x) for x in a))
+        # a rest length of its own can load the reference state (the stable-step estimate's concern)
+        self.prestressed = any(s.rest_length is not None for s in specs)
         self.slot_offset = slot_offset
         self._serial = serial_loop(self.n, NS_PER_SPRING)  # one thread for a few hundred springs
         self.node_a = np.concatenate(a) if a else np.zeros(0, np.int64)
