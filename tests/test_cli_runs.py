@@ -80,20 +80,26 @@ def test_ctrl_c_keeps_the_finished_states_and_resume_finishes(tmp_path):
     out = tmp_path / "run"
     # six states: after the first is written, the other five take far longer than the 0.2 s poll
     args = ["run", "mootanah2014", "--element-size", "3", "--moments", "0,3,6,9,-3,-6", "--out", str(out), "--quiet"]
+    # Ctrl-C as a terminal delivers it: the child's SIGINT at its default, whatever the test
+    # process inherited (Python keeps a SIGINT that was ignored at its start ignored)
     proc = subprocess.Popen([sys.executable, "-m", "tiknee.cli", *args], cwd=ROOT, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
-    deadline = time.time() + 300
+                            stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    deadline, seen = time.time() + 300, None
     while time.time() < deadline and proc.poll() is None:  # wait for the first state in the file
         try:
             with RunFile(out / "run.h5") as run:
                 if run.n_states >= 1:
+                    seen = run.n_states
                     break
         except RunFileError:
             pass
         time.sleep(0.2)
-    os.kill(proc.pid, signal.SIGINT)
+    alive = proc.poll() is None
+    if alive:
+        os.kill(proc.pid, signal.SIGINT)
     _, err = proc.communicate(timeout=300)
-    assert proc.returncode == 130, err
+    assert proc.returncode == 130, f"exit {proc.returncode}; states seen before the signal {seen}, alive {alive}; {err}"
     assert "interrupted" in err and "--resume" in err and "Traceback" not in err
     with RunFile(out / "run.h5") as run:
         kept = run.n_states
