@@ -80,11 +80,15 @@ def test_ctrl_c_keeps_the_finished_states_and_resume_finishes(tmp_path):
     out = tmp_path / "run"
     # six states: after the first is written, the other five take far longer than the 0.2 s poll
     args = ["run", "mootanah2014", "--element-size", "3", "--moments", "0,3,6,9,-3,-6", "--out", str(out), "--quiet"]
-    # Ctrl-C as a terminal delivers it: the child's SIGINT at its default, whatever the test
-    # process inherited (Python keeps a SIGINT that was ignored at its start ignored)
+    # Ctrl-C as a terminal delivers it: the child's SIGINT at its default and unblocked, whatever
+    # the test process holds (Python keeps a SIGINT that was ignored at its start ignored, and a
+    # signal mask survives exec)
+    def terminal_sigint():
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+
     proc = subprocess.Popen([sys.executable, "-m", "tiknee.cli", *args], cwd=ROOT, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True,
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+                            stderr=subprocess.PIPE, text=True, preexec_fn=terminal_sigint)
     deadline, seen = time.time() + 300, None
     while time.time() < deadline and proc.poll() is None:  # wait for the first state in the file
         try:
