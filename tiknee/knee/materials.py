@@ -171,11 +171,8 @@ class KneeMaterials:
         e0 = self.prestrain(name)
         if e0 == 0.0 and self.ligament_compression == 1.0:
             return NeoHookean(E=E, nu=self.ligament_nu, density=self.soft_density)
-        try:
-            return LigamentBundle(E=E, nu=self.ligament_nu, density=self.soft_density, prestrain=e0,
-                                  compression=self.ligament_compression)
-        except ValueError as e:
-            raise ValueError(f"KneeMaterials ({name}): {e}") from None
+        return LigamentBundle(E=E, nu=self.ligament_nu, density=self.soft_density, prestrain=e0,
+                              compression=self.ligament_compression)
 
     def ligament(self, name: str, moment_nm: float, tuned: bool = True):
         """The law of a ligament at a moment: neo-Hookean, or a :class:`~tiknee.materials.LigamentBundle`

@@ -35,7 +35,7 @@ import numpy as np
 import taichi as ti
 
 from .checks import require_poisson, require_positive
-from .conversions import bulk_shear_from_e_nu, c10_d1_from_e_nu
+from .conversions import c10_d1_from_e_nu
 from .neo_hooke import NeoHookean, neo_hooke_energy, neo_hooke_pk1
 
 
@@ -95,15 +95,19 @@ class LigamentBundle:
         if not (np.isfinite(self.compression) and 0.0 <= self.compression <= 1.0):
             raise ValueError(f"LigamentBundle: compression = {self.compression!r}; expected a fraction in [0, 1]")
 
+    @property
+    def k(self) -> float:
+        """The axial compressive stiffness taken away, (1 - c) E (MPa)."""
+        return (1.0 - self.compression) * self.E
+
     def params(self) -> np.ndarray:
         """Kernel parameters (C10 MPa, D1 1/MPa, lam0, k MPa), shape (4,)."""
         c10, d1 = c10_d1_from_e_nu(self.E, self.nu)
-        return np.array([c10, d1, 1.0 + self.prestrain, (1.0 - self.compression) * self.E])
+        return np.array([c10, d1, 1.0 + self.prestrain, self.k])
 
     def p_wave_modulus(self) -> float:
         """Small-strain P-wave modulus of the solid (MPa): the correction only lowers stiffness."""
-        K0, mu0 = bulk_shear_from_e_nu(self.E, self.nu)
-        return K0 + 4.0 * mu0 / 3.0
+        return self._solid().p_wave_modulus()
 
     def _solid(self) -> NeoHookean:
         return NeoHookean(self.E, self.nu, self.density)
@@ -120,12 +124,10 @@ class LigamentBundle:
     def pk1_np(self, F: np.ndarray, fibre: np.ndarray) -> np.ndarray:
         """NumPy twin of :func:`ligament_pk1`; F (..., 3, 3), fibre (..., 3) -> P (..., 3, 3)."""
         a, G, Fe, Fa, I4 = self._split(F, fibre)
-        k = (1.0 - self.compression) * self.E
-        scale = np.where(I4 < 1.0, -0.5 * k * (I4 - 1.0), 0.0)[..., None, None]
+        scale = np.where(I4 < 1.0, -0.5 * self.k * (I4 - 1.0), 0.0)[..., None, None]
         return (self._solid().pk1_np(Fe) + scale * np.einsum("...i,...j->...ij", Fa, a)) @ G
 
     def energy_np(self, F: np.ndarray, fibre: np.ndarray) -> np.ndarray:
         """NumPy twin of :func:`ligament_energy`."""
         _, _, Fe, _, I4 = self._split(F, fibre)
-        k = (1.0 - self.compression) * self.E
-        return self._solid().energy_np(Fe) - np.where(I4 < 1.0, 0.125 * k * (I4 - 1.0) ** 2, 0.0)
+        return self._solid().energy_np(Fe) - np.where(I4 < 1.0, 0.125 * self.k * (I4 - 1.0) ** 2, 0.0)

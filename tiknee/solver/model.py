@@ -359,11 +359,10 @@ class Model:
         # its own where a part is prestressed (a ligament's reference strain, springs with rest
         # lengths of their own); the branch is taken from the settings, not from f(0), whose
         # round-off need not be exactly zero without a prestress
-        prestressed = any(float(getattr(g.material, "prestrain", 0.0)) != 0.0 for g in self.groups)
-        if not (prestressed or getattr(getattr(self, "springs", None), "prestressed", False)):
-            return max_frequency(lambda u: self.constrained_force_np(u, buffers), node_mass, free,
-                                 self.power_iteration_scale, start=start)
-        f0 = self.constrained_force_np(np.zeros((self.n_nodes, 3)), buffers)
+        # (subtracting 0.0 leaves every force bit as it is)
+        prestressed = self.springs.prestressed or any(float(getattr(g.material, "prestrain", 0.0)) != 0.0
+                                                      for g in self.groups)
+        f0 = self.constrained_force_np(np.zeros((self.n_nodes, 3)), buffers) if prestressed else 0.0
         return max_frequency(lambda u: self.constrained_force_np(u, buffers) - f0, node_mass, free,
                              self.power_iteration_scale, start=start)
 
