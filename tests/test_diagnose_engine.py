@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from tiknee.diagnose import NoiseModel
-from tiknee.diagnose.engine import diagnose
+from tiknee.diagnose.engine import LEVEL_CAUSE, diagnose
 from tiknee.diagnose.evaluate import scenario_hash
 from tiknee.diagnose.fit import Problem, fit, heldout_test
 from tiknee.diagnose.mechanisms import CATALOGUE, apply, off_values, select
@@ -132,6 +132,27 @@ def test_sensel_averaging_threshold_and_saturation(patch):
     assert sat["medial_force"][1] < avg["medial_force"][1]
 
 
+def test_a_pad_gain_scales_its_readings_before_the_threshold_and_saturation(patch):
+    """Gains 0.8 medial, 1.25 lateral: each pad's force and peak scale by its own gain; the
+    threshold and the saturation act on the reading (a 0.45 MPa threshold passes the lateral
+    0.5 MPa floor read as 0.625 but stops the medial one read as 0.4)."""
+    with RunFile(patch[0]) as run:
+        data = SensorData(run)
+    full = data.record(VirtualSensor())
+    rec = data.record(VirtualSensor(medial_gain=0.8, lateral_gain=1.25))
+    for side, g in (("medial", 0.8), ("lateral", 1.25)):
+        assert rec[f"{side}_force"] == pytest.approx(g * full[f"{side}_force"], rel=1e-12)
+        assert rec[f"{side}_peak_pressure"] == pytest.approx(g * full[f"{side}_peak_pressure"], rel=1e-12)
+    thr = data.record(VirtualSensor(medial_gain=0.8, lateral_gain=1.25, threshold=0.45))
+    assert thr["lateral_force"][2] == pytest.approx(1.25 * full["lateral_force"][2], rel=1e-12)
+    assert 0 < thr["medial_force"][2] < 0.1 * full["medial_force"][2]  # the spike's nodes alone
+    sat = data.record(VirtualSensor(lateral_gain=1.25, saturation=3.0))
+    assert sat["lateral_peak_pressure"][1] == 3.0  # the 3 MPa Hertz peak reads 3.75, clipped
+    assert sat["medial_peak_pressure"][1] == pytest.approx(full["medial_peak_pressure"][1], rel=1e-12)
+    with pytest.raises(ValueError, match="VirtualSensor.medial_gain = 0"):
+        VirtualSensor(medial_gain=0.0)
+
+
 def test_every_mechanism_is_off_at_the_baseline():
     """At its off values a mechanism changes nothing: the same scenario (the same cache key, so
     the same sweep) and the ideal sensor."""
@@ -237,9 +258,11 @@ class AnalyticEvaluator:
         mats = scenario.model.materials
         med = np.clip(180.0 + 22.0 * (m + shift), 0.0, None) * (1.0 - 0.02 * sensor.uncovered)
         lat = np.clip(170.0 - 22.0 * (m + shift), 0.0, None) * (1.0 - 0.02 * sensor.uncovered)
-        return {"moment_Nm": m, "axial_N": np.full(m.shape, 374.0), "medial_force": med, "lateral_force": lat,
-                "medial_peak_pressure": 2.0 * mats.medial_tibial_cartilage_factor ** 0.5 * (0.5 + med / 360.0),
-                "lateral_peak_pressure": 2.0 * mats.lateral_tibial_cartilage_factor ** 0.5 * (0.5 + lat / 340.0)}
+        gm, gl = sensor.medial_gain, sensor.lateral_gain
+        return {"moment_Nm": m, "axial_N": np.full(m.shape, 374.0), "medial_force": gm * med,
+                "lateral_force": gl * lat,
+                "medial_peak_pressure": gm * 2.0 * mats.medial_tibial_cartilage_factor ** 0.5 * (0.5 + med / 360.0),
+                "lateral_peak_pressure": gl * 2.0 * mats.lateral_tibial_cartilage_factor ** 0.5 * (0.5 + lat / 340.0)}
 
 
 def _measured_of(curves, seed, noise, bump=None):
@@ -276,6 +299,28 @@ def test_the_decision_on_an_analytic_simulator(case):
         assert res["final"].fit.theta[0] == pytest.approx(-4.37, rel=0.2)
     else:
         assert res["verdict"] in ("unexplained", "partly explained")
+
+
+def test_two_mechanisms_that_mask_each_other_are_named_as_a_pair():
+    """A load line 4 mm medial (medial force up) read by a sheet whose medial pad reads 15 % low
+    and lateral pad 18 % high (each force back near the baseline's at 0 N m): neither mechanism
+    alone has a significant held-out gain, and the pair, fitted from the baseline, is named with
+    both recovered."""
+    base = SweepScenario(element_size=3.0, moments_nm=tuple(float(m) for m in range(0, 9, 2)) +
+                         tuple(-float(m) for m in range(2, 9, 2)))
+    noise = NoiseModel(force_rel=0.05, force_abs=2.0, pressure_rel=0.05, pressure_abs=0.05)
+    ev = AnalyticEvaluator()
+    mechs = select("sensor_calibration,load_line,cartilage_modulus", base)
+    truth = dataclasses.replace(base, load_offset_ml=4.0)
+    measured = _measured_of(ev.curves(truth, VirtualSensor(medial_gain=0.85, lateral_gain=1.18)), 5, noise)
+    prob = Problem.from_measured(measured, noise)
+    res = diagnose(prob, base, mechs, ev)
+    assert not any(c.gain > 0 and c.p < LEVEL_CAUSE for c in res["candidates"])  # masked: no single
+    assert sorted(res["chosen"]) == ["load_line", "sensor_calibration"] and res["verdict"] == "explained"
+    theta = dict(zip(res["final"].fit.keys, res["final"].fit.theta))
+    assert theta["load_line.offset_ml"] == pytest.approx(4.0, rel=0.2)
+    assert theta["sensor_calibration.medial_gain"] == pytest.approx(0.85, rel=0.05)
+    assert theta["sensor_calibration.lateral_gain"] == pytest.approx(1.18, rel=0.05)
 
 
 def test_the_whole_diagnosis_writes_its_report_and_a_scenario_file_that_reads_back(tmp_path, patch):

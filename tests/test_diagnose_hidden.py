@@ -11,7 +11,7 @@ the finder's baseline and
 sensitivity sweeps are shared by every case through a session fixture (its cache on disk).
 The noise model of the data is a good sensor's, 5 % relative with floors of 2 N and 0.05 MPa,
 and the finder is told it. Each case's seed is ``base + its index``, base 2026 (the listed set:
-2026-2034), or ``TIKNEE_DIAG_SEED`` to run any other.
+2026-2036), or ``TIKNEE_DIAG_SEED`` to run any other.
 
 Criteria (the issue's): the hidden mechanism named; each parameter within 20 % of its true value,
 or its reported 95 % interval covering the truth while narrower than 40 % of its prior range; a
@@ -19,7 +19,8 @@ positive held-out gain. The null case: "no discrepancy beyond noise". The effect
 catalogue, a robot that applies 70 % of its nominal moments (a calibration error none of the
 mechanisms can make: every one of them acts on the load or the tissue, none on the moment's
 scale): "unexplained" or "partly explained", never "explained". Two mechanisms at once (the
-sensor's rim and a load-line offset): both named.
+sensor's rim and a load-line offset; a load-line offset and the sensor's calibration): both
+named.
 """
 
 from __future__ import annotations
@@ -43,7 +44,7 @@ BASELINE = SweepScenario(element_size=3.0, moments_nm=(0.0, 4.0, 8.0, -4.0, -8.0
 NOISE = NoiseModel(force_rel=0.05, force_abs=2.0, pressure_rel=0.05, pressure_abs=0.05)
 BASE_SEED = int(os.environ.get("TIKNEE_DIAG_SEED", "2026"))
 CASES = ("load_line", "cartilage_modulus", "meniscus", "sensor", "null", "outside", "sensor+load_line",
-         "ligament_prestrain", "ligament_compression")
+         "ligament_prestrain", "ligament_compression", "sensor_calibration", "load_line+sensor_calibration")
 
 
 @pytest.fixture(scope="session")

@@ -8,7 +8,7 @@ model is an ordinary scenario that ``tiknee run --scenario-file`` runs, and a se
 post-processing of its run file. Each has a prior range, and an "off" value: the baseline's own
 setting, at which the mechanism reproduces the baseline exactly (tested).
 
-Built (see :data:`CATALOGUE`): ``sensor``, ``load_line``, ``ligament_prestrain``,
+Built (see :data:`CATALOGUE`): ``sensor``, ``sensor_calibration``, ``load_line``, ``ligament_prestrain``,
 ``ligament_compression``, ``cartilage_modulus``, ``meniscus``, ``plateau_shape``.
 """
 
@@ -109,6 +109,20 @@ CATALOGUE: dict[str, Mechanism] = {m.name: m for m in (
                             0.0, 8.0, "sensor.uncovered"),
                   Parameter("offset_ml", "mm", "medio-lateral offset of the sheet (medial > 0)", -8.0, 8.0,
                             "sensor.offset_ml"))),
+    # a mechanism of its own, not a third parameter of the sensor's: the sheet's coverage and
+    # placement are not identified together on a moment sweep (docs/diagnosis.md), and a gain
+    # fitted with them would inherit their trade-off
+    Mechanism("sensor_calibration", "a sense area of the sensor reads its pressures scaled by a gain the "
+              "calibration missed (or its sensitivity drifted over the test's loading cycles): a systematic error "
+              "of every force and peak pressure that pad recorded, unlike the noise model's independent error per "
+              "state; measurement only, no re-simulation", (
+                  # priors: Brimacombe et al. 2009 (J Biomech Eng 131:034503) found calibration errors up
+                  # to 24 % with Tekscan's linear calibrations; Wilharm et al. 2013 (BioMed Res Int
+                  # 2013:829171) K-scan readings falling up to 17 % over 12 loading cycles: +-40 %
+                  Parameter("medial_gain", "-", "reading / pressure of the medial sense area", 0.6, 1.4,
+                            "sensor.medial_gain"),
+                  Parameter("lateral_gain", "-", "reading / pressure of the lateral sense area", 0.6, 1.4,
+                            "sensor.lateral_gain"))),
     Mechanism("load_line", "the axial load's line passes medial or lateral of the knee centre (robot or "
               "specimen alignment): a frontal moment of the axial load times the offset", (
                   Parameter("offset_ml", "mm", "medio-lateral offset of the axial load's line (medial > 0)",

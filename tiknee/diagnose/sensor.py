@@ -23,14 +23,17 @@ recorded curves are the model's own, :func:`tiknee.post.compartment_curves`, exa
 - sensel averaging: a sensel records the mean pressure over its square; ``sensel`` mm is its
   side (the K-scan's 25 sensels per cm^2 are a 2 mm pitch) [0: point values]. Each node's
   pressure is replaced by the area-weighted mean over the nodes within the square centred on it;
+- the calibration: each sense area reads ``medial_gain`` / ``lateral_gain`` times the pressure
+  on it [1, 1] (a calibration that missed, or a sheet whose sensitivity drifted over the test's
+  loading cycles): its forces and pressures alike, the same for every state;
 - a recording threshold ``threshold`` MPa below which a sensel reads 0 [0], and a saturation
-  ``saturation`` MPa at which it clips [None].
+  ``saturation`` MPa at which it clips [None], both on the reading (the gain applied).
 
 The recorded compartment force is the sum over the nodes of their normal force (clipped with
 the pressure at saturation) times the fraction of them the sense area covers
 (:meth:`VirtualSensor.coverage`: whole inside, in proportion within a node's spacing outside
-the edge); the recorded peak pressure is the largest sensel-averaged pressure among the nodes
-at least half covered.
+the edge), times the gain; the recorded peak pressure is the largest sensel-averaged reading
+among the nodes at least half covered.
 """
 
 from __future__ import annotations
@@ -58,6 +61,8 @@ class VirtualSensor:
     sensel: float = 0.0
     threshold: float = 0.0
     saturation: float | None = None
+    medial_gain: float = 1.0
+    lateral_gain: float = 1.0
     pad_ml: float = PAD_ML_MM
     pad_ap: float = PAD_AP_MM
 
@@ -71,6 +76,9 @@ class VirtualSensor:
         for name in ("uncovered", "sensel", "threshold"):
             if getattr(self, name) < 0:
                 raise ValueError(f"VirtualSensor.{name} = {getattr(self, name)!r}: expected >= 0")
+        for name in ("medial_gain", "lateral_gain"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"VirtualSensor.{name} = {getattr(self, name)!r}: expected a reading / pressure > 0")
         if self.pad_ml <= 0 or self.pad_ap <= 0:
             raise ValueError(f"VirtualSensor pad {self.pad_ml} x {self.pad_ap} mm: expected sides > 0")
         if self.saturation is not None and self.saturation <= self.threshold:
@@ -170,13 +178,14 @@ class SensorData:
         rows = {k: [] for k in ("medial_force", "lateral_force", "medial_peak_pressure", "lateral_peak_pressure")}
         for f, p in zip(self.fn, self.pressure):
             for s in ("medial", "lateral"):
+                gain = getattr(sensor, f"{s}_gain")
                 k = cover[s] > 0.0
                 pbar = np.zeros_like(p)
-                pbar[k] = _averaged(self.xy[k], p[k], self.area[k], sensor.sensel)
+                pbar[k] = gain * _averaged(self.xy[k], p[k], self.area[k], sensor.sensel)  # the reading
                 read = np.where(pbar >= sensor.threshold, cover[s], 0.0)
-                fk = f * self.weight[s]
+                fk = gain * f * self.weight[s]
                 if sensor.saturation is not None:
-                    fk = fk * np.minimum(1.0, sensor.saturation / np.maximum(p, 1e-300))
+                    fk = fk * np.minimum(1.0, sensor.saturation / np.maximum(gain * p, 1e-300))
                     pbar = np.minimum(pbar, sensor.saturation)
                 rows[f"{s}_force"].append(float(np.sum(fk * read)))  # as compartment_curves sums: bitwise if all read
                 peak = read >= 0.5  # a sensel mostly inside the sense area
