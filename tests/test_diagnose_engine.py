@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from tiknee.diagnose import NoiseModel
-from tiknee.diagnose.engine import LEVEL_CAUSE, diagnose
+from tiknee.diagnose.engine import diagnose
 from tiknee.diagnose.evaluate import scenario_hash
 from tiknee.diagnose.fit import Problem, fit, heldout_test
 from tiknee.diagnose.mechanisms import CATALOGUE, apply, off_values, select
@@ -299,28 +299,6 @@ def test_the_decision_on_an_analytic_simulator(case):
         assert res["final"].fit.theta[0] == pytest.approx(-4.37, rel=0.2)
     else:
         assert res["verdict"] in ("unexplained", "partly explained")
-
-
-def test_two_mechanisms_that_mask_each_other_are_named_as_a_pair():
-    """A load line 4 mm medial (medial force up) read by a sheet whose medial pad reads 15 % low
-    and lateral pad 18 % high (each force back near the baseline's at 0 N m): neither mechanism
-    alone has a significant held-out gain, and the pair, fitted from the baseline, is named with
-    both recovered."""
-    base = SweepScenario(element_size=3.0, moments_nm=tuple(float(m) for m in range(0, 9, 2)) +
-                         tuple(-float(m) for m in range(2, 9, 2)))
-    noise = NoiseModel(force_rel=0.05, force_abs=2.0, pressure_rel=0.05, pressure_abs=0.05)
-    ev = AnalyticEvaluator()
-    mechs = select("sensor_calibration,load_line,cartilage_modulus", base)
-    truth = dataclasses.replace(base, load_offset_ml=4.0)
-    measured = _measured_of(ev.curves(truth, VirtualSensor(medial_gain=0.85, lateral_gain=1.18)), 5, noise)
-    prob = Problem.from_measured(measured, noise)
-    res = diagnose(prob, base, mechs, ev)
-    assert not any(c.gain > 0 and c.p < LEVEL_CAUSE for c in res["candidates"])  # masked: no single
-    assert sorted(res["chosen"]) == ["load_line", "sensor_calibration"] and res["verdict"] == "explained"
-    theta = dict(zip(res["final"].fit.keys, res["final"].fit.theta))
-    assert theta["load_line.offset_ml"] == pytest.approx(4.0, rel=0.2)
-    assert theta["sensor_calibration.medial_gain"] == pytest.approx(0.85, rel=0.05)
-    assert theta["sensor_calibration.lateral_gain"] == pytest.approx(1.18, rel=0.05)
 
 
 def test_the_whole_diagnosis_writes_its_report_and_a_scenario_file_that_reads_back(tmp_path, patch):

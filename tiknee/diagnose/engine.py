@@ -18,12 +18,7 @@ Given measured data, a baseline knee scenario and the noise model:
 
    - the baseline is consistent with the noise model (chi^2 test at :data:`LEVEL_NOISE`): "no
      discrepancy beyond noise";
-   - else, no candidate has a significant held-out gain: two mechanisms may mask each other
-     (each one's fit spoilt by the other's effect), so the pairs of the three best by in-sample
-     chi^2, and of each of those with each measurement-only candidate, are fitted from the
-     baseline, and a pair is named if its held-out gain is significant
-     over the baseline and over each of its members alone (:func:`_masked_pair`); if none is,
-     "unexplained";
+   - else, no candidate has a significant held-out gain: "unexplained";
    - else the named cause is the candidate of the largest significant held-out gain. Where it
      leaves a misfit beyond the noise (chi^2 over n - k at :data:`LEVEL_NOISE`), a second
      mechanism is tried (forward selection, among the other significant candidates) and added
@@ -265,14 +260,7 @@ def diagnose(prob: Problem, baseline, mechanisms: list[Mechanism], evaluator, *,
         result.update(verdict="no discrepancy beyond noise", final=None)
         return result
     if not significant:
-        pair = _masked_pair(prob, model, cands, baseline, m0, cols, max_evals, forward, result, say)
-        if pair is None:
-            result.update(verdict="unexplained", final=None)
-            return result
-        dof = max(n - pair.k, 1)
-        final_p = float(chi2_dist.sf(pair.fit.chi2, dof))
-        result.update(final=pair, final_p=final_p, chosen=[m.name for m in pair.mechanisms],
-                      verdict="explained" if final_p >= LEVEL_NOISE else "partly explained")
+        result.update(verdict="unexplained", final=None)
         return result
     best = significant[0]
     final = best
@@ -313,48 +301,6 @@ def diagnose(prob: Problem, baseline, mechanisms: list[Mechanism], evaluator, *,
     result.update(final=final, final_p=final_p, chosen=[m.name for m in final.mechanisms],
                   verdict="explained" if final_p >= LEVEL_NOISE else "partly explained")
     return result
-
-
-def _masked_pair(prob, model, cands, baseline, m0, cols, max_evals, forward, result, say):
-    """Two mechanisms that mask each other: where no single candidate's held-out gain is
-    significant, the pairs of the ``forward + 1`` best refined candidates by in-sample chi^2,
-    and each of those with each measurement-only candidate (a sensor fitted alone can end near
-    its off value when the other mechanism's effect cancels its own, and pairing it costs no
-    sweep more), each pair fitted from the baseline (a single fit's optimum is biased by the other mechanism). A
-    pair is named only if its held-out gain is significant at :data:`LEVEL_CAUSE` over the
-    baseline and over each of its two mechanisms alone (each of them needed); of those, the
-    largest gain. Returns it, or None; every pair tried is kept in ``result["pairs"]``."""
-    from concurrent.futures import ThreadPoolExecutor
-    from itertools import combinations
-
-    base_chi2 = prob.chi2(m0)
-    fitted = [c for c in cands if c.refined and c.fit.chi2 < base_chi2]
-    top = sorted(fitted, key=lambda c: c.fit.chi2)[:forward + 1]
-    # every measurement-only one, even one that gained nothing alone (its effect may be cancelled
-    # by the other's); pairing it adds no sweep
-    cheap = [c for c in cands if c.refined and not any(m.resimulate for m in c.mechanisms)]
-    pairs = list(combinations(top, 2)) + [(a, b) for a in top for b in cheap if a is not b]
-    pairs = list({frozenset((a.name, b.name)): (a, b) for a, b in pairs}.values())
-
-    def one(pair):
-        a, b = pair
-        say(f"masked pair: {a.name} + {b.name}")
-        try:
-            c = _candidate(prob, model, a.mechanisms + b.mechanisms, baseline, m0, cols, True, max_evals)
-        except RuntimeError as exc:
-            return {"name": f"{a.name}+{b.name}", "error": str(exc)}
-        c.gain, c.p = heldout_test(prob, m0, c.cv)
-        over = [heldout_test(prob, x.cv, c.cv) for x in (a, b)]
-        c.extra = {"gain_over_first": over[0][0], "p_over_first": over[0][1], "gain_over_second": over[1][0],
-                   "p_over_second": over[1][1], "masked": True}
-        return c
-
-    with ThreadPoolExecutor(max_workers=max(1, getattr(model.ev, "workers", 1))) as threads:
-        result["pairs"] = list(threads.map(one, pairs))
-    named = [c for c in result["pairs"] if not isinstance(c, dict) and c.gain > 0 and c.p < LEVEL_CAUSE
-             and all(c.extra[f"gain_over_{w}"] > 0 and c.extra[f"p_over_{w}"] < LEVEL_CAUSE
-                     for w in ("first", "second"))]
-    return max(named, key=lambda c: c.gain) if named else None
 
 
 def information(c: Candidate, n: int) -> tuple[float, float]:
