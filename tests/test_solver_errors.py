@@ -193,3 +193,21 @@ def test_the_spring_that_sets_the_time_step_is_named():
     g = soft.groups[0]
     k = int(soft.time_step.controlling.split("element ")[1].split()[0])
     assert soft.time_step.length == pytest.approx(g.ref["length"][k])  # the named element's own length
+
+
+def test_the_residual_screen_finds_the_first_converged_check_of_a_finer_interval():
+    """The screen (the equilibrium test alone, every ``screen_every`` increments) passes the state
+    to the full check, which ends the step where full checks at that interval would: same
+    increment, same displacements (the displacement test left loose, since the screen takes it
+    over a shorter interval)."""
+    mesh, model = _model()
+    ctrl = model.control().add_total_force("zmax", [0.05, 0, -0.1])
+    kw = dict(ramp_steps=50, tol_disp=1.0)
+    regular = Solver(model).solve_step(LoadStep("a", ctrl, **kw))
+    fine = Solver(model).solve_step(LoadStep("a", ctrl, check_every=5, **kw))
+    screened = Solver(model).solve_step(LoadStep("a", ctrl, screen_every=5, **kw))
+    assert regular.n_steps % 50 == 0 and fine.n_steps < regular.n_steps  # the finer checks end it earlier
+    assert screened.n_steps == fine.n_steps and np.array_equal(screened.u, fine.u)
+    assert screened.residual <= 1e-6 and screened.converged
+    with pytest.raises(ValueError, match=r"LoadStep 'x'.screen_every = 0"):
+        LoadStep("x", ctrl, screen_every=0)

@@ -161,6 +161,11 @@ class SweepScenario:
     ramp_steps : increments of each state's load ramp
     max_steps : the most increments a state may take
     check_every : increments between convergence checks
+    screen_every : increments between screens of the equilibrium test alone after the ramp (a
+        state that passes gets the full check at once; :class:`~tiknee.solver.LoadStep`). None:
+        the full checks only. 10, measured on the 2 mm knee's 31 states: 20 420 increments
+        against 22 450 with checks every 50 alone, since the relaxing residual oscillates and
+        passes the tolerance between checks
     damping : "kinetic" (:class:`~tiknee.solver.KineticDamping`, the default here) or "adaptive"
         (the solver's default). Measured on the 1 mm knee, states 0, 3, 6, 9, 12 N m: 4450
         increments in all with kinetic damping, 6300 with adaptive (54.6 s against 75.6 s), the
@@ -183,6 +188,7 @@ class SweepScenario:
     ramp_steps: int = 300
     max_steps: int = 40_000
     check_every: int = 50
+    screen_every: int | None = 10
     damping: str = "kinetic"
     model: KneeModelSettings = field(default_factory=KneeModelSettings)
     geometry: KneeGeometry = field(default_factory=KneeGeometry)
@@ -215,6 +221,8 @@ class SweepScenario:
             if self.accept_force < self.tol_force:
                 raise ValueError(f"SweepScenario.accept_force = {self.accept_force!r}: expected None or at least "
                                  f"tol_force ({self.tol_force!r})")
+        if self.screen_every is not None and not (_is_int(self.screen_every) and self.screen_every >= 1):
+            raise ValueError(f"SweepScenario.screen_every = {self.screen_every!r}: expected None or an integer >= 1")
         for name, low in (("stall_steps", 1), ("ramp_steps", 1), ("max_steps", 1), ("check_every", 1)):
             v = getattr(self, name)
             if not _is_int(v) or v < low:

@@ -92,6 +92,7 @@ class Balance:
         self.diag = float(np.linalg.norm(np.ptp(np.asarray(model.mesh.nodes), axis=0)))
         own = model.node_body_np == -1
         self.fixed = (model.node_free_np == 0.0) & own[:, None]  # own fixed or prescribed DOFs: reactions
+        self.free6 = model.bodies.rb_free.to_numpy()[: model.bodies.n] if model.bodies.n else np.zeros((0, 6))
         self.part_own = {}  # part -> its own (not slaved, not tied) nodes, for the net-force test
         for part in model.mesh.blocks:
             ids = model.mesh.part_nodes(part)
@@ -99,25 +100,44 @@ class Balance:
             if ids.size:
                 self.part_own[part] = ids
 
+    def _force_scale(self, target: Control, reac_norm: float, res_b: np.ndarray) -> float:
+        # The force scale is the load the model carries (applied forces and reactions); the internal
+        # forces set it only when there is neither (a self-equilibrated state, :meth:`measure`), since
+        # their norm grows with the mesh and would loosen the test on large models.
+        return max(norm(target.node_force), reac_norm, norm(target.body_load[:, :3]),
+                   norm(res_b[:, :3] * (1 - self.free6[:, :3])))
+
+    def _moment_scale(self, target: Control, res_b: np.ndarray, f_scale: float) -> float:
+        return max(norm(target.body_load[:, 3:]), norm(res_b[:, 3:] * (1 - self.free6[:, 3:])), f_scale * self.diag)
+
+    def screen(self, target: Control, sq_free: float, sq_fixed: float, res_b: np.ndarray) -> tuple[float, float]:
+        """Lower bounds of :meth:`measure`'s residual and moment residual from the own nodes' sum of
+        squared residuals on their free DOFs (``sq_free``) and on their fixed ones (``sq_fixed``, the
+        reactions) and the bodies' residuals (B, 6): a state above the tolerance here is above it
+        there. (0, 0) for a self-equilibrated state, whose scale needs the internal forces."""
+        free6 = self.free6
+        f_scale = self._force_scale(target, float(np.sqrt(sq_fixed)), res_b)
+        if f_scale == 0.0:
+            return 0.0, 0.0
+        r_lb = np.sqrt(sq_free + float(np.sum((res_b[:, :3] * free6[:, :3]) ** 2))) / f_scale
+        return float(r_lb), norm(res_b[:, 3:] * free6[:, 3:]) / self._moment_scale(target, res_b, f_scale)
+
     def measure(self, target: Control, u_last: np.ndarray, host: dict, body: dict):
-        """Residual, moment residual and displacement change, from host copies of the state and
-        bodies; also returns u and the reactions."""
+        """Residual, moment residual and displacement change, from host copies of the state
+        (``u`` and ``residual``; ``f_int`` only for a self-equilibrated state, which has no load
+        to scale by) and of the bodies; also returns u and the reactions."""
         m = self.model
-        u, r, f = host["u"], host["residual"], host["f_int"]
+        u, r = host["u"], host["residual"]
         own = m.node_body_np == -1
         reac = np.where(self.fixed, -r, 0.0)
-        free6 = m.bodies.rb_free.to_numpy()[: m.bodies.n] if m.bodies.n else np.zeros((0, 6))
+        free6 = self.free6
         res_b = body["residual"]
         bf_free = norm(res_b[:, :3] * free6[:, :3])
         bm_free = norm(res_b[:, 3:] * free6[:, 3:]) if m.bodies.n else 0.0
-        # The force scale is the load the model carries (applied forces and reactions); the internal
-        # forces set it only when there is neither (a self-equilibrated state), since their norm
-        # grows with the mesh and would loosen the test on large models.
-        f_scale = max(norm(target.node_force), norm(reac), norm(target.body_load[:, :3]),
-                      norm(res_b[:, :3] * (1 - free6[:, :3])))
+        f_scale = self._force_scale(target, norm(reac), res_b)
         if f_scale == 0.0:
-            f_scale = float(norm(f[own]))
-        m_scale = max(norm(target.body_load[:, 3:]), norm(res_b[:, 3:] * (1 - free6[:, 3:])), f_scale * self.diag)
+            f_scale = float(norm(host["f_int"][own]))
+        m_scale = self._moment_scale(target, res_b, f_scale)
         r_free = r * m.node_free_np  # after the tie transfer, unlike the device sum
         r_own = r_free[own]
         r_slid = self.slid_residual(r, body)
@@ -152,7 +172,7 @@ class Balance:
         q = np.hstack([body["u"], body["rotation"]])
         fb = np.zeros_like(q)
         if m.bodies.n:
-            free6 = m.bodies.rb_free.to_numpy()[: m.bodies.n]
+            free6 = self.free6
             fb = a.body_load + load_factor * (b.body_load - a.body_load) - body["residual"] * (1.0 - free6)
         return u, f, q, fb
 
@@ -180,7 +200,7 @@ class Balance:
         ke = 0.5 * float(np.sum(m.node_mass_np[:, None] * (v * v) * m.node_free_np * own))
         b = m.bodies
         if b.n:
-            free6 = b.rb_free.to_numpy()[: b.n]
+            free6 = self.free6
             vb, wb = bodies.rb_v.to_numpy()[: b.n] * free6[:, :3], bodies.rb_w.to_numpy()[: b.n] * free6[:, 3:]
             R, I0 = bodies.rb_R.to_numpy()[: b.n], b.rb_I0.to_numpy()[: b.n]
             Iw = np.einsum("bij,bjk,blk,bl->bi", R, I0, R, wb)  # (R I0 R^T) w

@@ -97,3 +97,31 @@ def nodal_sum(slot: VEC3, adj_start: INT, adj: INT, f: VEC3):
         for j in range(adj_start[i], adj_start[i + 1]):
             fi += slot[adj[j]]
         f[i] = fi
+
+
+@kernel
+def residual_sums(n_nodes: ti.i32, r: VEC3, free: VEC3, body: INT, block_sums: VEC3, out: REAL,
+                  serial: ti.template()):
+    """out[0] = sum of squared residuals on the own (not slaved, not tied) nodes' free DOFs, out[1]
+    the same on their fixed DOFs (the reactions), in a fixed order (the equilibrium screen between
+    convergence checks; ``block_sums`` is scratch)."""
+    n_blocks = (n_nodes + BLOCK - 1) // BLOCK
+    ti.loop_config(serialize=serial)
+    for blk in range(n_blocks):
+        on_free = 0.0
+        on_fixed = 0.0
+        for i in range(blk * BLOCK, ti.min((blk + 1) * BLOCK, n_nodes)):
+            if body[i] == -1:
+                for k in ti.static(range(3)):
+                    if free[i][k] == 0.0:
+                        on_fixed += r[i][k] * r[i][k]
+                    else:
+                        on_free += r[i][k] * r[i][k]
+        block_sums[blk] = ti.Vector([on_free, on_fixed, 0.0])
+    ti.loop_config(serialize=True)
+    for _ in range(1):
+        t = ti.Vector([0.0, 0.0, 0.0])
+        for blk in range(n_blocks):
+            t += block_sums[blk]
+        out[0] = t[0]
+        out[1] = t[1]

@@ -18,9 +18,10 @@ from .control import Control
 from .convergence import Balance, EnergyBalance, stalled
 from .damping import AdaptiveDamping
 from .errors import DivergenceError, NotConvergedError
-from .kernels import NS_PER_NODE_GATHER, NS_PER_NODE_UPDATE, Sum, gather_residual, update_nodes
+from .kernels import NS_PER_NODE_GATHER, NS_PER_NODE_UPDATE, Sum, gather_residual, residual_sums, update_nodes
 from .launch import serial_loop
 from .state import ForceBuffers
+from .types import real_array
 from .timestep import max_frequency
 
 
@@ -37,6 +38,14 @@ class LoadStep:
     a stalled one (a deformable-bone knee state judged by its lowest residual, first against the
     best since the ramp and then window against window, was cut short while it was still
     converging).
+
+    With ``screen_every`` set, the equilibrium test alone is screened every ``screen_every``
+    increments after the ramp, between the full checks (from host copies of the displacements
+    and the residual: no energies, no divergence test); a state that passes the screen gets the
+    full check at once, which ends the step. The residual of a relaxing model oscillates, and a
+    check every ``check_every`` increments sees it pass the tolerance late. The displacement
+    change of a screened check is taken since the last regular check (over fewer increments than
+    ``check_every``).
     """
 
     name: str
@@ -48,6 +57,7 @@ class LoadStep:
     check_every: int = 50
     accept_force: float | None = None
     stall_steps: int = 3000
+    screen_every: int | None = None
 
     def __post_init__(self) -> None:
         for k in ("ramp_steps", "max_steps", "check_every"):
@@ -59,6 +69,9 @@ class LoadStep:
         if self.accept_force is not None and not self.accept_force >= self.tol_force:
             raise ValueError(f"LoadStep '{self.name}'.accept_force = {self.accept_force}: expected >= tol_force "
                              f"({self.tol_force}) or None")
+        if self.screen_every is not None and int(self.screen_every) < 1:
+            raise ValueError(f"LoadStep '{self.name}'.screen_every = {self.screen_every}: expected None or an "
+                             "integer >= 1")
         if int(self.stall_steps) < 1:
             raise ValueError(f"LoadStep '{self.name}'.stall_steps = {self.stall_steps}: expected an integer >= 1")
 
@@ -113,6 +126,7 @@ class Solver:
         self._control = model.control()
         self._load_factor = self._load_factor_next = 0.0  # of the increment being taken
         self._probe = None  # the stable-step estimate's force buffers (made at its first use)
+        self._screen_sums = None  # the equilibrium screen's output array and loop setting (at its first use)
         self._phases = self._increment_phases()
         if timer is not None:
             self._phases = [(name, timer.wrap(name, call)) for name, call in self._phases]
@@ -234,11 +248,14 @@ class Solver:
         energy = EnergyBalance(self._energies()[0] + bal.kinetic_free(host["v"], s.bodies),
                                bal.work_sample(start, step.control, 0.0, host, body),
                                max(bal.load_bound(start), bal.load_bound(step.control)))
+        screen = step.screen_every
         for it in range(step.max_steps):
             self._increment(lf_of(it), lf_of(it + 1))
-            if (it + 1) % step.check_every:
+            regular = (it + 1) % step.check_every == 0
+            if not regular and (screen is None or (it + 1) % screen or it + 1 < step.ramp_steps
+                                or not self._screen(step, u_last)):
                 continue
-            if it + 1 >= step.ramp_steps:
+            if regular and it + 1 >= step.ramp_steps:
                 n_hold += 1
                 if n_hold % 100 == 1:  # at full load, the most deformed, then every 100 checks
                     self._check_time_step()
@@ -269,7 +286,8 @@ class Solver:
             last = (residual, m_res, disp_change)
             if monitor is not None:
                 monitor(it + 1, max(residual, m_res))
-            u_last = u
+            if regular:
+                u_last = u
             worst = max(residual, m_res)
             converged = residual <= step.tol_force and m_res <= step.tol_force and disp_change <= step.tol_disp
             is_stalled = False
@@ -293,6 +311,27 @@ class Solver:
         slid_r = bal.slid_residual(host["residual"], s.bodies.to_numpy())
         raise NotConvergedError(diagnostics.not_converged(self.model, step, (residual, m_res, disp_change), host,
                                                           slid_r ** 2, len(self.results)), self.results)
+
+    def _screen(self, step: LoadStep, u_last: np.ndarray) -> bool:
+        """Whether the current state passes the equilibrium test (:meth:`Balance.measure`, with the
+        displacement change since ``u_last``): first its lower bounds from two sums on the device
+        and the bodies' residuals (:meth:`Balance.screen`), then, where they pass, the test itself
+        from host copies of u and the residual alone."""
+        m, s = self.model, self.state
+        if self._screen_sums is None:
+            self._screen_sums = (real_array(np.zeros(2)), serial_loop(m.n_nodes, NS_PER_NODE_UPDATE))
+        out, serial = self._screen_sums
+        residual_sums(m.n_nodes, s.node_r, m.node_free, m.node_body, s.block_sums, out, serial)
+        sq_free, sq_fixed = out.to_numpy()
+        res_b = s.bodies.rb_res.to_numpy() if s.bodies.n else np.zeros((0, 6))
+        if max(self.balance.screen(step.control, float(sq_free), float(sq_fixed), res_b)) > step.tol_force:
+            return False
+        host = {"u": s.node_u.to_numpy(), "residual": s.node_r.to_numpy()}
+        try:
+            residual, m_res, disp_change = self.balance.measure(step.control, u_last, host, s.bodies.to_numpy())[:3]
+        except KeyError:  # a self-equilibrated state is scaled by its internal forces: the full check judges
+            return True
+        return residual <= step.tol_force and m_res <= step.tol_force and disp_change <= step.tol_disp
 
     def _check_time_step(self) -> None:
         """Re-estimate the largest frequency at the current deformation and shorten dt if it grew.
