@@ -29,7 +29,6 @@ from pathlib import Path
 
 import numpy as np
 
-from tiknee.bench.env import OtherLoad, write_ab_json
 
 
 def child(root: Path, path: Path, threads: int, element_size: float, moments: str | None,
@@ -114,6 +113,8 @@ def main(argv=None) -> None:
         child(args.child, args.run_file, args.threads, args.element_size, args.moments, args.tol_force,
               args.precision)
         return
+    from tiknee.bench.env import OtherLoad, write_ab_json  # the parent's (a child's path starts with its checkout)
+
     roots = [r.resolve() for r in (args.roots or [Path(__file__).resolve().parent.parent])]
     for r in roots:
         if not (r / "tiknee" / "knee" / "sweep.py").is_file():

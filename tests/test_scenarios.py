@@ -31,6 +31,9 @@ def test_mootanah2014_build_states_and_parents():
     assert full.damping == "kinetic"
     with pytest.raises(ValueError, match="expected 'kinetic' or 'adaptive'"):
         SweepScenario(damping="fire")
+    assert full.screen_every is None and SweepScenario(screen_every=10).screen_every == 10
+    with pytest.raises(ValueError, match=r"SweepScenario.screen_every = 0: expected None or an integer >= 1"):
+        SweepScenario(screen_every=0)
 
 
 def test_mesh_sensitivity_build_and_table():

@@ -162,10 +162,10 @@ class SweepScenario:
     max_steps : the most increments a state may take
     check_every : increments between convergence checks
     screen_every : increments between screens of the equilibrium test alone after the ramp (a
-        state that passes gets the full check at once; :class:`~tiknee.solver.LoadStep`). None:
-        the full checks only. 10, measured on the 2 mm knee's 31 states: 20 420 increments
-        against 22 450 with checks every 50 alone, since the relaxing residual oscillates and
-        passes the tolerance between checks
+        state that passes gets the full check at once; :class:`~tiknee.solver.LoadStep`). None
+        (the default): the full checks only. 10 ends the main job's states in 21 830 increments
+        against 23 850 (measured), but did not lower its solving time in two side-by-side runs
+        (docs/benchmarks.md), so it is not the default
     damping : "kinetic" (:class:`~tiknee.solver.KineticDamping`, the default here) or "adaptive"
         (the solver's default). Measured on the 1 mm knee, states 0, 3, 6, 9, 12 N m: 4450
         increments in all with kinetic damping, 6300 with adaptive (54.6 s against 75.6 s), the
@@ -188,7 +188,7 @@ class SweepScenario:
     ramp_steps: int = 300
     max_steps: int = 40_000
     check_every: int = 50
-    screen_every: int | None = 10
+    screen_every: int | None = None
     damping: str = "kinetic"
     model: KneeModelSettings = field(default_factory=KneeModelSettings)
     geometry: KneeGeometry = field(default_factory=KneeGeometry)
