@@ -30,7 +30,6 @@ from pathlib import Path
 import numpy as np
 
 
-
 def child(root: Path, path: Path, threads: int, element_size: float, moments: str | None,
           tol_force: float | None, precision: str = "f64") -> None:
     """Run the sweep with ``root``'s tiknee into ``path``; print one JSON line of timings."""

@@ -40,8 +40,8 @@ class LoadStep:
     converging).
 
     With ``screen_every`` set, the equilibrium test alone is screened every ``screen_every``
-    increments after the ramp, between the full checks (from host copies of the displacements
-    and the residual: no energies, no divergence test); a state that passes the screen gets the
+    increments after the ramp, between the full checks (from host copies of the displacements,
+    residual and internal forces: no energies, no divergence test); a state that passes the screen gets the
     full check at once, which ends the step. The residual of a relaxing model oscillates, and a
     check every ``check_every`` increments sees it pass the tolerance late. The displacement
     change of a screened check is taken since the last regular check (over fewer increments than
@@ -74,6 +74,10 @@ class LoadStep:
                              "integer >= 1")
         if int(self.stall_steps) < 1:
             raise ValueError(f"LoadStep '{self.name}'.stall_steps = {self.stall_steps}: expected an integer >= 1")
+
+    def in_equilibrium(self, residual: float, m_res: float, disp_change: float) -> bool:
+        """Whether measured residual, moment residual and displacement change meet the tolerances."""
+        return residual <= self.tol_force and m_res <= self.tol_force and disp_change <= self.tol_disp
 
 
 @dataclass
@@ -126,7 +130,8 @@ class Solver:
         self._control = model.control()
         self._load_factor = self._load_factor_next = 0.0  # of the increment being taken
         self._probe = None  # the stable-step estimate's force buffers (made at its first use)
-        self._screen_sums = None  # the equilibrium screen's output array and loop setting (at its first use)
+        # the equilibrium screen's two device sums and their loop setting
+        self._screen_sums = (real_array(np.zeros(2)), serial_loop(model.n_nodes, NS_PER_NODE_UPDATE))
         self._phases = self._increment_phases()
         if timer is not None:
             self._phases = [(name, timer.wrap(name, call)) for name, call in self._phases]
@@ -289,7 +294,7 @@ class Solver:
             if regular:
                 u_last = u
             worst = max(residual, m_res)
-            converged = residual <= step.tol_force and m_res <= step.tol_force and disp_change <= step.tol_disp
+            converged = step.in_equilibrium(residual, m_res, disp_change)
             is_stalled = False
             if step.accept_force is not None:
                 history.append((it, worst))
@@ -316,22 +321,16 @@ class Solver:
         """Whether the current state passes the equilibrium test (:meth:`Balance.measure`, with the
         displacement change since ``u_last``): first its lower bounds from two sums on the device
         and the bodies' residuals (:meth:`Balance.screen`), then, where they pass, the test itself
-        from host copies of u and the residual alone."""
+        from host copies of u, the residual and the internal forces (no energies)."""
         m, s = self.model, self.state
-        if self._screen_sums is None:
-            self._screen_sums = (real_array(np.zeros(2)), serial_loop(m.n_nodes, NS_PER_NODE_UPDATE))
         out, serial = self._screen_sums
         residual_sums(m.n_nodes, s.node_r, m.node_free, m.node_body, s.block_sums, out, serial)
         sq_free, sq_fixed = out.to_numpy()
         res_b = s.bodies.rb_res.to_numpy() if s.bodies.n else np.zeros((0, 6))
         if max(self.balance.screen(step.control, float(sq_free), float(sq_fixed), res_b)) > step.tol_force:
             return False
-        host = {"u": s.node_u.to_numpy(), "residual": s.node_r.to_numpy()}
-        try:
-            residual, m_res, disp_change = self.balance.measure(step.control, u_last, host, s.bodies.to_numpy())[:3]
-        except KeyError:  # a self-equilibrated state is scaled by its internal forces: the full check judges
-            return True
-        return residual <= step.tol_force and m_res <= step.tol_force and disp_change <= step.tol_disp
+        host = {"u": s.node_u.to_numpy(), "residual": s.node_r.to_numpy(), "f_int": s.node_f.to_numpy()}
+        return step.in_equilibrium(*self.balance.measure(step.control, u_last, host, s.bodies.to_numpy())[:3])
 
     def _check_time_step(self) -> None:
         """Re-estimate the largest frequency at the current deformation and shorten dt if it grew.
