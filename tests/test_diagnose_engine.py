@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from tiknee.diagnose import NoiseModel
-from tiknee.diagnose.engine import diagnose
+from tiknee.diagnose.engine import LEVEL_CAUSE, diagnose
 from tiknee.diagnose.evaluate import scenario_hash
 from tiknee.diagnose.fit import Problem, fit, heldout_test
 from tiknee.diagnose.mechanisms import CATALOGUE, apply, off_values, select
@@ -301,6 +301,30 @@ def test_the_decision_on_an_analytic_simulator(case):
         assert res["verdict"] in ("unexplained", "partly explained")
 
 
+def test_two_mechanisms_that_mask_each_other_are_named_as_a_pair():
+    """A load line 4 mm medial (medial force up) read by a sheet whose medial pad reads 15 % low
+    and lateral pad 18 % high (each force back near the baseline's at 0 N m): neither mechanism
+    alone has a significant held-out gain; the masked-pair search (asked for) names the pair, both
+    recovered, at its Bonferroni level."""
+    base = SweepScenario(element_size=3.0, moments_nm=tuple(float(m) for m in range(0, 9, 2)) +
+                         tuple(-float(m) for m in range(2, 9, 2)))
+    noise = NoiseModel(force_rel=0.05, force_abs=2.0, pressure_rel=0.05, pressure_abs=0.05)
+    ev = AnalyticEvaluator()
+    mechs = select("sensor_calibration,load_line,cartilage_modulus", base)
+    truth = dataclasses.replace(base, load_offset_ml=4.0)
+    measured = _measured_of(ev.curves(truth, VirtualSensor(medial_gain=0.85, lateral_gain=1.18)), 5, noise)
+    prob = Problem.from_measured(measured, noise)
+    assert diagnose(prob, base, mechs, ev)["verdict"] == "unexplained"  # the search is off by default
+    res = diagnose(prob, base, mechs, ev, masked_pairs=True)
+    assert not any(c.gain > 0 and c.p < LEVEL_CAUSE for c in res["candidates"])  # masked: no single
+    assert sorted(res["chosen"]) == ["load_line", "sensor_calibration"] and res["verdict"] == "explained"
+    assert res["final"].extra["level"] == pytest.approx(LEVEL_CAUSE / 2)  # two pairs: two physical, one sensor
+    theta = dict(zip(res["final"].fit.keys, res["final"].fit.theta))
+    assert theta["load_line.offset_ml"] == pytest.approx(4.0, rel=0.2)
+    assert theta["sensor_calibration.medial_gain"] == pytest.approx(0.85, rel=0.05)
+    assert theta["sensor_calibration.lateral_gain"] == pytest.approx(1.18, rel=0.05)
+
+
 def test_the_whole_diagnosis_writes_its_report_and_a_scenario_file_that_reads_back(tmp_path, patch):
     """run_diagnosis on the analytic stand-in with a hidden load line: diagnosis.md names it, the
     JSON holds every candidate, the extended scenario file reads back as the baseline with the
@@ -338,3 +362,33 @@ def test_the_whole_diagnosis_writes_its_report_and_a_scenario_file_that_reads_ba
     for name in ("diagnosis_curves.png", "diagnosis_residuals.png", "diagnosis_residuals_extended.png",
                  "diagnosis_pressure_map.png"):
         assert (tmp_path / name).stat().st_size > 0, name
+
+
+def test_a_masked_pair_is_reported_with_its_level(tmp_path, patch):
+    """The masked load line and calibration of the test above through ``run_diagnosis`` (the
+    command line's path, ``--masked-pairs``): the report says the pair came from the search and
+    at which level its gain was tested, and the extended files hold both mechanisms."""
+    import json
+
+    from tiknee.diagnose.pipeline import run_diagnosis
+
+    base = SweepScenario(element_size=3.0, moments_nm=tuple(float(m) for m in range(0, 9, 2)) +
+                         tuple(-float(m) for m in range(2, 9, 2)))
+    noise = NoiseModel(force_rel=0.05, force_abs=2.0, pressure_rel=0.05, pressure_abs=0.05)
+
+    class WithMaps(AnalyticEvaluator):
+        def sensor_data(self, scenario):
+            with RunFile(patch[0]) as run:
+                return SensorData(run)
+
+    ev = WithMaps()
+    truth = dataclasses.replace(base, load_offset_ml=4.0)
+    measured = _measured_of(ev.curves(truth, VirtualSensor(medial_gain=0.85, lateral_gain=1.18)), 5, noise)
+    summ = run_diagnosis(measured, base, noise, tmp_path, ev,
+                         candidates="sensor_calibration,load_line,cartilage_modulus", masked_pairs=True,
+                         baseline_run="given/run.h5")
+    assert summ["verdict"] == "explained" and sorted(summ["chosen"]) == ["load_line", "sensor_calibration"]
+    text = (tmp_path / "diagnosis.md").read_text()
+    assert "found by the masked-pair search (2 pairs screened" in text and "at 0.005" in text
+    sensor = json.loads((tmp_path / "extended_sensor.json").read_text())
+    assert json.dumps(sensor).count("gain") >= 2

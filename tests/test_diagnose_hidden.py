@@ -125,6 +125,10 @@ def test_the_diagnosis_finds_the_hidden_effect(case, caches):
     said = f"seed {seed}, hidden {hidden or scale}: {s['verdict']} {s['chosen']}; " + "; ".join(
         f"{c['name']} gain {c['heldout_gain']:.1f} p {c['p']:.2g} " +
         ", ".join(f"{p['key']}={p['value']:.3g}+-{p['se']}" for p in c["parameters"]) for c in s["candidates"])
+    said += "; pairs: " + "; ".join(
+        c.get("error", "") or f"{c['name']} gain {c['heldout_gain']:.1f} p {c['p']:.2g} over members p "
+        f"{c.get('p_over_first', float('nan')):.2g} / {c.get('p_over_second', float('nan')):.2g} " +
+        ", ".join(f"{p['key']}={p['value']:.3g}" for p in c["parameters"]) for c in s["pairs"])
     if case == "null":
         assert s["verdict"] == "no discrepancy beyond noise", said
         return

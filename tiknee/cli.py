@@ -368,6 +368,10 @@ def build_parser(scenario: str | None = None) -> argparse.ArgumentParser:
                    help="fit only the N best candidates of the linearised screening in earnest (default: all)")
     d.add_argument("--max-evals", type=int, default=4, metavar="N",
                    help="sweeps per candidate fit at most (default: %(default)s)")
+    d.add_argument("--masked-pairs", action="store_true",
+                   help="where no single candidate is significant, also search pairs of a physical and a measurement "
+                        "mechanism that mask each other (off by default: it also names a pair for the hidden-effect "
+                        "tests' out-of-catalogue case; docs/diagnosis.md)")
     d.add_argument("--workers", type=int, default=2, metavar="N", help="local worker processes (default: 2)")
     d.add_argument("--dask", default=None, metavar="ADDRESS",
                    help="run the sweeps on this Dask scheduler (tcp://host:8786) instead; its workers must see OUT")
@@ -531,7 +535,8 @@ def _diagnose(args: argparse.Namespace) -> None:
 
     try:
         summ = run_diagnosis(measured, baseline, noise, out, evaluator, screen=screen, candidates=args.candidates,
-                             refine=args.refine, max_evals=args.max_evals, confirm=not args.no_confirm, log=log,
+                             refine=args.refine, max_evals=args.max_evals, masked_pairs=args.masked_pairs,
+                             confirm=not args.no_confirm, log=log,
                              baseline_run=args.run)
     except RuntimeError as exc:
         raise RunFailed(f"{_last_line(exc)} (every finished sweep is kept under {out / 'cache'}; rerun to "

@@ -18,7 +18,21 @@ Given measured data, a baseline knee scenario and the noise model:
 
    - the baseline is consistent with the noise model (chi^2 test at :data:`LEVEL_NOISE`): "no
      discrepancy beyond noise";
-   - else, no candidate has a significant held-out gain: "unexplained";
+   - else, no candidate has a significant held-out gain: "unexplained". With ``masked_pairs``
+     (off by default) a search for a measurement effect that masks a physical one comes first
+     (a sheet that reads the medial pad low hides a load line that moves force medially, and
+     each fitted alone is spoilt by the other): every pair of a re-simulating and a
+     measurement-only candidate is screened (:func:`_masked_pairs`): exactly in the
+     measurement parameters (a grid over their prior on the baseline's run) and linearly in the
+     physical ones (the baseline's sensitivities); the ``forward`` best are fitted jointly from
+     there. A pair is named only if its held-out gain over the baseline is significant at
+     :data:`LEVEL_CAUSE` divided by the number of pairs screened (Bonferroni: the search has
+     that many chances to find a spurious pair) and its gain over each of its members alone is
+     significant at :data:`LEVEL_CAUSE` (each member needed). If none is, "unexplained". Off
+     by default: on the hidden-effect tests' 3 mm knee it found a hidden load line and
+     calibration (seed 3110) at p = 0.0032, short of its level, and named a catalogue pair
+     (ligament prestrain and calibration) for the out-of-catalogue 70 % robot moment (seed 3105)
+     at a level it passed;
    - else the named cause is the candidate of the largest significant held-out gain. Where it
      leaves a misfit beyond the noise (chi^2 over n - k at :data:`LEVEL_NOISE`), a second
      mechanism is tried (forward selection, among the other significant candidates) and added
@@ -220,9 +234,11 @@ def _local_jacobian(prob: Problem, bound, f: Fit, low, high, cheap) -> None:
 
 
 def diagnose(prob: Problem, baseline, mechanisms: list[Mechanism], evaluator, *, refine: int | None = None,
-             max_evals: int = 4, forward: int = 2, log=None) -> dict:
+             max_evals: int = 4, forward: int = 2, masked_pairs: bool = False, log=None) -> dict:
     """Run the diagnosis (module docstring); returns a dict with the baseline vector, every
-    candidate scored, the chosen ones and the verdict."""
+    candidate scored, the chosen ones and the verdict. ``masked_pairs``: where no single
+    candidate is significant, search the pairs that mask each other (:func:`_masked_pairs`; off
+    by default, docs/diagnosis.md says why)."""
     from scipy.stats import chi2 as chi2_dist
 
     say = log or (lambda *_: None)
@@ -260,7 +276,15 @@ def diagnose(prob: Problem, baseline, mechanisms: list[Mechanism], evaluator, *,
         result.update(verdict="no discrepancy beyond noise", final=None)
         return result
     if not significant:
-        result.update(verdict="unexplained", final=None)
+        pair = None
+        if masked_pairs:
+            pair = _masked_pairs(prob, model, cands, baseline, m0, cols, max_evals, forward, result, say)
+        if pair is None:
+            result.update(verdict="unexplained", final=None)
+            return result
+        final_p = float(chi2_dist.sf(pair.fit.chi2, max(n - pair.k, 1)))
+        result.update(final=pair, final_p=final_p, chosen=[m.name for m in pair.mechanisms],
+                      verdict="explained" if final_p >= LEVEL_NOISE else "partly explained")
         return result
     best = significant[0]
     final = best
@@ -301,6 +325,76 @@ def diagnose(prob: Problem, baseline, mechanisms: list[Mechanism], evaluator, *,
     result.update(final=final, final_p=final_p, chosen=[m.name for m in final.mechanisms],
                   verdict="explained" if final_p >= LEVEL_NOISE else "partly explained")
     return result
+
+
+def _masked_pairs(prob, model, cands, baseline, m0, cols, max_evals, forward, result, say):
+    """Where no single candidate's held-out gain is significant: the pairs of one re-simulating
+    and one measurement-only candidate (module docstring). Each pair is screened without a
+    sweep: at every point of a :data:`GRID`-per-parameter grid over the measurement parameters'
+    prior, the measurement model on the baseline's run plus the physical parameters' linearised
+    bounded fit (the baseline's sensitivity columns); the pair's screening chi^2 is the best
+    point's. The ``forward`` best pairs are fitted jointly from their screening optimum (its
+    sweep, Levenberg-Marquardt, the Jacobian at the optimum) and cross-validated. A pair is
+    named if its held-out gain is significant over the baseline at ``LEVEL_CAUSE / pairs
+    screened`` and over each member alone at :data:`LEVEL_CAUSE`; of those, the largest gain.
+    Returns it, or None; every pair fitted is kept in ``result["pairs"]`` and the screening in
+    ``result["masked_screen"]``."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    resim = [c for c in cands if any(m.resimulate for m in c.mechanisms)]
+    cheap = [c for c in cands if c.refined and not any(m.resimulate for m in c.mechanisms)]
+    pairs = [(x, c) for x in resim for c in cheap]
+    if not pairs:
+        return None
+    level = LEVEL_CAUSE / len(pairs)
+    screen, measured_grid = [], {}
+    for x, c in pairs:
+        kx, offx, lowx, highx, _ = _ranges(x.mechanisms, baseline)
+        kc, offc, lowc, highc, _ = _ranges(c.mechanisms, baseline)
+        if any(cols.get(k) is None for k in kx):
+            continue
+        Jx = np.column_stack([cols[k] for k in kx])
+        if c.name not in measured_grid:  # the measurement model over its grid, on the baseline's run
+            axes = [np.unique(np.concatenate([np.linspace(lo, hi, GRID), [o]])) for lo, hi, o in
+                    zip(lowc, highc, offc)]
+            grid = np.array(np.meshgrid(*axes, indexing="ij")).reshape(len(axes), -1).T
+            measured_grid[c.name] = (grid, model(c.mechanisms, kc, list(grid)))
+        best = None
+        for g, mc in zip(*measured_grid[c.name]):
+            if mc is None:
+                continue
+            tx, pred = linear_fit(prob, mc, Jx, offx, lowx, highx)
+            chi = prob.chi2(pred)
+            if best is None or chi < best[0]:
+                best = (chi, np.concatenate([tx, g]))
+        if best is not None:
+            screen.append((best[0], x, c, best[1], Jx))
+    screen.sort(key=lambda t: t[0])
+    result["masked_screen"] = [{"name": f"{x.name}+{c.name}", "chi2_screen": chi} for chi, x, c, _, _ in screen]
+
+    def one(item):
+        _, x, c, theta0, Jx = item
+        name = f"{x.name}+{c.name}"
+        say(f"masked pair: {name}")
+        kc = _ranges(c.mechanisms, baseline)[0]
+        J_start = np.hstack([Jx, np.column_stack([cols[k] for k in kc])])  # the fit redoes the cheap columns
+        try:
+            pair = _candidate(prob, model, x.mechanisms + c.mechanisms, baseline, m0, cols, True, max_evals,
+                              start=(theta0, J_start))
+        except RuntimeError as exc:
+            return {"name": name, "error": str(exc)}
+        pair.gain, pair.p = heldout_test(prob, m0, pair.cv)
+        (g1, p1), (g2, p2) = (heldout_test(prob, member.cv, pair.cv) for member in (x, c))
+        pair.extra = {"masked": True, "level": level, "pairs_screened": len(pairs), "gain_over_first": g1,
+                      "p_over_first": p1, "gain_over_second": g2, "p_over_second": p2}
+        return pair
+
+    with ThreadPoolExecutor(max_workers=max(1, getattr(model.ev, "workers", 1))) as threads:
+        result["pairs"] = list(threads.map(one, screen[:forward]))
+    named = [p for p in result["pairs"] if not isinstance(p, dict) and p.gain > 0 and p.p < level
+             and p.extra["gain_over_first"] > 0 and p.extra["p_over_first"] < LEVEL_CAUSE
+             and p.extra["gain_over_second"] > 0 and p.extra["p_over_second"] < LEVEL_CAUSE]
+    return max(named, key=lambda p: p.gain) if named else None
 
 
 def information(c: Candidate, n: int) -> tuple[float, float]:

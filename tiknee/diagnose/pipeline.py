@@ -39,7 +39,8 @@ def _subset(measured, moments):
 
 
 def run_diagnosis(measured, baseline, noise, out: Path, evaluator, *, screen=None, candidates: str | None = None,
-                  refine: int | None = None, max_evals: int = 4, confirm: bool = True, log=None,
+                  refine: int | None = None, max_evals: int = 4, masked_pairs: bool = False, confirm: bool = True,
+                  log=None,
                   baseline_run: str | None = None) -> dict:
     """The whole diagnosis into ``out`` (see the module docstring); returns diagnosis.json's content.
 
@@ -61,7 +62,8 @@ def run_diagnosis(measured, baseline, noise, out: Path, evaluator, *, screen=Non
     with ThreadPoolExecutor(max_workers=1) as side:
         say("baseline sweep")
         base_job = side.submit(evaluator.ensure, [baseline])  # beside the screening's sweeps
-        result = diagnose(prob, screen, mechanisms, evaluator, refine=refine, max_evals=max_evals, log=say)
+        result = diagnose(prob, screen, mechanisms, evaluator, refine=refine, max_evals=max_evals,
+                           masked_pairs=masked_pairs, log=say)
         status = base_job.result()
     if status[0]:
         raise RuntimeError(f"the baseline sweep failed: {status[0]}")

@@ -174,6 +174,10 @@ def _cause_lines(s: dict) -> list[str]:
                   f". chi^2 {base['chi2']:.1f} -> {f['chi2']:.1f} over {s['rows']} values (p = "
                   f"{f['p_consistent']:.3g} with {len(f['parameters'])} parameters fitted); held-out gain "
                   f"{f['heldout_gain']:.1f} (p = {f['p']:.2g}).", ""]
+        if f.get("masked"):
+            lines += [f"No single candidate was significant; this pair was found by the masked-pair search "
+                      f"({f['pairs_screened']} pairs screened, so its gain over the baseline was tested at "
+                      f"{f['level']:.2g}, and over each member alone at {s['level_cause']:g}).", ""]
         if s.get("not_distinguished"):
             lines += ["Not distinguished from the named cause by these data (its held-out prediction is not "
                       "significantly better than theirs): " + "; ".join(
