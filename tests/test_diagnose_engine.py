@@ -265,6 +265,17 @@ class AnalyticEvaluator:
                 "lateral_peak_pressure": gl * 2.0 * mats.lateral_tibial_cartilage_factor ** 0.5 * (0.5 + lat / 340.0)}
 
 
+class WithMaps(AnalyticEvaluator):
+    """The stand-in with the pressure maps of a run file (the report's map figure)."""
+
+    def __init__(self, run_path):
+        self.run_path = run_path
+
+    def sensor_data(self, scenario):
+        with RunFile(self.run_path) as run:
+            return SensorData(run)
+
+
 def _measured_of(curves, seed, noise, bump=None):
     from tiknee.diagnose.measured import MeasuredData
 
@@ -339,12 +350,7 @@ def test_the_whole_diagnosis_writes_its_report_and_a_scenario_file_that_reads_ba
     base = SweepScenario(element_size=3.0, moments_nm=(0.0, 2.0, 4.0, 6.0, 8.0, -2.0, -4.0, -6.0, -8.0))
     noise = NoiseModel(force_rel=0.05, force_abs=2.0, pressure_rel=0.05, pressure_abs=0.05)
 
-    class WithMaps(AnalyticEvaluator):
-        def sensor_data(self, scenario):
-            with RunFile(patch[0]) as run:
-                return SensorData(run)
-
-    ev = WithMaps()
+    ev = WithMaps(patch[0])
     measured = _measured_of(ev.curves(dataclasses.replace(base, load_offset_ml=3.21), VirtualSensor()), 11, noise)
     summ = run_diagnosis(measured, base, noise, tmp_path, ev, candidates="sensor,load_line,cartilage_modulus",
                          baseline_run="given/run.h5")
@@ -376,12 +382,7 @@ def test_a_masked_pair_is_reported_with_its_level(tmp_path, patch):
                          tuple(-float(m) for m in range(2, 9, 2)))
     noise = NoiseModel(force_rel=0.05, force_abs=2.0, pressure_rel=0.05, pressure_abs=0.05)
 
-    class WithMaps(AnalyticEvaluator):
-        def sensor_data(self, scenario):
-            with RunFile(patch[0]) as run:
-                return SensorData(run)
-
-    ev = WithMaps()
+    ev = WithMaps(patch[0])
     truth = dataclasses.replace(base, load_offset_ml=4.0)
     measured = _measured_of(ev.curves(truth, VirtualSensor(medial_gain=0.85, lateral_gain=1.18)), 5, noise)
     summ = run_diagnosis(measured, base, noise, tmp_path, ev,
