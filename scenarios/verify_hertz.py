@@ -39,12 +39,15 @@ def hertz() -> dict:
     return hertz_sphere_on_half_space(FORCE, R, E, NU)
 
 
-def build(h_min: float = 0.25, size: float = 30.0, layer: float | None = None, growth: float = 1.2,
-          tol: float = 1e-4):
-    """Mesh, model and the load step of the quarter model (layer: thickness in mm, or None)."""
-    from tiknee.materials import LinearElastic
+def setup(h_min: float = 0.25, size: float = 30.0, layer: float | None = None, growth: float = 1.2,
+          nu: float = NU, law: str = "linear") -> dict:
+    """The quarter model's pieces, as :meth:`tiknee.solver.Model.from_mesh` takes them (mesh,
+    materials, fixed, bodies, contacts): layer is its thickness in mm, or None for the block; law
+    "linear" (small strain, Hertz's theory) or "svk" (St Venant-Kirchhoff, FEBio's isotropic
+    elastic, for side-by-side runs)."""
+    from tiknee.materials import LinearElastic, StVenantKirchhoff
     from tiknee.mesh import Mesh, graded_axis, grid_hex, join_meshes
-    from tiknee.solver import ContactPair, FixedDofs, LoadStep, Model, RigidBody
+    from tiknee.solver import ContactPair, FixedDofs, RigidBody
 
     fine = 1.6 * hertz()["a"]
     xs = graded_axis(size, h_min, growth, fine)
@@ -61,13 +64,26 @@ def build(h_min: float = 0.25, size: float = 30.0, layer: float | None = None, g
     z = 1e-3 + R - np.sqrt(R * R - r2) + cx[:, 2]  # sphere surface just above the block
     cap = Mesh(np.column_stack([cx[:, 0], cx[:, 1], z]), cap.blocks, cap.node_sets, cap.surfaces)
     mesh = join_meshes({"block": block, "sphere": cap})  # parts block and sphere, sets block_xmin, ...
-    mat = LinearElastic(E, NU, 1e-9)  # Hertz is linear theory; see tiknee.materials.linear_elastic
+    if law not in ("linear", "svk"):
+        raise ValueError(f"law = {law!r}: expected 'linear' or 'svk'")
+    # Hertz is linear theory (tiknee.materials.linear_elastic); St Venant-Kirchhoff is FEBio's law
+    mat = (LinearElastic if law == "linear" else StVenantKirchhoff)(E, nu, 1e-9)
     bottom = (0, 1, 2) if layer is not None else (2,)
     fixed = [FixedDofs("block_xmin", (0,)), FixedDofs("block_ymin", (1,)), FixedDofs("block_zmin", bottom)]
     body = RigidBody("sphere", part="sphere", ref_point=(0.0, 0.0, R + 1e-3), fixed_dofs=(0, 1, 3, 4, 5))
     contact = ContactPair("indent", slave="block_zmax", master="sphere_zmin")
-    model = Model.from_mesh(mesh, {"block": mat, "sphere": mat}, fixed=fixed, bodies=[body], contacts=[contact],
-                            dt_target_factor=6.0)
+    return {"mesh": mesh, "materials": {"block": mat, "sphere": mat}, "fixed": fixed, "bodies": [body],
+            "contacts": [contact]}
+
+
+def build(h_min: float = 0.25, size: float = 30.0, layer: float | None = None, growth: float = 1.2,
+          tol: float = 1e-4, nu: float = NU, law: str = "linear"):
+    """Mesh, model and the load step of the quarter model (:func:`setup`'s arguments)."""
+    from tiknee.solver import LoadStep, Model
+
+    parts = setup(h_min, size, layer, growth, nu, law)
+    mesh = parts.pop("mesh")
+    model = Model.from_mesh(mesh, parts.pop("materials"), **parts, dt_target_factor=6.0)
     ctrl = model.control().set_body_load("sphere", force=(0.0, 0.0, -FORCE / 4.0))
     step = LoadStep("press", ctrl, ramp_steps=1000, tol_force=tol, tol_disp=tol, max_steps=200_000)
     return mesh, model, step
@@ -83,14 +99,16 @@ def contact_radius(mesh, result) -> float:
     return float(np.sqrt(-intercept / slope))
 
 
-def run(layer: float | None = None, h_min: float = 0.25) -> dict:
+def run(layer: float | None = None, h_min: float = 0.25, nu: float = NU, law: str = "linear") -> dict:
     from tiknee.solver import Solver
 
     t0 = time.perf_counter()
-    mesh, model, step = build(h_min=h_min, layer=layer)
+    mesh, model, step = build(h_min=h_min, layer=layer, nu=nu, law=law)
+    t_build = time.perf_counter() - t0
     res = Solver(model).solve_step(step)
     c = res.contact["indent"]
-    out = {"elements": mesh.n_elements, "steps": res.n_steps, "wall_s": time.perf_counter() - t0,
+    out = {"elements": mesh.n_elements, "steps": res.n_steps, "wall_s": time.perf_counter() - t0, "build_s": t_build,
+           "nu": nu, "law": law,
            "peak_pressure": c["peak_pressure"], "peak_at": c["peak_location"].tolist(),
            "contact_radius": contact_radius(mesh, res), "total_force": -4.0 * float(c["total_force"][2]),
            "indentation": float(-res.body["u"][0, 2] - 1e-3), "max_penetration": float(-c["gap"].min()),
@@ -104,13 +122,20 @@ def main(argv=None) -> dict:
     ap.add_argument("--layer", action="store_true", help="the 2 mm bonded layer instead of the thick block")
     ap.add_argument("--h-min", type=float, default=0.5,
                     help="element size under the contact, mm (0.5: about 2 minutes here; 0.25: over 15)")
+    ap.add_argument("--nu", type=float, default=NU,
+                    help=f"Poisson's ratio (default {NU}: the references below hold only for it)")
+    ap.add_argument("--law", default="linear", choices=["linear", "svk"],
+                    help="small-strain linear elastic (Hertz's theory) or St Venant-Kirchhoff (FEBio's "
+                         "isotropic elastic)")
     ap.add_argument("--arch", default="cpu", choices=["cpu", "cuda"])
     args = ap.parse_args(argv)
     from tiknee.runtime import init_taichi
 
     init_taichi(args.arch)
-    out = run(layer=2.0 if args.layer else None, h_min=args.h_min)
-    out["reference"] = ({"p0": 5.17, "p0_fe": 5.09, "indentation": 0.308, "a_fe": 3.2} if args.layer else hertz())
+    out = run(layer=2.0 if args.layer else None, h_min=args.h_min, nu=args.nu, law=args.law)
+    if args.nu == NU:
+        out["reference"] = ({"p0": 5.17, "p0_fe": 5.09, "indentation": 0.308, "a_fe": 3.2} if args.layer
+                            else hertz())
     print(json.dumps(out, indent=2))
     path = pathlib.Path(args.out)
     path.mkdir(parents=True, exist_ok=True)

@@ -19,6 +19,13 @@ from .ties import TieData
 from .timestep import TimeStepReport, density_scale_to, element_time_steps, max_frequency
 from .types import int_array, real_array, vec3_array
 
+TARGET_REACHED = 1e-4
+"""How close to the mass-scaling target a step counts as reaching it (relative). The largest
+frequency is resolved to about 5e-5 (``max_frequency``: ARPACK's tolerance 1e-4 on omega^2), so
+rounds that chase a smaller shortfall only chase its scatter (the bonded layer of
+``scenarios/verify_hertz.py`` took three such rounds, each within 4e-7 of the target); the step
+used stays the estimate's own limit where that is lower, so the margin costs no stability."""
+
 
 class Model:
     """Constant device data of a finite-element model; build it with :meth:`from_mesh`.
@@ -183,7 +190,7 @@ class Model:
                 node_mass = self._lumped_mass(per_part, factor)
                 omega, mode = self._max_frequency(node_mass, free, buffers, start=mode)
                 dt = min(dt_target, dt_safety * 2.0 / omega)
-                if dt >= dt_target * (1.0 - 1e-9):
+                if dt >= dt_target * (1.0 - TARGET_REACHED):
                     break
                 calibration *= dt / dt_target
         mass, added, scaled = {}, {}, {}

@@ -1,0 +1,165 @@
+"""tiknee against FEBio 4 on the bonded-layer indentation, side by side: whole-process times.
+
+Physics: ``scenarios/verify_hertz.py --layer`` (a rigid sphere, R 20 mm, pressed by 100 N on a
+2 mm layer bonded to a rigid base; quarter model), here with St Venant-Kirchhoff (FEBio's
+``isotropic elastic``, the same law) and nu = 0.45 by default, so that both codes solve the same
+problem. FEBio gets the file ``tiknee.io.write_febio`` writes from the same mesh (static, BFGS,
+Pardiso, frictionless ``sliding-elastic`` augmented-Lagrangian contact), plus a log of the rigid
+sphere's z position.
+
+Each round runs, for every element size, tiknee and then FEBio as separate processes (tiknee:
+``python -m`` this script's child; FEBio: the given ``febio4``), both on ``--threads`` threads
+(Taichi's ``cpu_max_num_threads``; ``OMP_NUM_THREADS`` for FEBio), and times each whole process
+from start to exit. The child also reports its build, the time spent in the largest-frequency
+estimates of the time step (``Model._max_frequency``), the solve and the increments. The
+answers compared: the sphere's indentation (tiknee's body displacement; FEBio's rigid body z).
+
+Output: OUT/bench_febio_layer.json (every run), and the table on stdout (medians over rounds).
+Without ``--febio`` only tiknee runs (the FEBio columns stay empty).
+
+Run: python scenarios/bench_febio_layer.py [--h-min 0.35,0.25] [--nu 0.45] [--rounds 3]
+[--febio PATH/febio4] [--threads 2] [--out output/bench_febio_layer]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import statistics
+import subprocess
+import sys
+import time
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+
+
+def write_feb(path: Path, h_min: float, nu: float) -> dict:
+    """The layer problem as an FEBio file, with a log of the sphere's z position."""
+    import numpy as np
+
+    sys.path.insert(0, str(HERE))
+    import verify_hertz
+
+    from tiknee.io.febio_export import LoadProgram, write_febio
+
+    parts = verify_hertz.setup(h_min=h_min, layer=2.0, nu=nu, law="svk")
+    program = LoadProgram(times=np.array([1.0]), body_force={"sphere": np.array([[0.0, 0.0, -verify_hertz.FORCE / 4]])})
+    info = write_febio(path, parts.pop("mesh"), parts.pop("materials"), program, **parts,
+                       comment=f"bonded layer, h_min {h_min} mm, nu {nu}")
+    tree = ET.parse(path)
+    root = tree.getroot()
+    rigid = [m.get("id") for m in root.iter("material") if m.get("type") == "rigid body"]
+    out = root.find("Output")
+    log = ET.SubElement(out, "logfile")
+    rec = ET.SubElement(log, "rigid_body_data", data="z", file=path.with_suffix(".rigid.txt").name)
+    rec.text = rigid[0]
+    ET.indent(root, space=" ")
+    tree.write(path, encoding="ISO-8859-1", xml_declaration=True)
+    return {"file": str(path), "elements": info["n_elements"], "nodes": info["n_nodes"]}
+
+
+def child(h_min: float, nu: float, threads: int) -> None:
+    """One tiknee run (a separate process), its figures as one JSON line on stdout."""
+    from tiknee.runtime import init_taichi
+
+    init_taichi("cpu", cpu_max_num_threads=threads)
+    from tiknee.solver import model as model_module
+
+    spent = [0.0, 0]
+    original = model_module.Model._max_frequency
+
+    def timed(self, *args, **kw):
+        t = time.perf_counter()
+        try:
+            return original(self, *args, **kw)
+        finally:
+            spent[0] += time.perf_counter() - t
+            spent[1] += 1
+
+    model_module.Model._max_frequency = timed
+    sys.path.insert(0, str(HERE))
+    import verify_hertz
+
+    out = verify_hertz.run(layer=2.0, h_min=h_min, nu=nu, law="svk")
+    out.update(dt_estimate_s=spent[0], dt_estimates=spent[1])
+    print("RESULT " + json.dumps({k: v for k, v in out.items() if not isinstance(v, list)}))
+
+
+def run_tiknee(h_min: float, nu: float, threads: int) -> dict:
+    t = time.perf_counter()
+    proc = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--child", str(h_min), "--nu", str(nu),
+                           "--threads", str(threads)], capture_output=True, text=True)
+    wall = time.perf_counter() - t
+    line = [x for x in proc.stdout.splitlines() if x.startswith("RESULT ")]
+    if proc.returncode or not line:
+        raise RuntimeError(f"tiknee child failed ({proc.returncode}): {proc.stderr[-800:]}")
+    return {"process_s": wall, **json.loads(line[-1][7:])}
+
+
+def run_febio(febio: str, feb: Path, threads: int) -> dict:
+    rigid = feb.with_suffix(".rigid.txt")
+    rigid.unlink(missing_ok=True)
+    env = {**os.environ, "OMP_NUM_THREADS": str(threads)}
+    t = time.perf_counter()
+    proc = subprocess.run([febio, "-i", feb.name, "-silent"], cwd=feb.parent, capture_output=True, text=True, env=env)
+    wall = time.perf_counter() - t
+    log = feb.with_suffix(".log")
+    text = log.read_text(errors="replace") if log.exists() else proc.stdout
+    normal = "N O R M A L   T E R M I N A T I O N" in text
+    z = None
+    if rigid.exists():
+        rows = [r.split() for r in rigid.read_text().splitlines() if r and not r.startswith("*")]
+        z = float(rows[-1][-1]) if rows else None
+    iters = re.findall(r"Total number of equilibrium iterations\s*[.:]+\s*(\d+)", text)
+    return {"process_s": wall, "normal_termination": normal, "exit": proc.returncode,
+            "equilibrium_iterations": int(iters[-1]) if iters else None, "rigid_z": z}
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--h-min", default="0.35,0.25", help="element sizes under the contact, mm (comma-separated)")
+    ap.add_argument("--nu", type=float, default=0.45)
+    ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--febio", default=None, help="the febio4 executable (none: tiknee only)")
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--out", default="output/bench_febio_layer")
+    ap.add_argument("--child", type=float, default=None, help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    if args.child is not None:
+        child(args.child, args.nu, args.threads)
+        return {}
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    sizes = [float(x) for x in args.h_min.split(",")]
+    files = {h: write_feb(out / f"layer_{h:g}.feb", h, args.nu) for h in sizes}
+    record = {"nu": args.nu, "threads": args.threads, "febio": args.febio, "files": files, "runs": []}
+    for r in range(args.rounds):
+        for h in sizes:
+            row = {"round": r, "h_min": h, "tiknee": run_tiknee(h, args.nu, args.threads)}
+            if args.febio:
+                row["febio"] = run_febio(args.febio, Path(files[h]["file"]), args.threads)
+            record["runs"].append(row)
+            print(json.dumps(row), flush=True)
+            (out / "bench_febio_layer.json").write_text(json.dumps(record, indent=2))
+    print("\n| h_min | elements | tiknee process s | build s | dt estimate s | solve increments | FEBio process s "
+          "| indentation tiknee / FEBio mm |")
+    print("|---|---|---|---|---|---|---|---|")
+    for h in sizes:
+        rows = [x for x in record["runs"] if x["h_min"] == h]
+        t = [x["tiknee"] for x in rows]
+        f = [x["febio"] for x in rows if "febio" in x]
+        fe = f"{statistics.median(x['process_s'] for x in f):.1f}" if f else "-"
+        z = f[-1]["rigid_z"] if f and f[-1]["rigid_z"] is not None else None
+        ind_f = "-" if z is None else f"{-(z - (20.0 + 1e-3)) - 1e-3:.4f}"
+        med = {k: statistics.median(x[k] for x in t) for k in ("process_s", "build_s", "dt_estimate_s")}
+        print(f"| {h:g} | {files[h]['elements']} | {med['process_s']:.1f} | {med['build_s']:.1f} | "
+              f"{med['dt_estimate_s']:.2f} | {t[-1]['steps']} | {fe} | {t[-1]['indentation']:.4f} / {ind_f} |")
+    return record
+
+
+if __name__ == "__main__":
+    main()
