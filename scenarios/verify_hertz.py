@@ -40,11 +40,12 @@ def hertz() -> dict:
 
 
 def setup(h_min: float = 0.25, size: float = 30.0, layer: float | None = None, growth: float = 1.2,
-          nu: float = NU, law: str = "linear") -> dict:
+          nu: float = NU, law: str = "linear", formulation: str = "h8") -> dict:
     """The quarter model's pieces, as :meth:`tiknee.solver.Model.from_mesh` takes them (mesh,
-    materials, fixed, bodies, contacts): layer is its thickness in mm, or None for the block; law
+    materials, fixed, bodies, contacts, formulations): layer is its thickness in mm, or None for the block; law
     "linear" (small strain, Hertz's theory) or "svk" (St Venant-Kirchhoff, FEBio's isotropic
-    elastic, for side-by-side runs)."""
+    elastic, for side-by-side runs); the layer's hexahedra "h8" (F-bar) or "h8r" (uniform strain
+    with hourglass control)."""
     from tiknee.materials import LinearElastic, StVenantKirchhoff
     from tiknee.mesh import Mesh, graded_axis, grid_hex, join_meshes
     from tiknee.solver import ContactPair, FixedDofs, RigidBody
@@ -73,15 +74,15 @@ def setup(h_min: float = 0.25, size: float = 30.0, layer: float | None = None, g
     body = RigidBody("sphere", part="sphere", ref_point=(0.0, 0.0, R + 1e-3), fixed_dofs=(0, 1, 3, 4, 5))
     contact = ContactPair("indent", slave="block_zmax", master="sphere_zmin")
     return {"mesh": mesh, "materials": {"block": mat, "sphere": mat}, "fixed": fixed, "bodies": [body],
-            "contacts": [contact]}
+            "contacts": [contact], "formulations": {"block": formulation}}
 
 
 def build(h_min: float = 0.25, size: float = 30.0, layer: float | None = None, growth: float = 1.2,
-          tol: float = 1e-4, nu: float = NU, law: str = "linear"):
+          tol: float = 1e-4, nu: float = NU, law: str = "linear", formulation: str = "h8"):
     """Mesh, model and the load step of the quarter model (:func:`setup`'s arguments)."""
     from tiknee.solver import LoadStep, Model
 
-    parts = setup(h_min, size, layer, growth, nu, law)
+    parts = setup(h_min, size, layer, growth, nu, law, formulation)
     mesh = parts.pop("mesh")
     model = Model.from_mesh(mesh, parts.pop("materials"), **parts, dt_target_factor=6.0)
     ctrl = model.control().set_body_load("sphere", force=(0.0, 0.0, -FORCE / 4.0))
@@ -99,16 +100,17 @@ def contact_radius(mesh, result) -> float:
     return float(np.sqrt(-intercept / slope))
 
 
-def run(layer: float | None = None, h_min: float = 0.25, nu: float = NU, law: str = "linear") -> dict:
+def run(layer: float | None = None, h_min: float = 0.25, nu: float = NU, law: str = "linear",
+        formulation: str = "h8") -> dict:
     from tiknee.solver import Solver
 
     t0 = time.perf_counter()
-    mesh, model, step = build(h_min=h_min, layer=layer, nu=nu, law=law)
+    mesh, model, step = build(h_min=h_min, layer=layer, nu=nu, law=law, formulation=formulation)
     t_build = time.perf_counter() - t0
     res = Solver(model).solve_step(step)
     c = res.contact["indent"]
     out = {"elements": mesh.n_elements, "steps": res.n_steps, "wall_s": time.perf_counter() - t0, "build_s": t_build,
-           "nu": nu, "law": law,
+           "nu": nu, "law": law, "formulation": formulation,
            "peak_pressure": c["peak_pressure"], "peak_at": c["peak_location"].tolist(),
            "contact_radius": contact_radius(mesh, res), "total_force": -4.0 * float(c["total_force"][2]),
            "indentation": float(-res.body["u"][0, 2] - 1e-3), "max_penetration": float(-c["gap"].min()),
@@ -127,12 +129,14 @@ def main(argv=None) -> dict:
     ap.add_argument("--law", default="linear", choices=["linear", "svk"],
                     help="small-strain linear elastic (Hertz's theory) or St Venant-Kirchhoff (FEBio's "
                          "isotropic elastic)")
+    ap.add_argument("--formulation", default="h8", choices=["h8", "h8r"], help="the block's hexahedra")
     ap.add_argument("--arch", default="cpu", choices=["cpu", "cuda"])
     args = ap.parse_args(argv)
     from tiknee.runtime import init_taichi
 
     init_taichi(args.arch)
-    out = run(layer=2.0 if args.layer else None, h_min=args.h_min, nu=args.nu, law=args.law)
+    out = run(layer=2.0 if args.layer else None, h_min=args.h_min, nu=args.nu, law=args.law,
+              formulation=args.formulation)
     if args.nu == NU:
         out["reference"] = ({"p0": 5.17, "p0_fe": 5.09, "indentation": 0.308, "a_fe": 3.2} if args.layer
                             else hertz())
