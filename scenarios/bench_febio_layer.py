@@ -10,11 +10,11 @@ sphere's z position and reaction. FEBio presses the sphere to the indentation ti
 reaction there against tiknee's 25 N (the quarter of 100 N).
 
 Each round runs, for every element size, tiknee and then FEBio as separate processes (tiknee:
-``python -m`` this script's child; FEBio: the given ``febio4``), both on ``--threads`` threads
+this script as its own child; FEBio: the given ``febio4``), both on ``--threads`` threads
 (Taichi's ``cpu_max_num_threads``; ``OMP_NUM_THREADS`` for FEBio), and times each whole process
 from start to exit. The child also reports its build, the time spent in the largest-frequency
-estimates of the time step (``Model._max_frequency``), the solve and the increments. The
-answers compared: the sphere's indentation (tiknee's body displacement; FEBio's rigid body z).
+estimates of the time step (``Model._max_frequency``), the solve and the increments. A FEBio
+run without FEBio's normal termination shows as "-" and stays out of the medians.
 
 Output: OUT/bench_febio_layer.json (every run), and the table on stdout (medians over rounds).
 Without ``--febio`` only tiknee runs (the FEBio columns stay empty).
@@ -66,7 +66,7 @@ def write_feb(path: Path, h_min: float, nu: float, indentation: float, contact_t
     load = section.find("rigid_load")
     section.remove(load)
     bc = ET.SubElement(section, "rigid_bc", name="press sphere", type="rigid_displacement")
-    ET.SubElement(bc, "rb").text = "sphere"
+    ET.SubElement(bc, "rb").text = load.find("rb").text
     ET.SubElement(bc, "dof").text = "z"
     # the force's load curve runs 0 -> -F/4; scaled so that it ends at the indentation plus the gap
     scale = (indentation + GAP) / (verify_hertz.FORCE / 4)
@@ -121,18 +121,18 @@ def run_tiknee(h_min: float, nu: float, threads: int, formulation: str) -> dict:
 
 
 def run_febio(febio: str, feb: Path, threads: int) -> dict:
-    rigid = feb.with_suffix(".rigid.txt")
+    rigid, log = feb.with_suffix(".rigid.txt"), feb.with_suffix(".log")
     rigid.unlink(missing_ok=True)
+    log.unlink(missing_ok=True)  # a run that dies early must not read the last round's
     env = {**os.environ, "OMP_NUM_THREADS": str(threads)}
     t = time.perf_counter()
     proc = subprocess.run([febio, "-i", feb.name, "-silent"], cwd=feb.parent, capture_output=True, text=True, env=env)
     wall = time.perf_counter() - t
-    log = feb.with_suffix(".log")
     text = log.read_text(errors="replace") if log.exists() else proc.stdout
     normal = "N O R M A L   T E R M I N A T I O N" in text
     z = fz = None
     if rigid.exists():
-        rows = [r.split() for r in rigid.read_text().splitlines() if r and not r.startswith("*")]
+        rows = [r.split() for r in rigid.read_text().splitlines() if r.strip() and not r.startswith("*")]
         if rows:
             z, fz = float(rows[-1][1]), float(rows[-1][2])
     iters = re.findall(r"Total number of equilibrium iterations[.\s:]+(\d+)", text)
@@ -149,7 +149,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--contact-tolerance", type=float, default=0.2,
                     help="FEBio's augmented-Lagrangian tolerance (tiknee export writes 0.2; 0.01 brings its reaction "
-                         "within 1 %% of tiknee's, 0.2 leaves it 2.5-3 %% low)")
+                         "within 1 %% of tiknee's, 0.2 leaves it 2.4-2.9 %% low)")
     ap.add_argument("--formulation", default="h8", choices=["h8", "h8r"],
                     help="tiknee's hexahedra: h8 (F-bar; FEBio's hex8 is fully integrated) or h8r (uniform strain)")
     ap.add_argument("--out", default="output/bench_febio_layer")
@@ -182,7 +182,7 @@ def main(argv=None) -> dict:
     for h in sizes:
         rows = [x for x in record["runs"] if x["h_min"] == h]
         t = [x["tiknee"] for x in rows]
-        f = [x["febio"] for x in rows if "febio" in x]
+        f = [x["febio"] for x in rows if "febio" in x and x["febio"]["normal_termination"]]  # failed runs: "-"
         fe = f"{statistics.median(x['process_s'] for x in f):.1f}" if f else "-"
         fz = "-" if not f or f[-1]["reaction_fz"] is None else f"{abs(f[-1]['reaction_fz']):.3f}"
         its = "-" if not f else str(f[-1]["equilibrium_iterations"])

@@ -125,7 +125,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--h-min", type=float, default=0.5,
                     help="element size under the contact, mm (0.5: about 2 minutes here; 0.25: over 15)")
     ap.add_argument("--nu", type=float, default=NU,
-                    help=f"Poisson's ratio (default {NU}: the references below hold only for it)")
+                    help=f"Poisson's ratio (default {NU}: the references hold only for it and the linear law)")
     ap.add_argument("--law", default="linear", choices=["linear", "svk"],
                     help="small-strain linear elastic (Hertz's theory) or St Venant-Kirchhoff (FEBio's "
                          "isotropic elastic)")
@@ -137,7 +137,7 @@ def main(argv=None) -> dict:
     init_taichi(args.arch)
     out = run(layer=2.0 if args.layer else None, h_min=args.h_min, nu=args.nu, law=args.law,
               formulation=args.formulation)
-    if args.nu == NU:
+    if args.nu == NU and args.law == "linear":
         out["reference"] = ({"p0": 5.17, "p0_fe": 5.09, "indentation": 0.308, "a_fe": 3.2} if args.layer
                             else hertz())
     print(json.dumps(out, indent=2))

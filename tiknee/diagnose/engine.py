@@ -351,8 +351,6 @@ def _masked_pairs(prob, model, cands, baseline, m0, cols, max_evals, forward, re
     for x, c in pairs:
         kx, offx, lowx, highx, _ = _ranges(x.mechanisms, baseline)
         kc, offc, lowc, highc, _ = _ranges(c.mechanisms, baseline)
-        if any(cols.get(k) is None for k in kx):
-            continue
         Jx = np.column_stack([cols[k] for k in kx])
         if c.name not in measured_grid:  # the measurement model over its grid, on the baseline's run
             axes = [np.unique(np.concatenate([np.linspace(lo, hi, GRID), [o]])) for lo, hi, o in
@@ -447,6 +445,7 @@ def summary(result: dict, prob: Problem, baseline) -> dict:
                    f"states), level {result['level_cause']:g}",
            "candidates": sorted([cand(c) for c in result["candidates"]], key=lambda d: -d["heldout_gain"]),
            "pairs": [p if isinstance(p, dict) else cand(p) for p in result["pairs"]],
+           "masked_screen": result.get("masked_screen", []),
            "not_distinguished": result.get("not_distinguished", [])}
     if result.get("final") is not None:
         out["final"] = cand(result["final"])

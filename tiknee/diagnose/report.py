@@ -183,7 +183,7 @@ def _cause_lines(s: dict) -> list[str]:
                       "significantly better than theirs): " + "; ".join(
                           f"{r['name']} (chi^2 {r['chi2']:.1f}, p = {r['p_best_better']:.2g})"
                           for r in s["not_distinguished"]) + ".", ""]
-        else:
+        elif not f.get("masked"):  # a masked pair is compared with its members only
             lines += ["Every other fitted candidate predicts the held-out data significantly worse.", ""]
     if s["verdict"] == "partly explained":
         lines += ["The chosen model still misfits: the remaining residual is an effect the catalogue does not hold, "
