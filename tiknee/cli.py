@@ -536,8 +536,7 @@ def _diagnose(args: argparse.Namespace) -> None:
     try:
         summ = run_diagnosis(measured, baseline, noise, out, evaluator, screen=screen, candidates=args.candidates,
                              refine=args.refine, max_evals=args.max_evals, masked_pairs=args.masked_pairs,
-                             confirm=not args.no_confirm, log=log,
-                             baseline_run=args.run)
+                             confirm=not args.no_confirm, log=log, baseline_run=args.run)
     except RuntimeError as exc:
         raise RunFailed(f"{_last_line(exc)} (every finished sweep is kept under {out / 'cache'}; rerun to "
                         "resume)") from None

@@ -189,13 +189,19 @@ GRID = 9
 """Points per parameter of a measurement-only candidate's start grid."""
 
 
+def _prior_grid(off, low, high) -> np.ndarray:
+    """(points, parameters): :data:`GRID` points per parameter across its prior range, the off
+    value among them, every combination."""
+    axes = [np.unique(np.concatenate([np.linspace(lo, hi, GRID), [o]])) for lo, hi, o in zip(low, high, off)]
+    return np.array(np.meshgrid(*axes, indexing="ij")).reshape(len(axes), -1).T
+
+
 def _grid_fit(prob: Problem, bound, off, low, high, cheap, keys) -> Fit:
     """A measurement-only candidate (no sweep per evaluation): the chi^2 over a grid of
     :data:`GRID` points per parameter across the prior range (the off point among them), and the
     fit from each of the three best; the best fit kept. Its response need not be convex (a sheet
     shifted either way loses load), so a start at the off value can fall into the wrong basin."""
-    axes = [np.unique(np.concatenate([np.linspace(lo, hi, GRID), [o]])) for lo, hi, o in zip(low, high, off)]
-    grid = np.array(np.meshgrid(*axes, indexing="ij")).reshape(len(axes), -1).T
+    grid = _prior_grid(off, low, high)
     vals = bound(list(grid))
     chis = np.array([np.inf if v is None else prob.chi2(v) for v in vals])
     best = None
@@ -282,10 +288,7 @@ def diagnose(prob: Problem, baseline, mechanisms: list[Mechanism], evaluator, *,
         if pair is None:
             result.update(verdict="unexplained", final=None)
             return result
-        final_p = float(chi2_dist.sf(pair.fit.chi2, max(n - pair.k, 1)))
-        result.update(final=pair, final_p=final_p, chosen=[m.name for m in pair.mechanisms],
-                      verdict="explained" if final_p >= LEVEL_NOISE else "partly explained")
-        return result
+        return _conclude(result, pair, n)
     best = significant[0]
     final = best
     alike = []
@@ -320,8 +323,15 @@ def diagnose(prob: Problem, baseline, mechanisms: list[Mechanism], evaluator, *,
         g, p = pair.extra["gain_over_first"], pair.extra["p_over_first"]
         if g > 0 and p < LEVEL_CAUSE and (final is best or g > final.extra["gain_over_first"]):
             final = pair
-    dof = max(n - final.k, 1)
-    final_p = float(chi2_dist.sf(final.fit.chi2, dof))
+    return _conclude(result, final, n)
+
+
+def _conclude(result: dict, final: Candidate, n: int) -> dict:
+    """The chosen model into ``result``: "explained" where its chi^2 over n - k is consistent
+    with the noise model (level :data:`LEVEL_NOISE`), else "partly explained"."""
+    from scipy.stats import chi2 as chi2_dist
+
+    final_p = float(chi2_dist.sf(final.fit.chi2, max(n - final.k, 1)))
     result.update(final=final, final_p=final_p, chosen=[m.name for m in final.mechanisms],
                   verdict="explained" if final_p >= LEVEL_NOISE else "partly explained")
     return result
@@ -353,9 +363,7 @@ def _masked_pairs(prob, model, cands, baseline, m0, cols, max_evals, forward, re
         kc, offc, lowc, highc, _ = _ranges(c.mechanisms, baseline)
         Jx = np.column_stack([cols[k] for k in kx])
         if c.name not in measured_grid:  # the measurement model over its grid, on the baseline's run
-            axes = [np.unique(np.concatenate([np.linspace(lo, hi, GRID), [o]])) for lo, hi, o in
-                    zip(lowc, highc, offc)]
-            grid = np.array(np.meshgrid(*axes, indexing="ij")).reshape(len(axes), -1).T
+            grid = _prior_grid(offc, lowc, highc)
             measured_grid[c.name] = (grid, model(c.mechanisms, kc, list(grid)))
         best = None
         for g, mc in zip(*measured_grid[c.name]):
@@ -366,15 +374,14 @@ def _masked_pairs(prob, model, cands, baseline, m0, cols, max_evals, forward, re
             if best is None or chi < best[0]:
                 best = (chi, np.concatenate([tx, g]))
         if best is not None:
-            screen.append((best[0], x, c, best[1], Jx))
+            screen.append((best[0], x, c, best[1], Jx, kc))
     screen.sort(key=lambda t: t[0])
-    result["masked_screen"] = [{"name": f"{x.name}+{c.name}", "chi2_screen": chi} for chi, x, c, _, _ in screen]
+    result["masked_screen"] = [{"name": f"{t[1].name}+{t[2].name}", "chi2_screen": t[0]} for t in screen]
 
     def one(item):
-        _, x, c, theta0, Jx = item
+        _, x, c, theta0, Jx, kc = item
         name = f"{x.name}+{c.name}"
         say(f"masked pair: {name}")
-        kc = _ranges(c.mechanisms, baseline)[0]
         J_start = np.hstack([Jx, np.column_stack([cols[k] for k in kc])])  # the fit redoes the cheap columns
         try:
             pair = _candidate(prob, model, x.mechanisms + c.mechanisms, baseline, m0, cols, True, max_evals,

@@ -40,8 +40,7 @@ def _subset(measured, moments):
 
 def run_diagnosis(measured, baseline, noise, out: Path, evaluator, *, screen=None, candidates: str | None = None,
                   refine: int | None = None, max_evals: int = 4, masked_pairs: bool = False, confirm: bool = True,
-                  log=None,
-                  baseline_run: str | None = None) -> dict:
+                  log=None, baseline_run: str | None = None) -> dict:
     """The whole diagnosis into ``out`` (see the module docstring); returns diagnosis.json's content.
 
     ``baseline``: the final scenario; ``screen``: the screening scenario (None: the baseline);
