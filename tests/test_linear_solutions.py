@@ -131,16 +131,20 @@ def test_mass_scaling_stops_once_its_target_is_reached_within_the_estimates_reso
     """The bonded layer of scenarios/verify_hertz.py scaled to 6 times its stable step: one
     scaling round reaches the target to within the largest frequency's resolution (5e-5), so the
     build takes two estimates (unscaled, scaled), not more rounds chasing the estimate's scatter,
-    and the step is the target's to that resolution."""
+    and the step is the target's to that resolution. The unscaled estimate, loose since it only
+    sets the target, lies within 1 % below the same estimate to 1e-8 (a Ritz value never exceeds
+    the top eigenvalue), and the step used is stable by the scaled model's estimate to 1e-8."""
     import verify_hertz
     from tiknee.solver import model as model_module
+    from tiknee.solver.state import ForceBuffers
+    from tiknee.solver.timestep import max_frequency
 
     calls = []
     original = model_module.Model._max_frequency
 
-    def counted(self, *args, **kw):
-        omega, mode = original(self, *args, **kw)
-        calls.append(omega)
+    def counted(self, node_mass, free, *args, **kw):
+        omega, mode = original(self, node_mass, free, *args, **kw)
+        calls.append((omega, node_mass.copy(), free.copy()))
         return omega, mode
 
     monkeypatch.setattr(model_module.Model, "_max_frequency", counted)
@@ -148,6 +152,39 @@ def test_mass_scaling_stops_once_its_target_is_reached_within_the_estimates_reso
     ts = model.time_step
     assert len(calls) == 2
     assert ts.dt == pytest.approx(6.0 * ts.dt_stable, rel=model_module.TARGET_REACHED)
+    buf = ForceBuffers(model)
+    apply_k = lambda u: model.constrained_force_np(u, buf)  # noqa: E731
+    omega0, mass0, free0 = calls[0]
+    tight0, _ = max_frequency(apply_k, mass0, free0, model.power_iteration_scale, tol=1e-8)
+    assert tight0 * (1.0 - 1e-2) <= omega0 <= tight0 * (1.0 + 1e-8)
+    tight, _ = max_frequency(apply_k, calls[1][1], calls[1][2], model.power_iteration_scale, tol=1e-8)
+    assert ts.dt <= ts.safety * 2.0 / tight * (1.0 + 1e-4)
+
+
+def test_mass_scaling_ends_when_a_round_stalls(monkeypatch):
+    """A round that closes less than SCALING_STALLED of the gap left to the target ends the
+    scaling (the top mode sits where scaling does not reach it): an estimator that stops moving
+    after the first scaling round is asked twice more only once, and the step is its limit."""
+    import verify_hertz
+    from tiknee.solver import model as model_module
+
+    calls = []
+    original = model_module.Model._max_frequency
+
+    def stalling(self, *args, **kw):
+        omega, mode = original(self, *args, **kw)
+        if len(calls) >= 2:  # from the second scaling round on, the first round's value again
+            omega = calls[1]
+        calls.append(omega)
+        return omega, mode
+
+    monkeypatch.setattr(model_module.Model, "_max_frequency", stalling)
+    monkeypatch.setattr(model_module, "TARGET_REACHED", 1e-12)  # the first round does not count as there
+    _, model, _ = verify_hertz.build(h_min=0.6, layer=2.0, nu=0.45, law="svk")
+    ts = model.time_step
+    assert len(calls) == 3
+    assert ts.dt == pytest.approx(ts.safety * 2.0 / calls[1], rel=1e-12)
+    assert ts.dt < 6.0 * ts.dt_stable
 
 
 @pytest.mark.slow

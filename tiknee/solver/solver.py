@@ -339,7 +339,8 @@ class Solver:
         above its reference value; a step that was stable at the start would then oscillate
         without converging. The estimate (:func:`~tiknee.solver.timestep.max_frequency`) is
         linearised about the current displacements, with the materials in force (the State's).
-        It starts from the same seeded vector every time, so a resumed run repeats it bitwise.
+        It starts from the model's top mode at its reference state (``Model.top_mode``, which the
+        build repeats bitwise), so a resumed run repeats it bitwise too.
         """
         m, s = self.model, self.state
         if self._probe is None:  # buffers of its own, with the State's materials in force
@@ -350,7 +351,7 @@ class Solver:
         u = s.node_u.to_numpy()
         f0 = m.constrained_force_np(u, self._probe)
         omega, _ = max_frequency(lambda du: m.constrained_force_np(u + du, self._probe) - f0, m.node_mass_np,
-                                 m.node_free_np, m.power_iteration_scale)
+                                 m.node_free_np, m.power_iteration_scale, start=m.top_mode)
         dt_max = m.time_step.safety * 2.0 / omega * self.damping.dt_fraction if omega > 0 else self.dt
         if dt_max < self.dt:
             self.dt_history.append((self.time, dt_max, omega))

@@ -16,7 +16,7 @@ REAL_2D = ti.types.ndarray(ndim=2)
 INT = ti.types.ndarray(ndim=1)
 INT_2D = ti.types.ndarray(ndim=2)
 
-def _real(values):
+def as_real(values):
     """NumPy values in the runtime's float precision (ti.init's default_fp), so that uploads to
     float32 arrays are explicit casts rather than lossy assignments Taichi warns about."""
     import numpy as np
@@ -27,13 +27,13 @@ def _real(values):
 def vec3_array(values) -> "ti.Ndarray":
     """A (n,) vec3 ndarray from a NumPy (n, 3) array."""
     a = ti.Vector.ndarray(3, float, values.shape[0])
-    a.from_numpy(_real(values))
+    a.from_numpy(as_real(values))
     return a
 
 
 def real_array(values) -> "ti.Ndarray":
     a = ti.ndarray(float, values.shape)
-    a.from_numpy(_real(values))
+    a.from_numpy(as_real(values))
     return a
 
 
@@ -46,5 +46,5 @@ def int_array(values) -> "ti.Ndarray":
 def mat3_array(values) -> "ti.Ndarray":
     """A (...) 3x3-matrix ndarray from a NumPy (..., 3, 3) array."""
     a = ti.Matrix.ndarray(3, 3, float, values.shape[:-2])
-    a.from_numpy(_real(values))
+    a.from_numpy(as_real(values))
     return a
