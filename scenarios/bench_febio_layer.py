@@ -90,7 +90,8 @@ def child(h_min: float, nu: float, threads: int, formulation: str) -> None:
     from tiknee.solver import model as model_module
 
     spent = [0.0, 0]
-    original = model_module.Model._max_frequency
+    products = []  # the seconds of each force product the build's estimates take
+    original, product = model_module.Model._max_frequency, model_module.Model.internal_force_np
 
     def timed(self, *args, **kw):
         t = time.perf_counter()
@@ -100,12 +101,23 @@ def child(h_min: float, nu: float, threads: int, formulation: str) -> None:
             spent[0] += time.perf_counter() - t
             spent[1] += 1
 
+    def timed_product(self, *args, **kw):
+        t = time.perf_counter()
+        try:
+            return product(self, *args, **kw)
+        finally:
+            if getattr(self, "time_step", None) is None:  # during the build
+                products.append(time.perf_counter() - t)
+
     model_module.Model._max_frequency = timed
+    model_module.Model.internal_force_np = timed_product
     sys.path.insert(0, str(HERE))
     import verify_hertz
 
     out = verify_hertz.run(layer=2.0, h_min=h_min, nu=nu, law="svk", formulation=formulation)
-    out.update(dt_estimate_s=spent[0], dt_estimates=spent[1])
+    # the first product loads the element kernels (Taichi's offline cache), which the solve would do otherwise
+    out.update(dt_estimate_s=spent[0], dt_estimates=spent[1], dt_estimate_products=len(products),
+               first_product_s=products[0] if products else 0.0)
     print("RESULT " + json.dumps({k: v for k, v in out.items() if not isinstance(v, list)}))
 
 
@@ -176,8 +188,9 @@ def main(argv=None) -> dict:
             record["runs"].append(row)
             print(json.dumps(row), flush=True)
             (out / "bench_febio_layer.json").write_text(json.dumps(record, indent=2))
-    print("\n| h_min | elements | tiknee process s | build s | dt estimate s | increments | FEBio process s "
-          "| FEBio iterations | FEBio reaction at tiknee's indentation, N (tiknee 25) |")
+    print("\n| h_min | elements | tiknee process s | build s | dt estimates s (products; first product, the kernel "
+          "load) | increments | FEBio process s | FEBio iterations | FEBio reaction at tiknee's indentation, N "
+          "(tiknee 25) |")
     print("|---|---|---|---|---|---|---|---|---|")
     for h in sizes:
         rows = [x for x in record["runs"] if x["h_min"] == h]
@@ -186,9 +199,11 @@ def main(argv=None) -> dict:
         fe = f"{statistics.median(x['process_s'] for x in f):.1f}" if f else "-"
         fz = "-" if not f or f[-1]["reaction_fz"] is None else f"{abs(f[-1]['reaction_fz']):.3f}"
         its = "-" if not f else str(f[-1]["equilibrium_iterations"])
-        med = {k: statistics.median(x[k] for x in t) for k in ("process_s", "build_s", "dt_estimate_s")}
+        med = {k: statistics.median(x[k] for x in t) for k in ("process_s", "build_s", "dt_estimate_s",
+                                                                "first_product_s")}
         print(f"| {h:g} | {files[h]['elements']} | {med['process_s']:.1f} | {med['build_s']:.1f} | "
-              f"{med['dt_estimate_s']:.2f} | {t[-1]['steps']} | {fe} | {its} | {fz} |")
+              f"{med['dt_estimate_s']:.2f} ({t[-1]['dt_estimate_products']}; {med['first_product_s']:.2f}) | "
+              f"{t[-1]['steps']} | {fe} | {its} | {fz} |")
     return record
 
 
