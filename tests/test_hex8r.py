@@ -262,12 +262,14 @@ def test_forces_identical_run_to_run():
     u = 1e-2 * np.random.default_rng(3).standard_normal((mesh.n_nodes, 3))
     runs = [model.internal_force_np(u).tobytes() for _ in range(5)]
     assert all(r == runs[0] for r in runs)
-    # the product's device arrays are kept between calls: another field between two of u's
-    # leaves nothing behind, and the first call's answer is a copy that later calls do not touch
-    first = model.internal_force_np(u)
-    other = model.internal_force_np(-2.0 * u)
-    assert not np.shares_memory(first, other) and other.tobytes() != runs[0]
-    assert model.internal_force_np(u).tobytes() == runs[0] == first.tobytes()
+    # one set of buffers, whose product arrays are kept between calls: another field between
+    # two of u's leaves nothing behind, and an answer is not changed by later calls
+    from tiknee.solver.state import ForceBuffers
+
+    buf = ForceBuffers(model)
+    first = model.internal_force_np(u, buf)
+    model.internal_force_np(-2.0 * u, buf)
+    assert model.internal_force_np(u, buf).tobytes() == runs[0] == first.tobytes()
 
 
 def test_formulation_errors():

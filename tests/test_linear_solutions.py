@@ -127,64 +127,80 @@ def test_frequency_estimate_on_a_piecewise_linear_model():
     assert max_frequency(apply_k, mass, free, scale, start=near)[0] == pytest.approx(omega, rel=1e-4)
 
 
+def _counted_estimates(monkeypatch, replace=None):
+    """Model._max_frequency wrapped: each call's (omega, node_mass, free, tol) is recorded, and
+    ``replace(k, omega)`` (k the call's index) may change the omega the build sees."""
+    from tiknee.solver import model as model_module
+
+    calls = []
+    original = model_module.Model._max_frequency
+
+    def counted(self, node_mass, free, buffers, start=None, tol=model_module.ESTIMATE_TOL):
+        omega, mode = original(self, node_mass, free, buffers, start=start, tol=tol)
+        if replace is not None:
+            omega = replace(len(calls), omega)
+        calls.append((omega, node_mass.copy(), free.copy(), tol))
+        return omega, mode
+
+    monkeypatch.setattr(model_module.Model, "_max_frequency", counted)
+    return calls
+
+
 def test_mass_scaling_stops_once_its_target_is_reached_within_the_estimates_resolution(monkeypatch):
     """The bonded layer of scenarios/verify_hertz.py scaled to 6 times its stable step: one
     scaling round reaches the target to within the largest frequency's resolution (5e-5), so the
     build takes two estimates (unscaled, scaled), not more rounds chasing the estimate's scatter,
-    and the step is the target's to that resolution. The unscaled estimate, loose since it only
-    sets the target, lies within 1 % below the same estimate to 1e-8 (a Ritz value never exceeds
-    the top eigenvalue), and the step used is stable by the scaled model's estimate to 1e-8."""
+    and the step is the target's to that resolution. The unscaled estimate, asked to 1e-2 since
+    it only sets the target, lies within 1 % below the same estimate to 1e-8 (a Ritz value never
+    exceeds the top eigenvalue); the scaled one is asked to 1e-4, and the step used is stable by
+    the scaled model's estimate to 1e-8. Without mass scaling the only estimate is asked to 1e-4."""
     import verify_hertz
     from tiknee.solver import model as model_module
     from tiknee.solver.state import ForceBuffers
     from tiknee.solver.timestep import max_frequency
 
-    calls = []
-    original = model_module.Model._max_frequency
-
-    def counted(self, node_mass, free, *args, **kw):
-        omega, mode = original(self, node_mass, free, *args, **kw)
-        calls.append((omega, node_mass.copy(), free.copy()))
-        return omega, mode
-
-    monkeypatch.setattr(model_module.Model, "_max_frequency", counted)
+    calls = _counted_estimates(monkeypatch)
     _, model, _ = verify_hertz.build(h_min=0.6, layer=2.0, nu=0.45, law="svk")
     ts = model.time_step
-    assert len(calls) == 2
+    assert [c[3] for c in calls] == [model_module.TARGET_ESTIMATE_TOL, model_module.ESTIMATE_TOL]
     assert ts.dt == pytest.approx(6.0 * ts.dt_stable, rel=model_module.TARGET_REACHED)
     buf = ForceBuffers(model)
     apply_k = lambda u: model.constrained_force_np(u, buf)  # noqa: E731
-    omega0, mass0, free0 = calls[0]
+    omega0, mass0, free0, _ = calls[0]
     tight0, _ = max_frequency(apply_k, mass0, free0, model.power_iteration_scale, tol=1e-8)
     assert tight0 * (1.0 - 1e-2) <= omega0 <= tight0 * (1.0 + 1e-8)
     tight, _ = max_frequency(apply_k, calls[1][1], calls[1][2], model.power_iteration_scale, tol=1e-8)
     assert ts.dt <= ts.safety * 2.0 / tight * (1.0 + 1e-4)
 
+    calls.clear()
+    parts = verify_hertz.setup(h_min=0.6, layer=2.0, nu=0.45, law="svk")
+    model_module.Model.from_mesh(parts.pop("mesh"), parts.pop("materials"), **parts)
+    assert [c[3] for c in calls] == [model_module.ESTIMATE_TOL]
 
-def test_mass_scaling_ends_when_a_round_stalls(monkeypatch):
-    """A round that closes less than SCALING_STALLED of the gap left to the target ends the
-    scaling (the top mode sits where scaling does not reach it): an estimator that stops moving
-    after the first scaling round is asked twice more only once, and the step is its limit."""
+
+@pytest.mark.parametrize("second_round", ["stalls", "reaches"])
+def test_mass_scaling_ends_when_a_round_after_the_first_stalls(monkeypatch, second_round):
+    """The build sees a first scaling round that reaches only 1.2 times the unscaled step of a
+    6-times target: it leaves 80 % to go, more than nine tenths of the unscaled 83 %, and does not
+    end the scaling (the next round's calibration corrects a first round). A second round that
+    closes less than SCALING_STALLED of the 80 % ends it with its own step; one that reaches the
+    target ends it there."""
     import verify_hertz
-    from tiknee.solver import model as model_module
 
-    calls = []
-    original = model_module.Model._max_frequency
+    def replace(k, omega):
+        if k == 0:  # the unscaled model: its own omega
+            replace.omega0 = omega
+            return omega
+        if k == 1 or second_round == "stalls":
+            return replace.omega0 / 1.2 * (1.0 - 1e-3)  # a second round closes 0.1 % of the gap
+        return replace.omega0 / 6.0
 
-    def stalling(self, *args, **kw):
-        omega, mode = original(self, *args, **kw)
-        if len(calls) >= 2:  # from the second scaling round on, the first round's value again
-            omega = calls[1]
-        calls.append(omega)
-        return omega, mode
-
-    monkeypatch.setattr(model_module.Model, "_max_frequency", stalling)
-    monkeypatch.setattr(model_module, "TARGET_REACHED", 1e-12)  # the first round does not count as there
+    calls = _counted_estimates(monkeypatch, replace)
     _, model, _ = verify_hertz.build(h_min=0.6, layer=2.0, nu=0.45, law="svk")
     ts = model.time_step
     assert len(calls) == 3
-    assert ts.dt == pytest.approx(ts.safety * 2.0 / calls[1], rel=1e-12)
-    assert ts.dt < 6.0 * ts.dt_stable
+    assert ts.dt == pytest.approx(ts.safety * 2.0 / calls[-1][0], rel=1e-12)
+    assert ts.dt == pytest.approx((1.2 if second_round == "stalls" else 6.0) * ts.dt_stable, rel=2e-3)
 
 
 @pytest.mark.slow

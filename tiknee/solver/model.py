@@ -16,7 +16,7 @@ from .rigid import BodyData
 from .state import ForceBuffers, State
 from .springs import SpringData
 from .ties import TieData
-from .timestep import TimeStepReport, density_scale_to, element_time_steps, max_frequency
+from .timestep import ESTIMATE_TOL, TimeStepReport, density_scale_to, element_time_steps, max_frequency
 from .types import as_real, int_array, real_array, vec3_array
 
 TARGET_REACHED = 1e-4
@@ -28,18 +28,18 @@ used stays the estimate's own limit where that is lower, so the margin costs no 
 
 TARGET_ESTIMATE_TOL = 1e-2
 """ARPACK's tolerance for the unscaled model's largest frequency when mass scaling follows it
-(``dt_target_factor`` above 1). That estimate only sets the target (the factor times its step)
-and the elements' first calibration; the step used is the scaled model's own limit, estimated
-to ``max_frequency``'s 1e-4. A Ritz value never exceeds the top eigenvalue, so a loose estimate
-can only lengthen the target a little (measured: 0.2 % on the bonded layer of
-``scenarios/verify_hertz.py``, 2e-6 on the 1 mm knee), never make the step unstable; it takes
-21 products on the layer at 11 268 elements against 111 at 1e-4."""
+(``dt_target_factor`` above 1). That estimate only sets the target (the factor times its step),
+the elements' first calibration and the report's unscaled step; the step used is the scaled
+model's own limit, estimated to :data:`~tiknee.solver.timestep.ESTIMATE_TOL`. A Ritz value never
+exceeds the top eigenvalue, so a loose estimate can only lengthen the target a little, never
+make the step unstable (docs/benchmarks.md has the measurements)."""
 
 SCALING_STALLED = 0.1
-"""A mass-scaling round that closes less than this fraction of the gap left to the target ends
-the scaling: the top mode then sits where scaling does not reach it (the 1 mm knee's rounds 4
-to 6 moved omega by -0.05 %, +0.03 % and -0.01 % with 3.2 % left to go), and further rounds
-only repeat the estimate."""
+"""A mass-scaling round after the first that closes less than this fraction of the gap the
+round before it left to the target ends the scaling: the top mode then sits where scaling does
+not reach it, and further rounds only repeat the estimate. The first round is exempt: its
+shortfall measures how well the element estimate fits, which the next round's calibration
+corrects."""
 
 
 class Model:
@@ -59,7 +59,6 @@ class Model:
     def __init__(self):  # use from_mesh
         self.groups: list[ElementGroup] = []
         self.contacts: list = []
-        self._product = None  # device arrays (u, f) of internal_force_np, made on its first call
 
     @classmethod
     def from_mesh(cls, mesh, materials: Mapping[str, object], *, fibres: Mapping[str, np.ndarray] | None = None,
@@ -168,9 +167,8 @@ class Model:
     def _time_step_and_mass_scaling(self, per_part, free, dt_target, dt_target_factor, dt_safety, bodies,
                                     rigid_parts) -> tuple[np.ndarray, dict]:
         """The stable time step, the mass scaling that reaches ``dt_target`` and the springs' limit;
-        sets ``dt``, ``omega_max`` (its mode ``top_mode``, a displacement (n, 3)) and ``time_step``;
-        returns the lumped nodal mass and the added mass per part (the bodies' contact mass joins
-        it later).
+        sets ``dt``, ``omega_max`` and ``time_step``; returns the lumped nodal mass and the added
+        mass per part (the bodies' contact mass joins it later).
 
         The element estimate L / c ranks the elements; the model's own largest frequency
         (:func:`~tiknee.solver.timestep.max_frequency`, each mass-scaling round started from the
@@ -185,7 +183,8 @@ class Model:
         factor = {part: np.ones(g.n_elem) for part, (g, _, _) in per_part.items()}
         node_mass = self._lumped_mass(per_part, factor)
         scaling = dt_target_factor is not None and dt_target_factor > 1.0
-        omega, mode = self._max_frequency(node_mass, free, buffers, tol=TARGET_ESTIMATE_TOL if scaling else None)
+        omega, mode = self._max_frequency(node_mass, free, buffers,
+                                          tol=TARGET_ESTIMATE_TOL if scaling else ESTIMATE_TOL)
         dt_stable = dt_safety * 2.0 / omega if omega > 0 else dt_safety * dt_min
         # calibration: the true stable step over the smallest element estimate (1 when nothing vibrates)
         calibration = (2.0 / omega) / dt_min if omega > 0 else 1.0
@@ -202,15 +201,18 @@ class Model:
         if dt_target is not None and dt_target > dt_stable:
             # Scale the densities of the elements below the target, check the scaled model's own
             # largest frequency, and scale further where the element estimate was optimistic.
-            gap = 1.0 - dt_stable / dt_target
+            gap = None  # the share of the target the last round left to go
             for _ in range(6):
                 factor = {part: density_scale_to(calibration * dt_e, dt_safety, dt_target)
                           for part, (_, dt_e, _) in per_part.items()}
                 node_mass = self._lumped_mass(per_part, factor)
                 omega, mode = self._max_frequency(node_mass, free, buffers, start=mode)
-                dt = min(dt_target, dt_safety * 2.0 / omega)
+                if not np.isfinite(omega):
+                    raise RuntimeError("the mass-scaled model's largest frequency is not finite: its internal forces "
+                                       "at the reference state are not")
+                dt = min(dt_target, dt_safety * 2.0 / omega) if omega > 0 else dt_target
                 left = 1.0 - dt / dt_target
-                if left <= TARGET_REACHED or left > (1.0 - SCALING_STALLED) * gap:
+                if left <= TARGET_REACHED or (gap is not None and left > (1.0 - SCALING_STALLED) * gap):
                     break
                 gap = left
                 calibration *= dt / dt_target
@@ -222,7 +224,7 @@ class Model:
             scaled[part] = int(np.count_nonzero(factor[part] > 1.0))
         for part in rigid_parts:
             mass[part] = float(self._rigid_mass[self.mesh.part_nodes(part)].sum())
-        self.omega_max, self.top_mode = omega, mode
+        self.omega_max = omega
         dt_s, k = self._spring_time_step(node_mass, bodies)
         if k is not None and dt_safety * dt_s < dt:
             dt = dt_safety * dt_s
@@ -376,16 +378,16 @@ class Model:
         """
         from .kernels import nodal_sum
         buffers = ForceBuffers(self) if buffers is None else buffers
-        if self._product is None:  # kept: the frequency estimates take hundreds of products
-            self._product = (ti.Vector.ndarray(3, float, self.n_nodes), ti.Vector.ndarray(3, float, self.n_nodes))
-        u_dev, f_dev = self._product
+        if buffers.product is None:  # kept in the buffers: an estimate takes tens to hundreds of products
+            buffers.product = (ti.Vector.ndarray(3, float, self.n_nodes), ti.Vector.ndarray(3, float, self.n_nodes))
+        u_dev, f_dev = buffers.product
         u_dev.from_numpy(as_real(u))
         self.compute_internal_forces(u_dev, buffers)
         nodal_sum(buffers.slot_f, self.adj_start, self.adj, f_dev)
         return f_dev.to_numpy()
 
     def _max_frequency(self, node_mass: np.ndarray, free: np.ndarray, buffers, start=None,
-                       tol: float | None = None) -> tuple[float, np.ndarray]:
+                       tol: float = ESTIMATE_TOL) -> tuple[float, np.ndarray]:
         # the operator is the force difference about the reference state, which carries forces of
         # its own where a part is prestressed (a ligament's reference strain, springs with rest
         # lengths of their own); the branch is taken from the settings, not from f(0), whose
@@ -395,7 +397,7 @@ class Model:
                                                       for g in self.groups)
         f0 = self.constrained_force_np(np.zeros((self.n_nodes, 3)), buffers) if prestressed else 0.0
         return max_frequency(lambda u: self.constrained_force_np(u, buffers) - f0, node_mass, free,
-                             self.power_iteration_scale, start=start, **({} if tol is None else {"tol": tol}))
+                             self.power_iteration_scale, start=start, tol=tol)
 
     def constrained_force_np(self, u: np.ndarray, buffers: ForceBuffers | None = None) -> np.ndarray:
         """Internal forces as the integrator sees them: tied slaves placed by T, their forces passed

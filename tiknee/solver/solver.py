@@ -339,8 +339,9 @@ class Solver:
         above its reference value; a step that was stable at the start would then oscillate
         without converging. The estimate (:func:`~tiknee.solver.timestep.max_frequency`) is
         linearised about the current displacements, with the materials in force (the State's).
-        It starts from the model's top mode at its reference state (``Model.top_mode``, which the
-        build repeats bitwise), so a resumed run repeats it bitwise too.
+        It starts from the same seeded vector every time, so a resumed run repeats it bitwise (not
+        from the build's top mode: a converged mode holds almost nothing of a mode elsewhere that
+        stiffening has raised above it, which is what this check is for).
         """
         m, s = self.model, self.state
         if self._probe is None:  # buffers of its own, with the State's materials in force
@@ -351,7 +352,7 @@ class Solver:
         u = s.node_u.to_numpy()
         f0 = m.constrained_force_np(u, self._probe)
         omega, _ = max_frequency(lambda du: m.constrained_force_np(u + du, self._probe) - f0, m.node_mass_np,
-                                 m.node_free_np, m.power_iteration_scale, start=m.top_mode)
+                                 m.node_free_np, m.power_iteration_scale)
         dt_max = m.time_step.safety * 2.0 / omega * self.damping.dt_fraction if omega > 0 else self.dt
         if dt_max < self.dt:
             self.dt_history.append((self.time, dt_max, omega))

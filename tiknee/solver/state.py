@@ -37,8 +37,9 @@ from .types import real_array
 
 class ForceBuffers:
     """What the internal-force terms write: the slot forces, the material parameters in force, the
-    energy scratch and the springs' axial forces. A State is one; the model's build uses one of
-    its own for the stable-step estimate, before any State exists."""
+    energy scratch and the springs' axial forces, and the displacement and force arrays of the
+    host's force products (:meth:`Model.internal_force_np`). A State is one; the model's build
+    uses one of its own for the stable-step estimate, before any State exists."""
 
     def __init__(self, model, params=None):
         # params: the kernel parameters to use (shared, e.g. a State's); None: the reference materials'
@@ -48,6 +49,7 @@ class ForceBuffers:
                                                          for g in model.groups]
         self.scratch = [g.new_scratch() for g in model.groups]
         self.spring_force = model.springs.new_force_array()
+        self.product = None  # the (u, f) device arrays of Model.internal_force_np, made on its first call
 
 
 class State(ForceBuffers):

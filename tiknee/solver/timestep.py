@@ -12,9 +12,11 @@ class TimeStepReport:
     """What sets the time step.
 
     dt : s, the step used; dt_stable : s, safety x the smallest element (or spring) limit before
-    mass scaling; controlling : which element or spring sets it (the one holding most strain
-    energy in the model's highest mode, or a spring whose own limit is lower); length : mm and
-    wave_speed : mm/s of that element (NaN for a spring); mass : tonne per part; added_mass :
+    mass scaling (where mass scaling to a factor above 1 follows, from the looser estimate that
+    sets its target, ``tiknee.solver.model.TARGET_ESTIMATE_TOL``); controlling : which element
+    or spring sets it (the one holding most strain energy in the model's highest mode, or a
+    spring whose own limit is lower); length : mm and wave_speed : mm/s of that element (NaN for
+    a spring); mass : tonne per part; added_mass :
     tonne per part from mass scaling (zero without it), and per rigid body given mass as a
     contact master (key "body 'name' (contact)"); scaled_elements : count per part.
     """
@@ -44,6 +46,10 @@ class TimeStepReport:
         return "\n".join(lines)
 
 
+ESTIMATE_TOL = 1e-4
+"""ARPACK's tolerance for the largest frequency that sets a time step (:func:`max_frequency`)."""
+
+
 def element_time_steps(length: np.ndarray, p_wave_modulus: float, density: float) -> tuple[np.ndarray, float]:
     """Per-element critical steps L / c with c = sqrt(M / rho) the dilatational wave speed (mm/s)."""
     c = float(np.sqrt(p_wave_modulus / density))
@@ -55,7 +61,7 @@ def density_scale_to(dt_elem: np.ndarray, safety: float, dt_target: float) -> np
     return np.maximum(1.0, (dt_target / (safety * dt_elem)) ** 2)
 
 
-def max_frequency(apply_k, mass: np.ndarray, free: np.ndarray, scale: float, *, tol: float = 1e-4,
+def max_frequency(apply_k, mass: np.ndarray, free: np.ndarray, scale: float, *, tol: float = ESTIMATE_TOL,
                   start: np.ndarray | None = None, seed: int = 0) -> tuple[float, np.ndarray]:
     """Largest circular frequency (rad/s) of the lumped-mass system, and its mode shape.
 
