@@ -268,7 +268,9 @@ def test_forces_identical_run_to_run():
 
     buf = ForceBuffers(model)
     first = model.internal_force_np(u, buf)
+    kept = buf.product
     model.internal_force_np(-2.0 * u, buf)
+    assert buf.product is kept
     assert model.internal_force_np(u, buf).tobytes() == runs[0] == first.tobytes()
 
 

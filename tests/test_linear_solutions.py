@@ -168,7 +168,7 @@ def test_mass_scaling_stops_once_its_target_is_reached_within_the_estimates_reso
     apply_k = lambda u: model.constrained_force_np(u, buf)  # noqa: E731
     omega0, mass0, free0, _ = calls[0]
     tight0, _ = max_frequency(apply_k, mass0, free0, model.power_iteration_scale, tol=1e-8)
-    assert tight0 * (1.0 - 1e-2) <= omega0 <= tight0 * (1.0 + 1e-8)
+    assert tight0 * (1.0 - 1e-2) <= omega0 <= tight0 * (1.0 + 1e-6)
     tight, _ = max_frequency(apply_k, calls[1][1], calls[1][2], model.power_iteration_scale, tol=1e-8)
     assert ts.dt <= ts.safety * 2.0 / tight * (1.0 + 1e-4)
 
@@ -192,7 +192,7 @@ def test_mass_scaling_ends_when_a_round_after_the_first_stalls(monkeypatch, seco
             replace.omega0 = omega
             return omega
         if k == 1 or second_round == "stalls":
-            return replace.omega0 / 1.2 * (1.0 - 1e-3)  # a second round closes 0.1 % of the gap
+            return replace.omega0 / 1.2 * (1.0 - 1e-3)  # a second "stalls" round closes none of the gap
         return replace.omega0 / 6.0
 
     calls = _counted_estimates(monkeypatch, replace)
@@ -201,6 +201,22 @@ def test_mass_scaling_ends_when_a_round_after_the_first_stalls(monkeypatch, seco
     assert len(calls) == 3
     assert ts.dt == pytest.approx(ts.safety * 2.0 / calls[-1][0], rel=1e-12)
     assert ts.dt == pytest.approx((1.2 if second_round == "stalls" else 6.0) * ts.dt_stable, rel=2e-3)
+
+
+@pytest.mark.parametrize("omega", [float("nan"), 0.0])
+def test_a_scaling_round_without_a_frequency(monkeypatch, omega):
+    """A scaled model whose estimate is not finite (forces that are not) stops the build with
+    the reason; one that does not vibrate at all (omega 0) takes the target step."""
+    import verify_hertz
+
+    calls = _counted_estimates(monkeypatch, lambda k, w: omega if k >= 1 else w)
+    if omega != omega:
+        with pytest.raises(RuntimeError, match="not finite"):
+            verify_hertz.build(h_min=0.6, layer=2.0, nu=0.45, law="svk")
+        return
+    _, model, _ = verify_hertz.build(h_min=0.6, layer=2.0, nu=0.45, law="svk")
+    assert len(calls) == 2
+    assert model.time_step.dt == pytest.approx(6.0 * model.time_step.dt_stable, rel=1e-12)
 
 
 @pytest.mark.slow

@@ -185,6 +185,9 @@ class Model:
         scaling = dt_target_factor is not None and dt_target_factor > 1.0
         omega, mode = self._max_frequency(node_mass, free, buffers,
                                           tol=TARGET_ESTIMATE_TOL if scaling else ESTIMATE_TOL)
+        if not np.isfinite(omega):
+            raise RuntimeError("the model's largest frequency is not finite: its internal forces at the reference "
+                               "state are not")
         dt_stable = dt_safety * 2.0 / omega if omega > 0 else dt_safety * dt_min
         # calibration: the true stable step over the smallest element estimate (1 when nothing vibrates)
         calibration = (2.0 / omega) / dt_min if omega > 0 else 1.0
@@ -208,8 +211,8 @@ class Model:
                 node_mass = self._lumped_mass(per_part, factor)
                 omega, mode = self._max_frequency(node_mass, free, buffers, start=mode)
                 if not np.isfinite(omega):
-                    raise RuntimeError("the mass-scaled model's largest frequency is not finite: its internal forces "
-                                       "at the reference state are not")
+                    raise RuntimeError("the mass-scaled model's largest frequency is not finite: its internal "
+                                       "forces at the reference state are not")
                 dt = min(dt_target, dt_safety * 2.0 / omega) if omega > 0 else dt_target
                 left = 1.0 - dt / dt_target
                 if left <= TARGET_REACHED or (gap is not None and left > (1.0 - SCALING_STALLED) * gap):

@@ -12,11 +12,11 @@ class TimeStepReport:
     """What sets the time step.
 
     dt : s, the step used; dt_stable : s, safety x the smallest element (or spring) limit before
-    mass scaling (where mass scaling to a factor above 1 follows, from the looser estimate that
-    sets its target, ``tiknee.solver.model.TARGET_ESTIMATE_TOL``); controlling : which element
-    or spring sets it (the one holding most strain energy in the model's highest mode, or a
-    spring whose own limit is lower); length : mm and wave_speed : mm/s of that element (NaN for
-    a spring); mass : tonne per part; added_mass :
+    mass scaling; controlling : which element or spring sets it (the one holding most strain
+    energy in the model's highest mode, or a spring whose own limit is lower); length : mm and
+    wave_speed : mm/s of that element (NaN for a spring). Where mass scaling to a factor above 1
+    follows, dt_stable and the controlling element come from the looser estimate that sets its
+    target (``tiknee.solver.model.TARGET_ESTIMATE_TOL``). mass : tonne per part; added_mass :
     tonne per part from mass scaling (zero without it), and per rigid body given mass as a
     contact master (key "body 'name' (contact)"); scaled_elements : count per part.
     """
