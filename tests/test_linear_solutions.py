@@ -178,29 +178,25 @@ def test_mass_scaling_stops_once_its_target_is_reached_within_the_estimates_reso
     assert [c[3] for c in calls] == [model_module.ESTIMATE_TOL]
 
 
-@pytest.mark.parametrize("second_round", ["stalls", "reaches"])
-def test_mass_scaling_ends_when_a_round_after_the_first_stalls(monkeypatch, second_round):
+def test_mass_scaling_goes_on_after_a_round_that_gains_nothing(monkeypatch):
     """The build sees a first scaling round that reaches only 1.2 times the unscaled step of a
-    6-times target: it leaves 80 % to go, more than nine tenths of the unscaled 83 %, and does not
-    end the scaling (the next round's calibration corrects a first round). A second round that
-    closes less than SCALING_STALLED of the 80 % ends it with its own step; one that reaches the
-    target ends it there."""
+    6-times target and a second that gains nothing on it. The calibration compounds from round
+    to round, so a later round can still gain (the prestrained 3 mm knee's fourth round did,
+    after two that did not): the scaling goes on, and ends where a third round reaches the
+    target."""
     import verify_hertz
 
     def replace(k, omega):
         if k == 0:  # the unscaled model: its own omega
             replace.omega0 = omega
             return omega
-        if k == 1 or second_round == "stalls":
-            return replace.omega0 / 1.2 * (1.0 - 1e-3)  # a second "stalls" round closes none of the gap
-        return replace.omega0 / 6.0
+        return replace.omega0 / 1.2 if k in (1, 2) else replace.omega0 / 6.0
 
     calls = _counted_estimates(monkeypatch, replace)
     _, model, _ = verify_hertz.build(h_min=0.6, layer=2.0, nu=0.45, law="svk")
     ts = model.time_step
-    assert len(calls) == 3
-    assert ts.dt == pytest.approx(ts.safety * 2.0 / calls[-1][0], rel=1e-12)
-    assert ts.dt == pytest.approx((1.2 if second_round == "stalls" else 6.0) * ts.dt_stable, rel=2e-3)
+    assert len(calls) == 4
+    assert ts.dt == pytest.approx(6.0 * ts.dt_stable, rel=1e-12)
 
 
 @pytest.mark.parametrize("omega", [float("nan"), 0.0])

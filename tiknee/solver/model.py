@@ -34,13 +34,6 @@ model's own limit, estimated to :data:`~tiknee.solver.timestep.ESTIMATE_TOL`. A 
 exceeds the top eigenvalue, so a loose estimate can only lengthen the target a little, never
 make the step unstable (docs/benchmarks.md has the measurements)."""
 
-SCALING_STALLED = 0.1
-"""A mass-scaling round after the first that closes less than this fraction of the gap the
-round before it left to the target ends the scaling: the top mode then sits where scaling does
-not reach it, and further rounds only repeat the estimate. The first round is exempt: its
-shortfall measures how well the element estimate fits, which the next round's calibration
-corrects."""
-
 
 class Model:
     """Constant device data of a finite-element model; build it with :meth:`from_mesh`.
@@ -204,7 +197,6 @@ class Model:
         if dt_target is not None and dt_target > dt_stable:
             # Scale the densities of the elements below the target, check the scaled model's own
             # largest frequency, and scale further where the element estimate was optimistic.
-            gap = None  # the share of the target the last round left to go
             for _ in range(6):
                 factor = {part: density_scale_to(calibration * dt_e, dt_safety, dt_target)
                           for part, (_, dt_e, _) in per_part.items()}
@@ -214,11 +206,9 @@ class Model:
                     raise RuntimeError("the mass-scaled model's largest frequency is not finite: its internal "
                                        "forces at the reference state are not")
                 dt = min(dt_target, dt_safety * 2.0 / omega) if omega > 0 else dt_target
-                left = 1.0 - dt / dt_target
-                if left <= TARGET_REACHED or (gap is not None and left > (1.0 - SCALING_STALLED) * gap):
+                if dt >= dt_target * (1.0 - TARGET_REACHED):
                     break
-                gap = left
-                calibration *= dt / dt_target
+                calibration *= dt / dt_target  # compounds: a round that gained nothing can precede one that does
         mass, added, scaled = {}, {}, {}
         for part, (g, _, _) in per_part.items():
             m_e = g.material.density * g.ref["node_volume"]
