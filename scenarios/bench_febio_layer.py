@@ -38,7 +38,6 @@ import xml.etree.ElementTree as ET
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-GAP = 1e-3  # mm, the sphere's start above the layer (scenarios/verify_hertz.py)
 
 
 def write_feb(path: Path, h_min: float, nu: float, indentation: float, contact_tolerance: float) -> dict:
@@ -69,7 +68,7 @@ def write_feb(path: Path, h_min: float, nu: float, indentation: float, contact_t
     ET.SubElement(bc, "rb").text = load.find("rb").text
     ET.SubElement(bc, "dof").text = "z"
     # the force's load curve runs 0 -> -F/4; scaled so that it ends at the indentation plus the gap
-    scale = (indentation + GAP) / (verify_hertz.FORCE / 4)
+    scale = (indentation + verify_hertz.GAP) / (verify_hertz.FORCE / 4)
     ET.SubElement(bc, "value", lc=load.find("value").get("lc")).text = repr(scale)
     ET.SubElement(bc, "relative").text = "0"
     root.find("Contact/contact/tolerance").text = repr(contact_tolerance)

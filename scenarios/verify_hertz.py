@@ -32,6 +32,7 @@ import numpy as np
 from tiknee.verify.analytic import hertz_sphere_on_half_space
 
 R, FORCE, E, NU = 20.0, 100.0, 25.0, 0.3
+GAP = 1e-3  # mm, the sphere's surface above the block or layer at the start
 
 
 def hertz() -> dict:
@@ -62,7 +63,7 @@ def setup(h_min: float = 0.25, size: float = 30.0, layer: float | None = None, g
     cap = grid_hex(cap_x, cap_x, np.array([0.0, 1.0]), part="sphere")
     cx = cap.nodes
     r2 = cx[:, 0] ** 2 + cx[:, 1] ** 2
-    z = 1e-3 + R - np.sqrt(R * R - r2) + cx[:, 2]  # sphere surface just above the block
+    z = GAP + R - np.sqrt(R * R - r2) + cx[:, 2]  # sphere surface just above the block
     cap = Mesh(np.column_stack([cx[:, 0], cx[:, 1], z]), cap.blocks, cap.node_sets, cap.surfaces)
     mesh = join_meshes({"block": block, "sphere": cap})  # parts block and sphere, sets block_xmin, ...
     if law not in ("linear", "svk"):
@@ -71,7 +72,7 @@ def setup(h_min: float = 0.25, size: float = 30.0, layer: float | None = None, g
     mat = (LinearElastic if law == "linear" else StVenantKirchhoff)(E, nu, 1e-9)
     bottom = (0, 1, 2) if layer is not None else (2,)
     fixed = [FixedDofs("block_xmin", (0,)), FixedDofs("block_ymin", (1,)), FixedDofs("block_zmin", bottom)]
-    body = RigidBody("sphere", part="sphere", ref_point=(0.0, 0.0, R + 1e-3), fixed_dofs=(0, 1, 3, 4, 5))
+    body = RigidBody("sphere", part="sphere", ref_point=(0.0, 0.0, R + GAP), fixed_dofs=(0, 1, 3, 4, 5))
     contact = ContactPair("indent", slave="block_zmax", master="sphere_zmin")
     return {"mesh": mesh, "materials": {"block": mat, "sphere": mat}, "fixed": fixed, "bodies": [body],
             "contacts": [contact], "formulations": {"block": formulation}}
@@ -113,7 +114,7 @@ def run(layer: float | None = None, h_min: float = 0.25, nu: float = NU, law: st
            "nu": nu, "law": law, "formulation": formulation,
            "peak_pressure": c["peak_pressure"], "peak_at": c["peak_location"].tolist(),
            "contact_radius": contact_radius(mesh, res), "total_force": -4.0 * float(c["total_force"][2]),
-           "indentation": float(-res.body["u"][0, 2] - 1e-3), "max_penetration": float(-c["gap"].min()),
+           "indentation": float(-res.body["u"][0, 2] - GAP), "max_penetration": float(-c["gap"].min()),
            "grid_builds": c["grid_builds"], "dt": res.dt}
     return out
 

@@ -150,7 +150,8 @@ def test_mass_scaling_stops_once_its_target_is_reached_within_the_estimates_reso
     """The bonded layer of scenarios/verify_hertz.py scaled to 6 times its stable step: one
     scaling round reaches the target to within the largest frequency's resolution (5e-5), so the
     build takes two estimates (unscaled, scaled), not more rounds chasing the estimate's scatter,
-    and the step is the target's to that resolution. The unscaled estimate, asked to 1e-2 since
+    and the step is the target's to that resolution and no more than the scaled model's own
+    limit. The unscaled estimate, asked to 1e-2 since
     it only sets the target, lies within 1 % below the same estimate to 1e-8 (a Ritz value never
     exceeds the top eigenvalue); the scaled one is asked to 1e-4, and the step used is stable by
     the scaled model's estimate to 1e-8. Without mass scaling the only estimate is asked to 1e-4."""
@@ -164,6 +165,7 @@ def test_mass_scaling_stops_once_its_target_is_reached_within_the_estimates_reso
     ts = model.time_step
     assert [c[3] for c in calls] == [model_module.TARGET_ESTIMATE_TOL, model_module.ESTIMATE_TOL]
     assert ts.dt == pytest.approx(6.0 * ts.dt_stable, rel=model_module.TARGET_REACHED)
+    assert ts.dt <= ts.safety * 2.0 / calls[-1][0] * (1 + 1e-12)
     buf = ForceBuffers(model)
     apply_k = lambda u: model.constrained_force_np(u, buf)  # noqa: E731
     omega0, mass0, free0, _ = calls[0]

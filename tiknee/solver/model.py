@@ -178,9 +178,7 @@ class Model:
         scaling = dt_target_factor is not None and dt_target_factor > 1.0
         omega, mode = self._max_frequency(node_mass, free, buffers,
                                           tol=TARGET_ESTIMATE_TOL if scaling else ESTIMATE_TOL)
-        if not np.isfinite(omega):
-            raise RuntimeError("the model's largest frequency is not finite: its internal forces at the reference "
-                               "state are not")
+        _finite(omega, "the model's")
         dt_stable = dt_safety * 2.0 / omega if omega > 0 else dt_safety * dt_min
         # calibration: the true stable step over the smallest element estimate (1 when nothing vibrates)
         calibration = (2.0 / omega) / dt_min if omega > 0 else 1.0
@@ -202,9 +200,7 @@ class Model:
                           for part, (_, dt_e, _) in per_part.items()}
                 node_mass = self._lumped_mass(per_part, factor)
                 omega, mode = self._max_frequency(node_mass, free, buffers, start=mode)
-                if not np.isfinite(omega):
-                    raise RuntimeError("the mass-scaled model's largest frequency is not finite: its internal "
-                                       "forces at the reference state are not")
+                _finite(omega, "the mass-scaled model's")
                 dt = min(dt_target, dt_safety * 2.0 / omega) if omega > 0 else dt_target
                 if dt >= dt_target * (1.0 - TARGET_REACHED):
                     break
@@ -484,6 +480,13 @@ class Model:
     @property
     def n_elements(self) -> int:
         return sum(g.n_elem for g in self.groups)
+
+
+def _finite(omega: float, whose: str) -> None:
+    """Stop the build where a largest-frequency estimate is not finite (its forces are not)."""
+    if not np.isfinite(omega):
+        raise RuntimeError(f"{whose} largest frequency is not finite: its internal forces at the reference state "
+                           "are not")
 
 
 def _check_parts(mesh, materials, rigid_parts, formulations) -> None:
