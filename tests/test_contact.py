@@ -310,3 +310,34 @@ def test_coincident_nodes_warn_only_where_the_model_declares_no_interface():
         Model.from_mesh(mesh, {"block": MAT, "lid": MAT}, fixed=SYMMETRY,
                         contacts=[ContactPair("stack", slave="lid_zmin", master="block_zmax")])
         Model.from_mesh(mesh, {"block": MAT, "lid": MAT}, fixed=SYMMETRY, ties=[Tie("glue", "lid_zmin", "block_zmax")])
+
+
+def test_candidate_lists_miss_no_triangle_the_grid_cells_give():
+    """A plate pressed into a tetrahedral block and slid across it (the grid is rebuilt as it
+    goes): with each slave's candidates cut to the triangles within search + margin of it at the
+    grid's build, every state is bit for bit the one found with the whole grid cell as candidates,
+    and the cut lists hold fewer triangles."""
+    def run(reach_scale):
+        mesh = combine(block=(box_tet((6, 6, 2), (6.0, 6.0, 2.0)), (0, 0, 0)),
+                       plate=(box_hex((3, 3, 1), (3.0, 3.0, 1.0)), (0.5, 0.5, 2.05)))
+        model = Model.from_mesh(mesh, {"block": MAT, "plate": MAT}, fixed=SYMMETRY,
+                                bodies=[RigidBody("plate", part="plate", fixed_dofs=(0, 1, 2, 3, 4, 5))],
+                                contacts=[ContactPair("top", slave="plate_zmin", master="block_zmax")])
+        cp = model.contacts[0]
+        cp.reach = cp.reach * reach_scale
+        solver = Solver(model)
+        out = []
+        for k, dx in enumerate((0.0, 0.6, 1.2, 1.8)):
+            ctrl = model.control().prescribe_body("plate", 2, -0.12).prescribe_body("plate", 0, dx)
+            out.append(solver.solve_step(LoadStep(f"s{k}", ctrl, ramp_steps=200, tol_force=1e-5, tol_disp=1e-5)))
+        cs = solver.state.contacts[0]
+        return out, cs.n_builds, int(cs.sl_start.to_numpy()[-1])
+
+    cut, builds, n_cut = run(1.0)
+    whole, _, n_whole = run(1e30)
+    assert builds >= 3  # the slide rebuilt the grid and the lists
+    assert n_cut < 0.8 * n_whole
+    for a, b in zip(cut, whole):
+        assert a.n_steps == b.n_steps
+        assert np.array_equal(a.u, b.u)
+        assert np.array_equal(a.contact["top"]["normal_force"], b.contact["top"]["normal_force"])

@@ -3,8 +3,8 @@
 Each pass has slave nodes (the nodes of a slave surface) and a master surface (triangles; quads
 are split along their 0-2 diagonal). Every increment, in parallel over slave nodes:
 
-1. narrow phase: the closest point on the master triangles listed in the slave's grid cell
-   (Ericson's closest point on a triangle), with barycentric weights w; the contact normal n is
+1. narrow phase: the closest point on the slave's candidate master triangles (Ericson's closest
+   point on a triangle), with barycentric weights w; the contact normal n is
    the w-interpolation of the master's area-weighted nodal normals (continuous across facet
    edges; ``smooth_normals=False`` takes the facet normal), and the gap g = (x - x_master) . n,
    < 0 when penetrating;
@@ -30,8 +30,9 @@ are split along their 0-2 diagonal). Every increment, in parallel over slave nod
    all sums are in a fixed order and results are identical run to run.
 
 Broad phase: a uniform grid over the master surface, each triangle listed in every cell its
-bounding box (inflated by search + margin) touches; rebuilt only when a contact node has moved
-more than margin / 2 since the last build. Pressure is a slave node's normal force over its
+bounding box (inflated by search + margin) touches, and each slave's candidates: the triangles of
+its cell within search + margin of it (``ContactPass.reach``); both rebuilt only when a contact node
+has moved more than margin / 2 since the last build. Pressure is a slave node's normal force over its
 tributary area (the row sum of the consistent surface mass matrix).
 """
 
@@ -187,6 +188,11 @@ class ContactPass:
         self.tri_edge.from_numpy(boundary_flags(tris))
         self.margin = 0.25 * mean_edge
         self.cell = 0.5 * mean_edge
+        # Each slave's candidates, listed when the grid is built: the triangles within reach of it
+        # then. Until the next build no node moves more than margin / 2, so a triangle that comes
+        # within search of a slave was within search + margin of it at the build: the lists miss
+        # none that the grid cell would give (tested), and hold a fraction of a cell's triangles.
+        self.reach = self.search + self.margin
         self.n_slave, self.n_tri, self.n_master = len(self.slave_nodes), len(tris), len(self.master_nodes)
         self.slot_offset = slot_offset
         self.sub_surfaces = {k: np.isin(self.slave_nodes, v) for k, v in sub_surfaces.items()}
@@ -233,6 +239,11 @@ class ContactPass:
         _grid_fill(self.tri, X, u, cs.cell_count, cs.cell_start, cs.cell_items, *lo, h, *dims,
                    self.search + self.margin)
         _sort_lists(cs.cell_start, cs.cell_items, False)
+        total = _slave_list_count(self.sl_node, X, u, self.tri, cs.cell_start, cs.cell_items, *lo, h, *dims,
+                                  self.reach, cs.sl_count, cs.sl_start)
+        cs.sl_items = int_array(np.zeros(max(int(total), 1), np.int64))
+        _slave_list_fill(self.sl_node, X, u, self.tri, cs.cell_start, cs.cell_items, *lo, h, *dims, self.reach,
+                         cs.sl_start, cs.sl_items)
         _copy_nodes(self.cn, u, cs.u_build)
         cs.n_builds += 1
         cs.grid_ready = True
@@ -251,13 +262,12 @@ class ContactPass:
                 cs.grid_ready = False
         if not cs.grid_ready:
             self._build_grid(cs, X, X_np, u)
-        lo, h, d = cs.grid_origin, cs.grid_h, cs.grid_dims
         ser = self._serial
         _triangle_geometry(self.tri, X, u, cs.tri_x, cs.tri_sphere, ser["tri"])
         _corner_normals(self.mn_start, self.mn_adj, cs.tri_x, cs.tri_cn, 1 if self.spec.smooth_normals else 0,
                         ser["master"])
-        _narrow_phase(self.sl_node, X, u, v, mass, minv, self.tri, cs.tri_x, cs.tri_cn, cs.tri_sphere, cs.cell_start,
-                      cs.cell_items, *lo, h, *d, self.search, self.extension, self.tri_edge,
+        _narrow_phase(self.sl_node, X, u, v, mass, minv, self.tri, cs.tri_x, cs.tri_cn, cs.tri_sphere, cs.sl_start,
+                      cs.sl_items, self.search, self.extension, self.tri_edge,
                       self.gain * self.spec.multiplier_step / (dt * dt), self.gain * self.spec.penalty / (dt * dt),
                       self.spec.damping, cs.mult, cs.fn, cs.gap, cs.facet, cs.w, cs.n, slot, self.slot_offset,
                       ser["slave"])
@@ -300,7 +310,8 @@ class ContactState:
     weights), n (contact normal) of the last increment. Per master triangle: tri_x (its current
     vertices), tri_sphere (bounding sphere), tri_cn (corner normals), tri_count / tri_start /
     bucket (its slaves, sorted). The broad-phase grid (cell_count, cell_start, cell_items over
-    grid_dims cells of grid_h mm from grid_origin), u_build (the contact nodes' displacements
+    grid_dims cells of grid_h mm from grid_origin), the slaves' candidates (sl_start, sl_items, in
+    ascending order; sl_count scratch), u_build (the contact nodes' displacements
     when it was built), moved (scratch), grid_ready, since_check and n_builds.
     """
 
@@ -316,6 +327,9 @@ class ContactState:
         self.tri_count = int_array(np.zeros(n_tri, np.int64))
         self.tri_start = int_array(np.zeros(n_tri + 1, np.int64))
         self.bucket = int_array(np.zeros(max(n_slave, 1), np.int64))
+        self.sl_count = int_array(np.zeros(max(n_slave, 1), np.int64))
+        self.sl_start = int_array(np.zeros(n_slave + 1, np.int64))
+        self.sl_items = int_array(np.zeros(1, np.int64))
         self.u_build = vec3_array(np.zeros((len(cp.contact_nodes), 3)))
         self.moved = real_array(np.zeros(1))
         self.n_builds = 0
@@ -477,10 +491,53 @@ def _corner_normals(mn_start: INT, mn_adj: INT, tri_x: VEC3, tri_cn: VEC3, smoot
                 tri_cn[mn_adj[e]] = nj
 
 
+@ti.func
+def _slave_candidates(sl_node: ti.template(), X: ti.template(), u: ti.template(), tri: ti.template(),
+                      start: ti.template(), items: ti.template(), s, ox: float, oy: float, oz: float, h: float,
+                      nx: ti.i32, ny: ti.i32, nz: ti.i32, reach: float, out: ti.template(), at):
+    """Slave s's candidates: the triangles of its grid cell within ``reach`` of it, in the cell's
+    (ascending) order, written to out[at:] when at >= 0; returns their number."""
+    i = sl_node[s]
+    x = X[i] + u[i]
+    cidx = _cell_of(x, ox, oy, oz, h, nx, ny, nz)
+    cell = (cidx[0] * ny + cidx[1]) * nz + cidx[2]
+    n = 0
+    for q in range(start[cell], start[cell + 1]):
+        t = items[q]
+        a = X[tri[t][0]] + u[tri[t][0]]
+        b = X[tri[t][1]] + u[tri[t][1]]
+        c = X[tri[t][2]] + u[tri[t][2]]
+        w = closest_on_triangle(x, a, b, c)
+        d = x - (w[0] * a + w[1] * b + w[2] * c)
+        if d.dot(d) <= reach * reach:
+            if at >= 0:
+                out[at + n] = t
+            n += 1
+    return n
+
+
+@kernel
+def _slave_list_count(sl_node: INT, X: VEC3, u: VEC3, tri: ti.types.ndarray(ndim=1), start: INT, items: INT,
+                      ox: float, oy: float, oz: float, h: float, nx: ti.i32, ny: ti.i32, nz: ti.i32, reach: float,
+                      count: INT, sl_start: INT) -> ti.i32:
+    for s in range(sl_node.shape[0]):
+        count[s] = _slave_candidates(sl_node, X, u, tri, start, items, s, ox, oy, oz, h, nx, ny, nz, reach, count,
+                                     -1)
+    return _exclusive_scan(count, sl_start)
+
+
+@kernel
+def _slave_list_fill(sl_node: INT, X: VEC3, u: VEC3, tri: ti.types.ndarray(ndim=1), start: INT, items: INT,
+                     ox: float, oy: float, oz: float, h: float, nx: ti.i32, ny: ti.i32, nz: ti.i32, reach: float,
+                     sl_start: INT, sl_items: INT):
+    for s in range(sl_node.shape[0]):
+        _slave_candidates(sl_node, X, u, tri, start, items, s, ox, oy, oz, h, nx, ny, nz, reach, sl_items,
+                          sl_start[s])
+
+
 @kernel
 def _narrow_phase(sl_node: INT, X: VEC3, u: VEC3, v: VEC3, mass: REAL, minv: REAL, tri: ti.types.ndarray(ndim=1),
-                  tri_x: VEC3, tri_cn: VEC3, sphere: ti.types.ndarray(ndim=1), start: INT,
-                  items: INT, ox: float, oy: float, oz: float, h: float, nx: ti.i32, ny: ti.i32, nz: ti.i32,
+                  tri_x: VEC3, tri_cn: VEC3, sphere: ti.types.ndarray(ndim=1), start: INT, items: INT,
                   search: float, extension: float, tri_edge: ti.types.ndarray(ndim=1), mult_step_dt2: float,
                   penalty_dt2: float, zeta: float, mult: REAL, fn: REAL, gap: REAL, facet: INT,
                   w_out: VEC3, n_out: VEC3, slot: VEC3, off: ti.i32, serial: ti.template()):
@@ -488,12 +545,10 @@ def _narrow_phase(sl_node: INT, X: VEC3, u: VEC3, v: VEC3, mass: REAL, minv: REA
     for s in range(sl_node.shape[0]):
         i = sl_node[s]
         x = X[i] + u[i]
-        cidx = _cell_of(x, ox, oy, oz, h, nx, ny, nz)
-        cell = (cidx[0] * ny + cidx[1]) * nz + cidx[2]
         best = search * search
         best_t = -1
         best_w = ti.Vector([0.0, 0.0, 0.0])
-        for q in range(start[cell], start[cell + 1]):
+        for q in range(start[s], start[s + 1]):
             t = items[q]
             sp = sphere[t]
             dc = (x - ti.Vector([sp[0], sp[1], sp[2]])).norm() - sp[3]
