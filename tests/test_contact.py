@@ -13,6 +13,7 @@ from tiknee.solver import ContactPair, FixedDofs, LoadStep, Model, RigidBody, So
 from tiknee.solver.contact import A_MAX, contact_step_radius, surface_pressure, worst_contact_step_radius
 from tiknee.solver.errors import NotConvergedError
 from tiknee.solver.contact_geometry import closest_on_triangle, closest_on_triangle_np, triangles_of
+from tiknee.solver.types import int_array
 
 MAT = StVenantKirchhoff(10.0, 0.3, 1e-9)
 SYMMETRY = [FixedDofs("block_zmin", (2,)), FixedDofs("block_xmin", (0,)), FixedDofs("block_ymin", (1,))]
@@ -315,9 +316,10 @@ def test_coincident_nodes_warn_only_where_the_model_declares_no_interface():
 def test_candidate_lists_miss_no_triangle_the_grid_cells_give():
     """A plate pressed into a tetrahedral block and slid across it (the grid is rebuilt as it
     goes): with each slave's candidates cut to the triangles within search + margin of it at the
-    grid's build, every state is bit for bit the one found with the whole grid cell as candidates,
-    and the cut lists hold fewer triangles."""
-    def run(reach_scale):
+    grid's build, and only the master triangles and nodes around them updated, every state is bit
+    for bit the one found with the whole grid cell as candidates and every master triangle and
+    node updated; the cut lists hold fewer triangles, the active sets fewer nodes."""
+    def run(reach_scale, everything=False):
         mesh = combine(block=(box_tet((6, 6, 2), (6.0, 6.0, 2.0)), (0, 0, 0)),
                        plate=(box_hex((3, 3, 1), (3.0, 3.0, 1.0)), (0.5, 0.5, 2.05)))
         model = Model.from_mesh(mesh, {"block": MAT, "plate": MAT}, fixed=SYMMETRY,
@@ -325,18 +327,24 @@ def test_candidate_lists_miss_no_triangle_the_grid_cells_give():
                                 contacts=[ContactPair("top", slave="plate_zmin", master="block_zmax")])
         cp = model.contacts[0]
         cp.reach = cp.reach * reach_scale
+        if everything:  # every master node and triangle updated
+            def all_active(cs, candidates):
+                cs.act_node, cs.act_tri = int_array(np.arange(cp.n_master)), int_array(np.arange(cp.n_tri))
+                cs.n_active = (cp.n_master, cp.n_tri)
+            cp._set_active = all_active
         solver = Solver(model)
         out = []
         for k, dx in enumerate((0.0, 0.6, 1.2, 1.8)):
             ctrl = model.control().prescribe_body("plate", 2, -0.12).prescribe_body("plate", 0, dx)
             out.append(solver.solve_step(LoadStep(f"s{k}", ctrl, ramp_steps=200, tol_force=1e-5, tol_disp=1e-5)))
         cs = solver.state.contacts[0]
-        return out, cs.n_builds, int(cs.sl_start.to_numpy()[-1])
+        return out, cs.n_builds, int(cs.sl_start.to_numpy()[-1]), cs.n_active[0] / cp.n_master
 
-    cut, builds, n_cut = run(1.0)
-    whole, _, n_whole = run(1e30)
+    cut, builds, n_cut, active = run(1.0)
+    whole, _, n_whole, _ = run(1e30, everything=True)
     assert builds >= 3  # the slide rebuilt the grid and the lists
     assert n_cut < 0.8 * n_whole
+    assert active < 0.8
     for a, b in zip(cut, whole):
         assert a.n_steps == b.n_steps
         assert np.array_equal(a.u, b.u)

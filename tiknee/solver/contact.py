@@ -199,6 +199,7 @@ class ContactPass:
         # static master node -> (triangle, corner) adjacency
         order, start = group_by_key(np.searchsorted(self.master_nodes, tris.ravel()), self.n_master)
         self.mn_start, self.mn_adj = int_array(start), int_array(order)
+        self._tris, self._mn_start_np, self._mn_adj_np = tris, start, order  # host copies (the active sets)
         self.tri = ti.Vector.ndarray(3, ti.i32, self.n_tri)
         self.tri.from_numpy(tris.astype(np.int32))
         self.sl_node = int_array(self.slave_nodes)
@@ -244,9 +245,23 @@ class ContactPass:
         cs.sl_items = int_array(np.zeros(max(int(total), 1), np.int64))
         _slave_list_fill(self.sl_node, X, u, self.tri, cs.cell_start, cs.cell_items, *lo, h, *dims, self.reach,
                          cs.sl_start, cs.sl_items)
+        self._set_active(cs, cs.sl_items.to_numpy()[: int(total)])
         _copy_nodes(self.cn, u, cs.u_build)
         cs.n_builds += 1
         cs.grid_ready = True
+
+    def _set_active(self, cs: "ContactState", candidates: np.ndarray) -> None:
+        """The master nodes and triangles an increment must update until the next build: the corners
+        of every slave's candidates (their normals and reactions), and the triangles around those
+        nodes (whose geometry the normals and the narrow phase read). Every other master node
+        carries no slave: its reaction slot is zeroed once, after the build."""
+        nodes = np.unique(np.searchsorted(self.master_nodes, self._tris[np.unique(candidates)].ravel()))
+        around = [self._mn_adj_np[self._mn_start_np[j]: self._mn_start_np[j + 1]] for j in nodes]
+        tris = np.unique(np.concatenate(around) // 3) if len(around) else np.zeros(0, np.int64)
+        # an empty set is padded with index 0: updating one extra node or triangle changes nothing
+        cs.act_node = int_array(nodes if len(nodes) else np.zeros(1, np.int64))
+        cs.act_tri = int_array(tris if len(tris) else np.zeros(1, np.int64))
+        cs.n_active = (len(nodes), len(tris))
 
     def update(self, cs: "ContactState", X, X_np, u, v, mass, dt: float, slot, minv) -> None:
         """Detection and contact forces for the current displacements, into the slot array;
@@ -262,10 +277,11 @@ class ContactPass:
                 cs.grid_ready = False
         if not cs.grid_ready:
             self._build_grid(cs, X, X_np, u)
+            _zero_slots(slot, self.slot_offset + self.n_slave, self.n_master)
         ser = self._serial
-        _triangle_geometry(self.tri, X, u, cs.tri_x, cs.tri_sphere, ser["tri"])
-        _corner_normals(self.mn_start, self.mn_adj, cs.tri_x, cs.tri_cn, 1 if self.spec.smooth_normals else 0,
-                        ser["master"])
+        _triangle_geometry(cs.act_tri, self.tri, X, u, cs.tri_x, cs.tri_sphere, ser["tri"])
+        _corner_normals(cs.act_node, self.mn_start, self.mn_adj, cs.tri_x, cs.tri_cn,
+                        1 if self.spec.smooth_normals else 0, ser["master"])
         _narrow_phase(self.sl_node, X, u, v, mass, minv, self.tri, cs.tri_x, cs.tri_cn, cs.tri_sphere, cs.sl_start,
                       cs.sl_items, self.search, self.extension, self.tri_edge,
                       self.gain * self.spec.multiplier_step / (dt * dt), self.gain * self.spec.penalty / (dt * dt),
@@ -273,8 +289,8 @@ class ContactPass:
                       ser["slave"])
         _bucket(cs.facet, cs.tri_count, cs.tri_start, cs.bucket, ser["bucket"])
         _sort_lists(cs.tri_start, cs.bucket, ser["bucket"])
-        _master_reactions(self.mn_start, self.mn_adj, cs.tri_start, cs.bucket, cs.fn, cs.w, cs.n, slot,
-                          self.slot_offset + self.n_slave, ser["master"])
+        _master_reactions(cs.act_node, self.mn_start, self.mn_adj, cs.tri_start, cs.bucket, cs.fn, cs.w, cs.n,
+                          slot, self.slot_offset + self.n_slave, ser["master"])
 
     # -- outputs -------------------------------------------------------------------------------
     def result(self, cs: "ContactState", X_np: np.ndarray, u_np: np.ndarray, slot_np: np.ndarray) -> dict:
@@ -330,6 +346,8 @@ class ContactState:
         self.sl_count = int_array(np.zeros(max(n_slave, 1), np.int64))
         self.sl_start = int_array(np.zeros(n_slave + 1, np.int64))
         self.sl_items = int_array(np.zeros(1, np.int64))
+        self.act_node = self.act_tri = None  # the master nodes and triangles updated (set at each build)
+        self.n_active = (0, 0)
         self.u_build = vec3_array(np.zeros((len(cp.contact_nodes), 3)))
         self.moved = real_array(np.zeros(1))
         self.n_builds = 0
@@ -455,11 +473,19 @@ def _max_moved(ids: INT, u: VEC3, u_build: VEC3, out: REAL):
 
 
 @kernel
-def _triangle_geometry(tri: ti.types.ndarray(ndim=1), X: VEC3, u: VEC3, tri_x: VEC3,
+def _zero_slots(slot: VEC3, off: ti.i32, n: ti.i32):
+    for j in range(n):
+        slot[off + j] = ti.Vector([0.0, 0.0, 0.0])
+
+
+@kernel
+def _triangle_geometry(ids: INT, tri: ti.types.ndarray(ndim=1), X: VEC3, u: VEC3, tri_x: VEC3,
                        sphere: ti.types.ndarray(ndim=1), serial: ti.template()):
-    """Current vertices, contiguous per triangle, and a bounding sphere for early rejection."""
+    """Current vertices of triangles ``ids``, contiguous per triangle, and a bounding sphere for
+    early rejection."""
     ti.loop_config(serialize=serial)
-    for t in range(tri.shape[0]):
+    for q in range(ids.shape[0]):
+        t = ids[q]
         a = X[tri[t][0]] + u[tri[t][0]]
         b = X[tri[t][1]] + u[tri[t][1]]
         c = X[tri[t][2]] + u[tri[t][2]]
@@ -472,11 +498,14 @@ def _triangle_geometry(tri: ti.types.ndarray(ndim=1), X: VEC3, u: VEC3, tri_x: V
 
 
 @kernel
-def _corner_normals(mn_start: INT, mn_adj: INT, tri_x: VEC3, tri_cn: VEC3, smooth: ti.i32, serial: ti.template()):
+def _corner_normals(ids: INT, mn_start: INT, mn_adj: INT, tri_x: VEC3, tri_cn: VEC3, smooth: ti.i32,
+                    serial: ti.template()):
     """Each triangle corner's normal: the area-weighted mean of the facet normals around its node
-    (smooth), or its own facet's normal. The node lists are in a fixed order: deterministic."""
+    (smooth), or its own facet's normal, at the master nodes ``ids``. The node lists are in a
+    fixed order: deterministic."""
     ti.loop_config(serialize=serial)
-    for j in range(mn_start.shape[0] - 1):
+    for q in range(ids.shape[0]):
+        j = ids[q]
         nj = ti.Vector([0.0, 0.0, 0.0])
         for e in range(mn_start[j], mn_start[j + 1]):
             t = mn_adj[e] // 3
@@ -636,10 +665,12 @@ def _bucket(facet: INT, count: INT, start: INT, bucket: INT, serial: ti.template
 
 
 @kernel
-def _master_reactions(mn_start: INT, mn_adj: INT, tri_start: INT, bucket: INT, fn: REAL, w: VEC3, n: VEC3,
-                      slot: VEC3, off: ti.i32, serial: ti.template()):
+def _master_reactions(ids: INT, mn_start: INT, mn_adj: INT, tri_start: INT, bucket: INT, fn: REAL, w: VEC3,
+                      n: VEC3, slot: VEC3, off: ti.i32, serial: ti.template()):
+    """The reactions on the master nodes ``ids`` (the others carry no slave)."""
     ti.loop_config(serialize=serial)
-    for j in range(mn_start.shape[0] - 1):
+    for a in range(ids.shape[0]):
+        j = ids[a]
         f = ti.Vector([0.0, 0.0, 0.0])
         for e in range(mn_start[j], mn_start[j + 1]):
             t = mn_adj[e] // 3

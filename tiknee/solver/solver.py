@@ -372,9 +372,12 @@ class Solver:
         return {p.name: p.result(cs, m.nodes_np, u, slot) for p, cs in zip(m.contacts, s.contacts)}
 
     def set_initial_state(self, u: np.ndarray | None = None, v: np.ndarray | None = None) -> None:
-        """Start from displacements u (n, 3) mm and half-step velocities v (n, 3) mm/s."""
+        """Start from displacements u (n, 3) mm and half-step velocities v (n, 3) mm/s (the contact
+        grids are rebuilt at the next increment)."""
         if u is not None:
             self.state.node_u.from_numpy(np.ascontiguousarray(u, dtype=float))
+            for cs in self.state.contacts:
+                cs.invalidate_grid()
         if v is not None:
             self.state.node_v.from_numpy(np.ascontiguousarray(v, dtype=float))
 
