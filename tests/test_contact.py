@@ -315,16 +315,18 @@ def test_coincident_nodes_warn_only_where_the_model_declares_no_interface():
 
 def test_candidate_lists_miss_no_triangle_the_grid_cells_give():
     """A plate pressed into a tetrahedral block and slid across it (the grid is rebuilt as it
-    goes): with each slave's candidates cut to the triangles within search + margin of it at the
-    grid's build, and only the master triangles and nodes around them updated, every state is bit
-    for bit the one found with the whole grid cell as candidates and every master triangle and
-    node updated; the cut lists hold fewer triangles, the active sets fewer nodes."""
+    goes), in two passes: with each slave's candidates cut to the triangles within reach of it at
+    the grid's build, and only the master triangles and nodes around them updated, every state is
+    bit for bit the one found with the whole grid cell as candidates and every master triangle and
+    node updated; at every state each slave's list holds every triangle within the search distance
+    of it (by brute force); the cut lists hold fewer triangles, the active sets fewer nodes."""
     def run(reach_scale, everything=False):
         mesh = combine(block=(box_tet((6, 6, 2), (6.0, 6.0, 2.0)), (0, 0, 0)),
                        plate=(box_hex((3, 3, 1), (3.0, 3.0, 1.0)), (0.5, 0.5, 2.05)))
         model = Model.from_mesh(mesh, {"block": MAT, "plate": MAT}, fixed=SYMMETRY,
                                 bodies=[RigidBody("plate", part="plate", fixed_dofs=(0, 1, 2, 3, 4, 5))],
-                                contacts=[ContactPair("top", slave="plate_zmin", master="block_zmax")])
+                                contacts=[ContactPair("top", slave="plate_zmin", master="block_zmax",
+                                                      two_pass=True)])
         cp = model.contacts[0]
         cp.reach = cp.reach * reach_scale
         if everything:  # every master node and triangle updated
@@ -337,6 +339,15 @@ def test_candidate_lists_miss_no_triangle_the_grid_cells_give():
         for k, dx in enumerate((0.0, 0.6, 1.2, 1.8)):
             ctrl = model.control().prescribe_body("plate", 2, -0.12).prescribe_body("plate", 0, dx)
             out.append(solver.solve_step(LoadStep(f"s{k}", ctrl, ramp_steps=200, tol_force=1e-5, tol_disp=1e-5)))
+            x = mesh.nodes + out[-1].u
+            for p, ps in zip(model.contacts, solver.state.contacts):
+                start, items = ps.sl_start.to_numpy(), ps.sl_items.to_numpy()
+                tris = x[p._tris]
+                for j, node in enumerate(p.slave_nodes):
+                    near = [t for t, (a, b, c) in enumerate(tris)
+                            if np.linalg.norm(x[node] - closest_on_triangle_np(x[node], a, b, c) @ tris[t])
+                            <= p.search]
+                    assert set(near) <= set(items[start[j]:start[j + 1]].tolist())
         cs = solver.state.contacts[0]
         return out, cs.n_builds, int(cs.sl_start.to_numpy()[-1]), cs.n_active[0] / cp.n_master
 
@@ -348,4 +359,6 @@ def test_candidate_lists_miss_no_triangle_the_grid_cells_give():
     for a, b in zip(cut, whole):
         assert a.n_steps == b.n_steps
         assert np.array_equal(a.u, b.u)
-        assert np.array_equal(a.contact["top"]["normal_force"], b.contact["top"]["normal_force"])
+        for name in ("top", "top:reverse"):
+            for key in ("normal_force", "gap", "master_force"):
+                assert np.array_equal(a.contact[name][key], b.contact[name][key])

@@ -3,8 +3,8 @@
 Each pass has slave nodes (the nodes of a slave surface) and a master surface (triangles; quads
 are split along their 0-2 diagonal). Every increment, in parallel over slave nodes:
 
-1. narrow phase: the closest point on the slave's candidate master triangles (Ericson's closest
-   point on a triangle), with barycentric weights w; the contact normal n is
+1. narrow phase: the closest point on the slave's candidate master triangles (Ericson's
+   closest point on a triangle), with barycentric weights w; the contact normal n is
    the w-interpolation of the master's area-weighted nodal normals (continuous across facet
    edges; ``smooth_normals=False`` takes the facet normal), and the gap g = (x - x_master) . n,
    < 0 when penetrating;
@@ -31,8 +31,9 @@ are split along their 0-2 diagonal). Every increment, in parallel over slave nod
 
 Broad phase: a uniform grid over the master surface, each triangle listed in every cell its
 bounding box (inflated by search + margin) touches, and each slave's candidates: the triangles of
-its cell within search + margin of it (``ContactPass.reach``); both rebuilt only when a contact node
-has moved more than margin / 2 since the last build. Pressure is a slave node's normal force over its
+its cell within search + 2 margin of it (``ContactPass.reach``); both rebuilt only when a contact
+node has moved more than margin / 2 since the last build. Each increment updates only the master
+triangles and nodes around the candidates. Pressure is a slave node's normal force over its
 tributary area (the row sum of the consistent surface mass matrix).
 """
 
@@ -189,10 +190,13 @@ class ContactPass:
         self.margin = 0.25 * mean_edge
         self.cell = 0.5 * mean_edge
         # Each slave's candidates, listed when the grid is built: the triangles within reach of it
-        # then. Until the next build no node moves more than margin / 2, so a triangle that comes
-        # within search of a slave was within search + margin of it at the build: the lists miss
-        # none that the grid cell would give (tested), and hold a fraction of a cell's triangles.
-        self.reach = self.search + self.margin
+        # then. The grid is rebuilt once a check (every CHECK_EVERY increments) finds a node moved
+        # more than margin / 2, so it counts on no node moving more than margin between builds,
+        # as the cells always did (their triangles' boxes are padded by search + margin). Slave and
+        # triangle then close by at most 2 margin: a triangle that comes within search of a slave
+        # was within search + 2 margin of it at the build. The lists hold every triangle the
+        # narrow phase can pick (tested against whole cells), about two thirds of a cell's.
+        self.reach = self.search + 2.0 * self.margin
         self.n_slave, self.n_tri, self.n_master = len(self.slave_nodes), len(tris), len(self.master_nodes)
         self.slot_offset = slot_offset
         self.sub_surfaces = {k: np.isin(self.slave_nodes, v) for k, v in sub_surfaces.items()}
@@ -258,7 +262,7 @@ class ContactPass:
         nodes = np.unique(np.searchsorted(self.master_nodes, self._tris[np.unique(candidates)].ravel()))
         around = [self._mn_adj_np[self._mn_start_np[j]: self._mn_start_np[j + 1]] for j in nodes]
         tris = np.unique(np.concatenate(around) // 3) if len(around) else np.zeros(0, np.int64)
-        # an empty set is padded with index 0: updating one extra node or triangle changes nothing
+        # an empty set is padded with index 0 (an array of one); update() then launches none of them
         cs.act_node = int_array(nodes if len(nodes) else np.zeros(1, np.int64))
         cs.act_tri = int_array(tris if len(tris) else np.zeros(1, np.int64))
         cs.n_active = (len(nodes), len(tris))
@@ -267,8 +271,11 @@ class ContactPass:
         """Detection and contact forces for the current displacements, into the slot array;
         ``minv`` the nodes' inverse masses (0 on nodes that follow a body or a tie)."""
         # The staleness check runs every CHECK_EVERY increments: quasi-static motion per increment
-        # (v dt, about 1e-3 mm) is far below the margin (a quarter of an edge), and a check costs
-        # as much as the narrow phase of a small surface.
+        # (v dt, about 1e-3 mm) is far below the margin (a quarter of an edge) that the grid and
+        # the candidate lists allow beyond the check's margin / 2, and a check costs as much as
+        # the narrow phase of a small surface. The master slots are zeroed after each build
+        # (those of nodes with no slave are not written again until the next): ``slot`` must be
+        # the same array at every call.
         cs.since_check += 1
         if cs.grid_ready and cs.since_check >= self.CHECK_EVERY:
             cs.since_check = 0
@@ -279,9 +286,11 @@ class ContactPass:
             self._build_grid(cs, X, X_np, u)
             _zero_slots(slot, self.slot_offset + self.n_slave, self.n_master)
         ser = self._serial
-        _triangle_geometry(cs.act_tri, self.tri, X, u, cs.tri_x, cs.tri_sphere, ser["tri"])
-        _corner_normals(cs.act_node, self.mn_start, self.mn_adj, cs.tri_x, cs.tri_cn,
-                        1 if self.spec.smooth_normals else 0, ser["master"])
+        active = cs.n_active[0] > 0  # no candidates: no master geometry, normals or reactions to update
+        if active:
+            _triangle_geometry(cs.act_tri, self.tri, X, u, cs.tri_x, cs.tri_sphere, ser["tri"])
+            _corner_normals(cs.act_node, self.mn_start, self.mn_adj, cs.tri_x, cs.tri_cn,
+                            1 if self.spec.smooth_normals else 0, ser["master"])
         _narrow_phase(self.sl_node, X, u, v, mass, minv, self.tri, cs.tri_x, cs.tri_cn, cs.tri_sphere, cs.sl_start,
                       cs.sl_items, self.search, self.extension, self.tri_edge,
                       self.gain * self.spec.multiplier_step / (dt * dt), self.gain * self.spec.penalty / (dt * dt),
@@ -289,8 +298,9 @@ class ContactPass:
                       ser["slave"])
         _bucket(cs.facet, cs.tri_count, cs.tri_start, cs.bucket, ser["bucket"])
         _sort_lists(cs.tri_start, cs.bucket, ser["bucket"])
-        _master_reactions(cs.act_node, self.mn_start, self.mn_adj, cs.tri_start, cs.bucket, cs.fn, cs.w, cs.n,
-                          slot, self.slot_offset + self.n_slave, ser["master"])
+        if active:
+            _master_reactions(cs.act_node, self.mn_start, self.mn_adj, cs.tri_start, cs.bucket, cs.fn, cs.w, cs.n,
+                              slot, self.slot_offset + self.n_slave, ser["master"])
 
     # -- outputs -------------------------------------------------------------------------------
     def result(self, cs: "ContactState", X_np: np.ndarray, u_np: np.ndarray, slot_np: np.ndarray) -> dict:
@@ -327,7 +337,9 @@ class ContactState:
     vertices), tri_sphere (bounding sphere), tri_cn (corner normals), tri_count / tri_start /
     bucket (its slaves, sorted). The broad-phase grid (cell_count, cell_start, cell_items over
     grid_dims cells of grid_h mm from grid_origin), the slaves' candidates (sl_start, sl_items, in
-    ascending order; sl_count scratch), u_build (the contact nodes' displacements
+    ascending order; sl_count scratch), the master nodes and triangles each increment updates
+    (act_node, act_tri, their numbers n_active; tri_x, tri_sphere and tri_cn are current only
+    there), u_build (the contact nodes' displacements
     when it was built), moved (scratch), grid_ready, since_check and n_builds.
     """
 
@@ -343,7 +355,7 @@ class ContactState:
         self.tri_count = int_array(np.zeros(n_tri, np.int64))
         self.tri_start = int_array(np.zeros(n_tri + 1, np.int64))
         self.bucket = int_array(np.zeros(max(n_slave, 1), np.int64))
-        self.sl_count = int_array(np.zeros(max(n_slave, 1), np.int64))
+        self.sl_count = int_array(np.zeros(n_slave, np.int64))
         self.sl_start = int_array(np.zeros(n_slave + 1, np.int64))
         self.sl_items = int_array(np.zeros(1, np.int64))
         self.act_node = self.act_tri = None  # the master nodes and triangles updated (set at each build)
