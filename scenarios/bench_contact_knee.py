@@ -74,15 +74,15 @@ def main(argv=None) -> dict:
         cs.invalidate_grid()
         update()  # a grid built at this state: no rebuild while timing (u stays as it is)
         builds = cs.n_builds
-        own = (cs.act_node, cs.act_tri)
-        every = (int_array(np.arange(cp.n_master)), int_array(np.arange(cp.n_tri)))
+        own = (cs.act_node, cs.act_tri, cs.n_active)
+        every = (int_array(np.arange(cp.n_master)), int_array(np.arange(cp.n_tri)), (cp.n_master, cp.n_tri))
 
         times = {"active": [], "every": []}
         for _ in range(5):
             for name, sets in (("active", own), ("every", every)):
-                cs.act_node, cs.act_tri = sets
+                cs.act_node, cs.act_tri, cs.n_active = sets
                 times[name].append(_best_ms(ti, update, reps=1))
-        cs.act_node, cs.act_tri = own
+        cs.act_node, cs.act_tri, cs.n_active = own
         assert cs.n_builds == builds, "the grid was rebuilt while timing"
         kernels = {
             "staleness check": lambda: C._max_moved(cp.cn, u, cs.u_build, cs.moved),

@@ -313,13 +313,20 @@ def test_coincident_nodes_warn_only_where_the_model_declares_no_interface():
         Model.from_mesh(mesh, {"block": MAT, "lid": MAT}, fixed=SYMMETRY, ties=[Tie("glue", "lid_zmin", "block_zmax")])
 
 
+def _near(x, tris, point, within):
+    """Indices of the triangles (their corner positions ``tris``) within ``within`` of ``point``."""
+    return {t for t, (a, b, c) in enumerate(tris)
+            if np.linalg.norm(point - closest_on_triangle_np(point, a, b, c) @ tris[t]) <= within}
+
+
 def test_candidate_lists_miss_no_triangle_the_grid_cells_give():
     """A plate pressed into a tetrahedral block and slid across it (the grid is rebuilt as it
     goes), in two passes: with each slave's candidates cut to the triangles within reach of it at
     the grid's build, and only the master triangles and nodes around them updated, every state is
-    bit for bit the one found with the whole grid cell as candidates and every master triangle and
-    node updated; at every state each slave's list holds every triangle within the search distance
-    of it (by brute force); the cut lists hold fewer triangles, the active sets fewer nodes."""
+    bit for bit the one found with every triangle as a candidate and every master triangle and
+    node updated. At every state, by brute force, each slave's list holds every triangle within
+    reach of it at the last build and every triangle within the search distance of it now; the
+    cut lists hold fewer triangles, the active sets fewer nodes."""
     def run(reach_scale, everything=False):
         mesh = combine(block=(box_tet((6, 6, 2), (6.0, 6.0, 2.0)), (0, 0, 0)),
                        plate=(box_hex((3, 3, 1), (3.0, 3.0, 1.0)), (0.5, 0.5, 2.05)))
@@ -327,13 +334,13 @@ def test_candidate_lists_miss_no_triangle_the_grid_cells_give():
                                 bodies=[RigidBody("plate", part="plate", fixed_dofs=(0, 1, 2, 3, 4, 5))],
                                 contacts=[ContactPair("top", slave="plate_zmin", master="block_zmax",
                                                       two_pass=True)])
-        cp = model.contacts[0]
-        cp.reach = cp.reach * reach_scale
-        if everything:  # every master node and triangle updated
-            def all_active(cs, candidates):
-                cs.act_node, cs.act_tri = int_array(np.arange(cp.n_master)), int_array(np.arange(cp.n_tri))
-                cs.n_active = (cp.n_master, cp.n_tri)
-            cp._set_active = all_active
+        for cp in model.contacts:
+            cp.reach = cp.reach * reach_scale
+            if everything:  # every master node and triangle updated
+                def all_active(cs, candidates, cp=cp):
+                    cs.act_node, cs.act_tri = int_array(np.arange(cp.n_master)), int_array(np.arange(cp.n_tri))
+                    cs.n_active = (cp.n_master, cp.n_tri)
+                cp._set_active = all_active
         solver = Solver(model)
         out = []
         for k, dx in enumerate((0.0, 0.6, 1.2, 1.8)):
@@ -342,23 +349,43 @@ def test_candidate_lists_miss_no_triangle_the_grid_cells_give():
             x = mesh.nodes + out[-1].u
             for p, ps in zip(model.contacts, solver.state.contacts):
                 start, items = ps.sl_start.to_numpy(), ps.sl_items.to_numpy()
-                tris = x[p._tris]
+                built = x.copy()  # the contact nodes where the last build saw them
+                built[p.contact_nodes] = mesh.nodes[p.contact_nodes] + ps.u_build.to_numpy()
                 for j, node in enumerate(p.slave_nodes):
-                    near = [t for t, (a, b, c) in enumerate(tris)
-                            if np.linalg.norm(x[node] - closest_on_triangle_np(x[node], a, b, c) @ tris[t])
-                            <= p.search]
-                    assert set(near) <= set(items[start[j]:start[j + 1]].tolist())
-        cs = solver.state.contacts[0]
-        return out, cs.n_builds, int(cs.sl_start.to_numpy()[-1]), cs.n_active[0] / cp.n_master
+                    listed = set(items[start[j]:start[j + 1]].tolist())
+                    assert _near(x, x[p._tris], x[node], p.search) <= listed
+                    if reach_scale == 1.0:
+                        assert _near(built, built[p._tris], built[node], p.reach) <= listed
+        return (out, [cs.n_builds for cs in solver.state.contacts],
+                [int(cs.sl_start.to_numpy()[-1]) for cs in solver.state.contacts],
+                [cs.n_active[0] / p.n_master for p, cs in zip(model.contacts, solver.state.contacts)])
 
     cut, builds, n_cut, active = run(1.0)
     whole, _, n_whole, _ = run(1e30, everything=True)
-    assert builds >= 3  # the slide rebuilt the grid and the lists
-    assert n_cut < 0.8 * n_whole
-    assert active < 0.8
+    assert min(builds) >= 3  # the slide rebuilt the grids and the lists
+    assert all(a < 0.8 * b for a, b in zip(n_cut, n_whole))
+    assert min(active) < 0.8
     for a, b in zip(cut, whole):
         assert a.n_steps == b.n_steps
         assert np.array_equal(a.u, b.u)
         for name in ("top", "top:reverse"):
             for key in ("normal_force", "gap", "master_force"):
                 assert np.array_equal(a.contact[name][key], b.contact[name][key])
+
+
+def test_a_pass_with_no_candidates_updates_no_master_node():
+    """A plate far above the block: no slave has a candidate, no master node is active, and every
+    force is zero."""
+    mesh = combine(block=(box_hex((3, 3, 1), (3.0, 3.0, 1.0)), (0, 0, 0)),
+                   plate=(box_hex((2, 2, 1), (3.0, 3.0, 1.0)), (0, 0, 6.0)))
+    model = Model.from_mesh(mesh, {"block": MAT, "plate": MAT}, fixed=SYMMETRY,
+                            bodies=[RigidBody("plate", part="plate", fixed_dofs=(0, 1, 2, 3, 4, 5))],
+                            contacts=[ContactPair("top", slave="plate_zmin", master="block_zmax", two_pass=True)])
+    solver = Solver(model)
+    solver.advance(20)
+    for cs in solver.state.contacts:
+        assert cs.n_active == (0, 0)
+        assert int(cs.sl_start.to_numpy()[-1]) == 0
+    res = solver._contact_results(solver.state.node_u.to_numpy())
+    for r in res.values():
+        assert not r["normal_force"].any() and not r["master_force"].any()

@@ -30,9 +30,9 @@ are split along their 0-2 diagonal). Every increment, in parallel over slave nod
    all sums are in a fixed order and results are identical run to run.
 
 Broad phase: a uniform grid over the master surface, each triangle listed in every cell its
-bounding box (inflated by search + margin) touches, and each slave's candidates: the triangles of
-its cell within search + 2 margin of it (``ContactPass.reach``); both rebuilt only when a contact
-node has moved more than margin / 2 since the last build. Each increment updates only the master
+bounding box (inflated by the reach, search + 2 margin) touches, and each slave's candidates: the
+triangles of its cell within the reach of it (``ContactPass.reach``); both rebuilt only when a
+contact node has moved more than margin / 2 since the last build. Each increment updates only the master
 triangles and nodes around the candidates. Pressure is a slave node's normal force over its
 tributary area (the row sum of the consistent surface mass matrix).
 """
@@ -190,12 +190,13 @@ class ContactPass:
         self.margin = 0.25 * mean_edge
         self.cell = 0.5 * mean_edge
         # Each slave's candidates, listed when the grid is built: the triangles within reach of it
-        # then. The grid is rebuilt once a check (every CHECK_EVERY increments) finds a node moved
-        # more than margin / 2, so it counts on no node moving more than margin between builds,
-        # as the cells always did (their triangles' boxes are padded by search + margin). Slave and
-        # triangle then close by at most 2 margin: a triangle that comes within search of a slave
-        # was within search + 2 margin of it at the build. The lists hold every triangle the
-        # narrow phase can pick (tested against whole cells), about two thirds of a cell's.
+        # then (the cells' triangle boxes are padded by reach, so the slave's cell holds them all).
+        # The grid is rebuilt once a check (every CHECK_EVERY increments) finds a node moved more
+        # than margin / 2; it counts on no node moving more than a margin before that is seen, the
+        # allowance the master nodes always had (the narrow phase once searched the slave's current
+        # cell, whose boxes were padded by search + margin). Slave and triangle then close by at most
+        # 2 margin: a triangle that comes within search of a slave was within reach of it at the
+        # build, so the lists hold every triangle the narrow phase can pick (tested).
         self.reach = self.search + 2.0 * self.margin
         self.n_slave, self.n_tri, self.n_master = len(self.slave_nodes), len(tris), len(self.master_nodes)
         self.slot_offset = slot_offset
@@ -228,7 +229,7 @@ class ContactPass:
     # -- broad phase ---------------------------------------------------------------------------
     def _build_grid(self, cs: "ContactState", X, X_np: np.ndarray, u) -> None:
         x = X_np[self.master_nodes] + u.to_numpy()[self.master_nodes]
-        pad = self.search + self.margin + self.cell
+        pad = self.reach + self.cell
         lo, hi = x.min(axis=0) - pad, x.max(axis=0) + pad
         h = self.cell
         dims = np.maximum(np.ceil((hi - lo) / h).astype(int), 1)
@@ -239,10 +240,9 @@ class ContactPass:
         n_cells = int(np.prod(dims))
         cs.cell_count = int_array(np.zeros(n_cells, np.int64))
         cs.cell_start = int_array(np.zeros(n_cells + 1, np.int64))
-        total = _grid_count(self.tri, X, u, cs.cell_count, cs.cell_start, *lo, h, *dims, self.search + self.margin)
+        total = _grid_count(self.tri, X, u, cs.cell_count, cs.cell_start, *lo, h, *dims, self.reach)
         cs.cell_items = int_array(np.zeros(max(int(total), 1), np.int64))
-        _grid_fill(self.tri, X, u, cs.cell_count, cs.cell_start, cs.cell_items, *lo, h, *dims,
-                   self.search + self.margin)
+        _grid_fill(self.tri, X, u, cs.cell_count, cs.cell_start, cs.cell_items, *lo, h, *dims, self.reach)
         _sort_lists(cs.cell_start, cs.cell_items, False)
         total = _slave_list_count(self.sl_node, X, u, self.tri, cs.cell_start, cs.cell_items, *lo, h, *dims,
                                   self.reach, cs.sl_count, cs.sl_start)
@@ -271,9 +271,9 @@ class ContactPass:
         """Detection and contact forces for the current displacements, into the slot array;
         ``minv`` the nodes' inverse masses (0 on nodes that follow a body or a tie)."""
         # The staleness check runs every CHECK_EVERY increments: quasi-static motion per increment
-        # (v dt, about 1e-3 mm) is far below the margin (a quarter of an edge) that the grid and
-        # the candidate lists allow beyond the check's margin / 2, and a check costs as much as
-        # the narrow phase of a small surface. The master slots are zeroed after each build
+        # (v dt, about 1e-3 mm) is far below the margin / 2 (an eighth of an edge) that the
+        # candidate lists allow beyond the check's margin / 2, and a check costs as much as the
+        # narrow phase of a small surface. The master slots are zeroed after each build
         # (those of nodes with no slave are not written again until the next): ``slot`` must be
         # the same array at every call.
         cs.since_check += 1
@@ -340,7 +340,7 @@ class ContactState:
     ascending order; sl_count scratch), the master nodes and triangles each increment updates
     (act_node, act_tri, their numbers n_active; tri_x, tri_sphere and tri_cn are current only
     there), u_build (the contact nodes' displacements
-    when it was built), moved (scratch), grid_ready, since_check and n_builds.
+    at the grid's build), moved (scratch), grid_ready, since_check and n_builds.
     """
 
     def __init__(self, cp: ContactPass):
