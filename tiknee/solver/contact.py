@@ -198,6 +198,7 @@ class ContactPass:
         # 2 margin: a triangle that comes within search of a slave was within reach of it at the
         # build, so the lists hold every triangle the narrow phase can pick (tested).
         self.reach = self.search + 2.0 * self.margin
+        self.cell_pad = self.reach  # the pad of the cells' triangle boxes: the lists need no less
         self.n_slave, self.n_tri, self.n_master = len(self.slave_nodes), len(tris), len(self.master_nodes)
         self.slot_offset = slot_offset
         self.sub_surfaces = {k: np.isin(self.slave_nodes, v) for k, v in sub_surfaces.items()}
@@ -229,7 +230,7 @@ class ContactPass:
     # -- broad phase ---------------------------------------------------------------------------
     def _build_grid(self, cs: "ContactState", X, X_np: np.ndarray, u) -> None:
         x = X_np[self.master_nodes] + u.to_numpy()[self.master_nodes]
-        pad = self.reach + self.cell
+        pad = self.cell_pad + self.cell
         lo, hi = x.min(axis=0) - pad, x.max(axis=0) + pad
         h = self.cell
         dims = np.maximum(np.ceil((hi - lo) / h).astype(int), 1)
@@ -240,9 +241,9 @@ class ContactPass:
         n_cells = int(np.prod(dims))
         cs.cell_count = int_array(np.zeros(n_cells, np.int64))
         cs.cell_start = int_array(np.zeros(n_cells + 1, np.int64))
-        total = _grid_count(self.tri, X, u, cs.cell_count, cs.cell_start, *lo, h, *dims, self.reach)
+        total = _grid_count(self.tri, X, u, cs.cell_count, cs.cell_start, *lo, h, *dims, self.cell_pad)
         cs.cell_items = int_array(np.zeros(max(int(total), 1), np.int64))
-        _grid_fill(self.tri, X, u, cs.cell_count, cs.cell_start, cs.cell_items, *lo, h, *dims, self.reach)
+        _grid_fill(self.tri, X, u, cs.cell_count, cs.cell_start, cs.cell_items, *lo, h, *dims, self.cell_pad)
         _sort_lists(cs.cell_start, cs.cell_items, False)
         total = _slave_list_count(self.sl_node, X, u, self.tri, cs.cell_start, cs.cell_items, *lo, h, *dims,
                                   self.reach, cs.sl_count, cs.sl_start)
