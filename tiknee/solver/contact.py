@@ -32,8 +32,8 @@ are split along their 0-2 diagonal). Every increment, in parallel over slave nod
 Broad phase: a uniform grid over the master surface, each triangle listed in every cell its
 bounding box (inflated by the reach, search + 2 margin) touches, and each slave's candidates: the
 triangles of its cell within the reach of it (``ContactPass.reach``); both rebuilt only when a
-contact node has moved more than margin / 2 since the last build. Each increment updates only the master
-triangles and nodes around the candidates. Pressure is a slave node's normal force over its
+contact node has moved more than margin / 2 since the last build. Each increment updates only the
+master triangles and nodes around the candidates. Pressure is a slave node's normal force over its
 tributary area (the row sum of the consistent surface mass matrix).
 """
 
@@ -203,9 +203,10 @@ class ContactPass:
         self.slot_offset = slot_offset
         self.sub_surfaces = {k: np.isin(self.slave_nodes, v) for k, v in sub_surfaces.items()}
         # static master node -> (triangle, corner) adjacency
-        order, start = group_by_key(np.searchsorted(self.master_nodes, tris.ravel()), self.n_master)
+        self._tris = tris
+        self._tri_local = np.searchsorted(self.master_nodes, tris)  # corners as master-node indices
+        order, start = group_by_key(self._tri_local.ravel(), self.n_master)
         self.mn_start, self.mn_adj = int_array(start), int_array(order)
-        self._tris, self._mn_start_np, self._mn_adj_np = tris, start, order  # host copies (the active sets)
         self.tri = ti.Vector.ndarray(3, ti.i32, self.n_tri)
         self.tri.from_numpy(tris.astype(np.int32))
         self.sl_node = int_array(self.slave_nodes)
@@ -260,9 +261,10 @@ class ContactPass:
         of every slave's candidates (their normals and reactions), and the triangles around those
         nodes (whose geometry the normals and the narrow phase read). Every other master node
         carries no slave: its reaction slot is zeroed once, after the build."""
-        nodes = np.unique(np.searchsorted(self.master_nodes, self._tris[np.unique(candidates)].ravel()))
-        around = [self._mn_adj_np[self._mn_start_np[j]: self._mn_start_np[j + 1]] for j in nodes]
-        tris = np.unique(np.concatenate(around) // 3) if len(around) else np.zeros(0, np.int64)
+        nodes = np.unique(self._tri_local[candidates])
+        active = np.zeros(self.n_master, bool)
+        active[nodes] = True
+        tris = np.flatnonzero(active[self._tri_local].any(axis=1))
         # an empty set is padded with index 0 (an array of one); update() then launches none of them
         cs.act_node = int_array(nodes if len(nodes) else np.zeros(1, np.int64))
         cs.act_tri = int_array(tris if len(tris) else np.zeros(1, np.int64))
