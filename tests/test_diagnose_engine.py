@@ -336,6 +336,36 @@ def test_two_mechanisms_that_mask_each_other_are_named_as_a_pair():
     assert theta["sensor_calibration.lateral_gain"] == pytest.approx(1.18, rel=0.05)
 
 
+def test_forward_selection_tries_a_second_mechanism_the_first_masks():
+    """A medial tibial cartilage at half its modulus read by a sheet whose medial pad reads 40 %
+    high and lateral 30 % low: the medial peak pressure reads about as the baseline's, so the
+    cartilage alone gains little, while the calibration alone is significant. For eight noise
+    seeds the pair is named, its parameters recovered; in at least one (seed 0, p = 0.024) the
+    cartilage is not significant alone, so a forward selection among the significant singles
+    only would stop at the calibration ("partly explained")."""
+    base = SweepScenario(element_size=3.0, moments_nm=tuple(float(m) for m in range(0, 9, 2)) +
+                         tuple(-float(m) for m in range(2, 9, 2)))
+    noise = NoiseModel(force_rel=0.05, force_abs=2.0, pressure_rel=0.05, pressure_abs=0.05)
+    ev = AnalyticEvaluator()
+    mechs = select("sensor_calibration,load_line,cartilage_modulus", base)
+    mats = dataclasses.replace(base.model.materials, medial_tibial_cartilage_factor=0.5)
+    truth = dataclasses.replace(base, model=dataclasses.replace(base.model, materials=mats))
+    masked = 0
+    for seed in range(8):
+        measured = _measured_of(ev.curves(truth, VirtualSensor(medial_gain=1.4, lateral_gain=0.7)), seed, noise)
+        res = diagnose(Problem.from_measured(measured, noise), base, mechs, ev)
+        alone = {c.name: c for c in res["candidates"]}
+        assert alone["sensor_calibration"].p < LEVEL_CAUSE, seed
+        masked += alone["cartilage_modulus"].p >= LEVEL_CAUSE
+        assert res["verdict"] == "explained", (seed, res["verdict"], res["chosen"])
+        assert sorted(res["chosen"]) == ["cartilage_modulus", "sensor_calibration"], seed
+        theta = dict(zip(res["final"].fit.keys, res["final"].fit.theta))
+        assert theta["cartilage_modulus.medial_factor"] == pytest.approx(0.5, rel=0.2), seed
+        assert theta["sensor_calibration.medial_gain"] == pytest.approx(1.4, rel=0.05), seed
+        assert theta["sensor_calibration.lateral_gain"] == pytest.approx(0.7, rel=0.05), seed
+    assert masked >= 1
+
+
 def test_the_whole_diagnosis_writes_its_report_and_a_scenario_file_that_reads_back(tmp_path, patch):
     """run_diagnosis on the analytic stand-in with a hidden load line: diagnosis.md names it, the
     JSON holds every candidate, the extended scenario file reads back as the baseline with the
@@ -393,3 +423,25 @@ def test_a_masked_pair_is_reported_with_its_level(tmp_path, patch):
     assert "found by the masked-pair search (2 pairs screened" in text and "at 0.005" in text
     sensor = json.loads((tmp_path / "extended_sensor.json").read_text())
     assert json.dumps(sensor).count("gain") >= 2
+
+
+def test_a_forward_pair_is_reported_with_its_gain_over_the_first(tmp_path, patch):
+    """The masked seed of the forward-selection test above through ``run_diagnosis``: the report
+    says why the second member is in (its gain over the first alone, and its own gain alone)."""
+    from tiknee.diagnose.pipeline import run_diagnosis
+
+    base = SweepScenario(element_size=3.0, moments_nm=tuple(float(m) for m in range(0, 9, 2)) +
+                         tuple(-float(m) for m in range(2, 9, 2)))
+    noise = NoiseModel(force_rel=0.05, force_abs=2.0, pressure_rel=0.05, pressure_abs=0.05)
+    ev = WithMaps(patch[0])
+    mats = dataclasses.replace(base.model.materials, medial_tibial_cartilage_factor=0.5)
+    truth = dataclasses.replace(base, model=dataclasses.replace(base.model, materials=mats))
+    measured = _measured_of(ev.curves(truth, VirtualSensor(medial_gain=1.4, lateral_gain=0.7)), 0, noise)
+    summ = run_diagnosis(measured, base, noise, tmp_path, ev,
+                         candidates="sensor_calibration,load_line,cartilage_modulus", baseline_run="given/run.h5")
+    assert summ["verdict"] == "explained"
+    alone = next(c for c in summ["candidates"] if c["name"] == "cartilage_modulus")
+    assert alone["p"] >= LEVEL_CAUSE  # masked alone
+    text = (tmp_path / "diagnosis.md").read_text()
+    assert "cartilage_modulus was added to sensor_calibration by forward selection: held-out gain " in text
+    assert f"alone, its own gain over the baseline was {alone['heldout_gain']:.1f}" in text

@@ -35,9 +35,10 @@ Given measured data, a baseline knee scenario and the noise model:
      at a level it passed;
    - else the named cause is the candidate of the largest significant held-out gain. Where it
      leaves a misfit beyond the noise (chi^2 over n - k at :data:`LEVEL_NOISE`), a second
-     mechanism is tried (forward selection, among the other significant candidates) and added
-     only if the pair's held-out gain over the first alone is itself significant at the same
-     level;
+     mechanism is tried (forward selection: the ``forward`` other candidates of the largest
+     held-out gains, significant alone or not and refined or not, since the first can mask the
+     second) and added only if the pair's held-out gain over the first alone is itself
+     significant at the same level;
    - the chosen model consistent with the noise model (chi^2 over n - k degrees of freedom at
      :data:`LEVEL_NOISE`): "explained"; else "partly explained", with the residual that remains.
      So an effect outside the catalogue that a candidate only partly mimics is never called
@@ -316,7 +317,13 @@ def diagnose(prob: Problem, baseline, mechanisms: list[Mechanism], evaluator, *,
     best_p = float(chi2_dist.sf(best.fit.chi2, max(n - best.k, 1)))
     if best_p < LEVEL_NOISE:  # a second mechanism only where the first leaves a misfit beyond the noise
         with ThreadPoolExecutor(max_workers=max(1, getattr(evaluator, "workers", 1))) as threads:
-            result["pairs"] = list(threads.map(pair_of, significant[1:1 + forward]))  # side by side
+            # the second from the `forward` other candidates of the largest held-out gains,
+            # significant alone or not (a gain at or below zero included) and refined or only
+            # linearised (the pair's joint fit re-simulates it): a mechanism the first masks (a pad
+            # that reads high over a softened cartilage) gains little alone and may screen low;
+            # the pair's test over the first alone decides
+            others = sorted([c for c in cands if c is not best and np.isfinite(c.gain)], key=lambda c: -c.gain)
+            result["pairs"] = list(threads.map(pair_of, others[:forward]))  # side by side
     for pair in result["pairs"]:
         if isinstance(pair, dict):
             continue

@@ -178,11 +178,19 @@ def _cause_lines(s: dict) -> list[str]:
             lines += [f"No single candidate was significant; this pair was found by the masked-pair search "
                       f"({f['pairs_screened']} pairs screened, so its gain over the baseline was tested at "
                       f"{f['level']:.2g}, and over each member alone at {s['level_cause']:g}).", ""]
-        if s.get("not_distinguished"):
+        elif "p_over_first" in f:  # a pair by forward selection: why its second member is in
+            first, second = f["name"].split("+", 1)
+            alone = next((c for c in s["candidates"] if c["name"] == second), None)
+            lines += [f"{second} was added to {first} by forward selection: held-out gain "
+                      f"{f['gain_over_first']:.1f} over {first} alone (p = {f['p_over_first']:.2g})" +
+                      (f"; alone, its own gain over the baseline was {alone['heldout_gain']:.1f} (p = "
+                       f"{alone['p']:.2g})" if alone else "") + ".", ""]
+        others = [r for r in s.get("not_distinguished", []) if r["name"] not in s["chosen"]]
+        if others:
             lines += ["Not distinguished from the named cause by these data (its held-out prediction is not "
                       "significantly better than theirs): " + "; ".join(
                           f"{r['name']} (chi^2 {r['chi2']:.1f}, p = {r['p_best_better']:.2g})"
-                          for r in s["not_distinguished"]) + ".", ""]
+                          for r in others) + ".", ""]
         elif not f.get("masked"):  # a masked pair is compared with its members only
             lines += ["Every other fitted candidate predicts the held-out data significantly worse.", ""]
     if s["verdict"] == "partly explained":
