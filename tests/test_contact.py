@@ -349,13 +349,14 @@ def test_candidate_lists_miss_no_triangle_the_grid_cells_give():
             x = mesh.nodes + out[-1].u
             for p, ps in zip(model.contacts, solver.state.contacts):
                 start, items = ps.sl_start.to_numpy(), ps.sl_items.to_numpy()
+                tris = p.master_nodes[p._tri_local]  # each triangle's corners as mesh nodes
                 built = x.copy()  # the contact nodes where the last build saw them
                 built[p.contact_nodes] = mesh.nodes[p.contact_nodes] + ps.u_build.to_numpy()
                 for j, node in enumerate(p.slave_nodes):
                     listed = set(items[start[j]:start[j + 1]].tolist())
-                    assert _near(x, x[p._tris], x[node], p.search) <= listed
+                    assert _near(x, x[tris], x[node], p.search) <= listed
                     if reach_scale == 1.0:
-                        assert _near(built, built[p._tris], built[node], p.reach) <= listed
+                        assert _near(built, built[tris], built[node], p.reach) <= listed
         return (out, [cs.n_builds for cs in solver.state.contacts],
                 [int(cs.sl_start.to_numpy()[-1]) for cs in solver.state.contacts],
                 [cs.n_active[0] / p.n_master for p, cs in zip(model.contacts, solver.state.contacts)])

@@ -276,6 +276,18 @@ class WithMaps(AnalyticEvaluator):
             return SensorData(run)
 
 
+ANALYTIC_BASE = SweepScenario(element_size=3.0, moments_nm=tuple(float(m) for m in range(0, 9, 2)) +
+                              tuple(-float(m) for m in range(2, 9, 2)))
+"""The analytic decision tests' baseline: states 0, +-2, ..., +-8 N m."""
+ANALYTIC_NOISE = NoiseModel(force_rel=0.05, force_abs=2.0, pressure_rel=0.05, pressure_abs=0.05)
+
+
+def _soft_medial_cartilage(base):
+    """``base`` with its medial tibial cartilage at half the modulus (the forward-selection tests)."""
+    mats = dataclasses.replace(base.model.materials, medial_tibial_cartilage_factor=0.5)
+    return dataclasses.replace(base, model=dataclasses.replace(base.model, materials=mats))
+
+
 def _measured_of(curves, seed, noise, bump=None):
     from tiknee.diagnose.measured import MeasuredData
 
@@ -289,9 +301,7 @@ def _measured_of(curves, seed, noise, bump=None):
 
 @pytest.mark.parametrize("case", ["null", "load_line", "outside"])
 def test_the_decision_on_an_analytic_simulator(case):
-    base = SweepScenario(element_size=3.0, moments_nm=tuple(float(m) for m in range(0, 9, 2)) +
-                         tuple(-float(m) for m in range(2, 9, 2)))
-    noise = NoiseModel(force_rel=0.05, force_abs=2.0, pressure_rel=0.05, pressure_abs=0.05)
+    base, noise = ANALYTIC_BASE, ANALYTIC_NOISE
     ev = AnalyticEvaluator()
     mechs = select("sensor,load_line,cartilage_modulus", base)
     truth = dataclasses.replace(base, load_offset_ml=-4.37) if case == "load_line" else base
@@ -317,9 +327,7 @@ def test_two_mechanisms_that_mask_each_other_are_named_as_a_pair():
     and lateral pad 18 % high (each force back near the baseline's at 0 N m): neither mechanism
     alone has a significant held-out gain; the masked-pair search (asked for) names the pair, both
     recovered, at its Bonferroni level."""
-    base = SweepScenario(element_size=3.0, moments_nm=tuple(float(m) for m in range(0, 9, 2)) +
-                         tuple(-float(m) for m in range(2, 9, 2)))
-    noise = NoiseModel(force_rel=0.05, force_abs=2.0, pressure_rel=0.05, pressure_abs=0.05)
+    base, noise = ANALYTIC_BASE, ANALYTIC_NOISE
     ev = AnalyticEvaluator()
     mechs = select("sensor_calibration,load_line,cartilage_modulus", base)
     truth = dataclasses.replace(base, load_offset_ml=4.0)
@@ -343,13 +351,10 @@ def test_forward_selection_tries_a_second_mechanism_the_first_masks():
     seeds the pair is named, its parameters recovered; in at least one (seed 0, p = 0.024) the
     cartilage is not significant alone, so a forward selection among the significant singles
     only would stop at the calibration ("partly explained")."""
-    base = SweepScenario(element_size=3.0, moments_nm=tuple(float(m) for m in range(0, 9, 2)) +
-                         tuple(-float(m) for m in range(2, 9, 2)))
-    noise = NoiseModel(force_rel=0.05, force_abs=2.0, pressure_rel=0.05, pressure_abs=0.05)
+    base, noise = ANALYTIC_BASE, ANALYTIC_NOISE
     ev = AnalyticEvaluator()
     mechs = select("sensor_calibration,load_line,cartilage_modulus", base)
-    mats = dataclasses.replace(base.model.materials, medial_tibial_cartilage_factor=0.5)
-    truth = dataclasses.replace(base, model=dataclasses.replace(base.model, materials=mats))
+    truth = _soft_medial_cartilage(base)
     masked = 0
     for seed in range(8):
         measured = _measured_of(ev.curves(truth, VirtualSensor(medial_gain=1.4, lateral_gain=0.7)), seed, noise)
@@ -378,7 +383,7 @@ def test_the_whole_diagnosis_writes_its_report_and_a_scenario_file_that_reads_ba
     from tiknee.registry import classes
 
     base = SweepScenario(element_size=3.0, moments_nm=(0.0, 2.0, 4.0, 6.0, 8.0, -2.0, -4.0, -6.0, -8.0))
-    noise = NoiseModel(force_rel=0.05, force_abs=2.0, pressure_rel=0.05, pressure_abs=0.05)
+    noise = ANALYTIC_NOISE
 
     ev = WithMaps(patch[0])
     measured = _measured_of(ev.curves(dataclasses.replace(base, load_offset_ml=3.21), VirtualSensor()), 11, noise)
@@ -408,9 +413,7 @@ def test_a_masked_pair_is_reported_with_its_level(tmp_path, patch):
 
     from tiknee.diagnose.pipeline import run_diagnosis
 
-    base = SweepScenario(element_size=3.0, moments_nm=tuple(float(m) for m in range(0, 9, 2)) +
-                         tuple(-float(m) for m in range(2, 9, 2)))
-    noise = NoiseModel(force_rel=0.05, force_abs=2.0, pressure_rel=0.05, pressure_abs=0.05)
+    base, noise = ANALYTIC_BASE, ANALYTIC_NOISE
 
     ev = WithMaps(patch[0])
     truth = dataclasses.replace(base, load_offset_ml=4.0)
@@ -430,12 +433,9 @@ def test_a_forward_pair_is_reported_with_its_gain_over_the_first(tmp_path, patch
     says why the second member is in (its gain over the first alone, and its own gain alone)."""
     from tiknee.diagnose.pipeline import run_diagnosis
 
-    base = SweepScenario(element_size=3.0, moments_nm=tuple(float(m) for m in range(0, 9, 2)) +
-                         tuple(-float(m) for m in range(2, 9, 2)))
-    noise = NoiseModel(force_rel=0.05, force_abs=2.0, pressure_rel=0.05, pressure_abs=0.05)
+    base, noise = ANALYTIC_BASE, ANALYTIC_NOISE
     ev = WithMaps(patch[0])
-    mats = dataclasses.replace(base.model.materials, medial_tibial_cartilage_factor=0.5)
-    truth = dataclasses.replace(base, model=dataclasses.replace(base.model, materials=mats))
+    truth = _soft_medial_cartilage(base)
     measured = _measured_of(ev.curves(truth, VirtualSensor(medial_gain=1.4, lateral_gain=0.7)), 0, noise)
     summ = run_diagnosis(measured, base, noise, tmp_path, ev,
                          candidates="sensor_calibration,load_line,cartilage_modulus", baseline_run="given/run.h5")

@@ -203,7 +203,6 @@ class ContactPass:
         self.slot_offset = slot_offset
         self.sub_surfaces = {k: np.isin(self.slave_nodes, v) for k, v in sub_surfaces.items()}
         # static master node -> (triangle, corner) adjacency
-        self._tris = tris
         self._tri_local = np.searchsorted(self.master_nodes, tris)  # corners as master-node indices
         order, start = group_by_key(self._tri_local.ravel(), self.n_master)
         self.mn_start, self.mn_adj = int_array(start), int_array(order)
