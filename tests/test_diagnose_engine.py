@@ -14,7 +14,7 @@ import pytest
 from tiknee.diagnose import NoiseModel
 from tiknee.diagnose.engine import LEVEL_CAUSE, diagnose
 from tiknee.diagnose.evaluate import scenario_hash
-from tiknee.diagnose.fit import Problem, fit, heldout_test
+from tiknee.diagnose.fit import Problem, _covariance, fit, heldout_test, profile_interval
 from tiknee.diagnose.mechanisms import CATALOGUE, apply, off_values, select
 from tiknee.diagnose.sensor import SensorData, VirtualSensor, sensor_curves
 from tiknee.io import RunFile, RunWriter
@@ -242,6 +242,104 @@ def test_the_fit_recovers_an_analytic_model_within_its_uncertainty():
         assert f.chi2 < 2.0 * len(prob.y)
 
 
+def _fit_at(prob, model, theta, low, high):
+    """A fit at ``theta`` with its Jacobian by differences, as the engine leaves its chosen model."""
+    from tiknee.diagnose.fit import Fit
+
+    theta = np.asarray(theta, float)
+    m = model([theta])[0]
+    J = np.empty((len(m), len(theta)))
+    for i in range(len(theta)):
+        t = theta.copy()
+        t[i] += 1e-6 * (high[i] - low[i])
+        J[:, i] = (model([t])[0] - m) / (t[i] - theta[i])
+    se, corr = _covariance(prob, m, J)
+    return Fit(("a", "b"), theta, m, J, prob.chi2(m), se, corr, 0)
+
+
+def test_the_profile_interval_of_a_linear_model_is_the_linearised_one_and_stops_at_the_prior():
+    """A model linear in its two correlated parameters, the noise of fixed size: chi^2 is
+    quadratic, so each end lies at value +- sqrt(chi^2_1(0.95)) se (1.95996 se), to the
+    bisection's resolution (the scan's step over 256); with a prior bound inside that, the end
+    is the bound."""
+    x = np.linspace(-1.0, 1.0, 7)
+    A = np.column_stack([np.concatenate([1.0 + x, 2.0 - x]), np.concatenate([x, x ** 2])]) * 30.0
+    noise = NoiseModel(force_rel=0.0, force_abs=3.0)
+    y = A @ np.array([0.4, -0.2]) + np.random.default_rng(3).normal(0.0, 3.0, 14)
+    prob = Problem(y, ["medial_force"] * 14, np.concatenate([x, x]), np.tile(np.arange(7) % 2, 2), noise)
+
+    def model(thetas):
+        return [A @ np.asarray(t, float) for t in thetas]
+
+    theta = np.linalg.lstsq(A, y, rcond=None)[0]
+    low, high = np.array([-1.0, -1.0]), np.array([1.5, 1.5])
+    f = _fit_at(prob, model, theta, low, high)
+    assert abs(f.corr[0, 1]) > 0.3  # the other parameter's refit matters
+    z = math.sqrt(3.841458820694124)
+    assert np.all(theta - 1.5 * z * f.se > low) and np.all(theta + 1.5 * z * f.se < high)
+    ci = profile_interval(prob, model, f, low, high)
+    step = np.column_stack([theta - low, high - theta]) / 32 / 256
+    assert np.all(np.abs(ci - np.column_stack([theta - z * f.se, theta + z * f.se])) <= step + 1e-9)
+    high_near = np.array([theta[0] + 0.5 * z * f.se[0], 1.5])
+    ci = profile_interval(prob, model, f, low, high_near)
+    assert ci[0, 1] == high_near[0]
+    assert abs(ci[0, 0] - (theta[0] - z * f.se[0])) <= step[0, 0] + 1e-9
+
+
+def test_the_profile_interval_follows_a_curved_chi2_where_the_linearised_one_does_not():
+    """A factor a whose effect saturates (force ~ a / (0.1 + a), pressure ~ a / (0.5 + a)) and a
+    slope b, 5 % noise, eight seeds: each end of the profile interval lies within 1 % of the
+    interval's width of the exact profile's end (the other parameter minimised by
+    ``scipy.optimize.least_squares``, the crossing by a root finder; 0.6 %: the refit's
+    differences are a tenth of the prior wide, so its optimum is a little off). The linearised
+    interval misses by more than 8 % of the width at some end (10.4 %): the case is curved
+    enough to tell the two apart."""
+    from scipy.optimize import brentq, least_squares
+
+    x = np.linspace(-1.0, 1.0, 9)
+    curve = ["medial_force"] * 9 + ["medial_peak_pressure"] * 9
+    noise = NoiseModel(force_rel=0.05, force_abs=2.0, pressure_rel=0.05, pressure_abs=0.05)
+    low, high = np.array([0.25, -2.0]), np.array([2.5, 2.0])
+
+    def curves(t):
+        a, b = t
+        return np.concatenate([200.0 * (1.0 + 0.4 * x) * a / (0.1 + a) + 20.0 * b * x,
+                               2.0 * a / (0.5 + a) * (1.0 + 0.2 * x) + 0.1 * b * x * x])
+
+    def model(thetas):
+        return [curves(np.asarray(t, float)) for t in thetas]
+
+    q = 3.841458820694124
+    worst_profile, worst_linear = 0.0, 0.0
+    for seed in range(8):
+        m = curves((1.7, 0.5))
+        y = m + np.random.default_rng(seed).normal(0.0, [float(noise.sigma(c, v)) for c, v in zip(curve, m)])
+        prob = Problem(y, curve, np.concatenate([x, x]), np.tile(np.arange(9) % 2, 2), noise)
+        best = least_squares(lambda t: prob.z(curves(t)), [1.0, 0.0], bounds=(low, high), xtol=1e-12).x
+        f = _fit_at(prob, model, best, low, high)
+        ci = profile_interval(prob, model, f, low, high)
+        for i in range(2):
+            j = 1 - i
+
+            def prof(v):
+                def at(z):
+                    t = np.empty(2)
+                    t[i], t[j] = v, z[0]
+                    return t
+                r = least_squares(lambda z: prob.z(curves(at(z))), [best[j]], bounds=([low[j]], [high[j]]),
+                                  xtol=1e-12)
+                return prob.chi2(curves(at(r.x))) - f.chi2 - q
+
+            exact = [brentq(prof, low[i], best[i]) if prof(low[i]) > 0 else low[i],
+                     brentq(prof, best[i], high[i]) if prof(high[i]) > 0 else high[i]]
+            width = exact[1] - exact[0]
+            lin = [best[i] - math.sqrt(q) * f.se[i], best[i] + math.sqrt(q) * f.se[i]]
+            worst_profile = max(worst_profile, *(abs(ci[i][e] - exact[e]) / width for e in (0, 1)))
+            worst_linear = max(worst_linear, *(abs(lin[e] - exact[e]) / width for e in (0, 1)))
+    assert worst_profile < 0.01, worst_profile
+    assert worst_linear > 0.08, worst_linear
+
+
 class AnalyticEvaluator:
     """A stand-in for the simulator: 'sweeps' are closed-form curves of the scenario's load line
     and cartilage factors, so the engine's decision logic runs in milliseconds."""
@@ -320,6 +418,31 @@ def test_the_decision_on_an_analytic_simulator(case):
         assert res["final"].fit.theta[0] == pytest.approx(-4.37, rel=0.2)
     else:
         assert res["verdict"] in ("unexplained", "partly explained")
+
+
+def test_an_explained_measurement_model_reports_profile_intervals_and_a_resimulated_one_does_not():
+    """A medial pad reading 20 % low and a lateral one 15 % high, on the analytic stand-in: the
+    calibration is named, its intervals are the profile likelihood's, cover the truth and, the
+    readings being linear in the gains, lie within a tenth of their width of value +- 1.96 se
+    (the noise's dependence on the value bends chi^2 a little). A load line named instead keeps
+    value +- 1.96 se."""
+    from tiknee.diagnose.engine import summary
+
+    base, noise, ev = ANALYTIC_BASE, ANALYTIC_NOISE, AnalyticEvaluator()
+    mechs = select("sensor_calibration,load_line,cartilage_modulus", base)
+    measured = _measured_of(ev.curves(base, VirtualSensor(medial_gain=0.8, lateral_gain=1.15)), 11, noise)
+    prob = Problem.from_measured(measured, noise)
+    s = summary(diagnose(prob, base, mechs, ev), prob, base)
+    assert s["verdict"] == "explained" and s["chosen"] == ["sensor_calibration"]
+    for p, truth in zip(s["final"]["parameters"], (0.8, 1.15)):
+        lo, hi = p["ci95"]
+        assert p["interval"] == "profile likelihood" and lo < truth < hi
+        assert abs(lo - (p["value"] - 1.96 * p["se"])) < 0.1 * (hi - lo)
+        assert abs(hi - (p["value"] + 1.96 * p["se"])) < 0.1 * (hi - lo)
+    truth = dataclasses.replace(base, load_offset_ml=-4.37)
+    prob = Problem.from_measured(_measured_of(ev.curves(truth, VirtualSensor()), 7, noise), noise)
+    s = summary(diagnose(prob, base, mechs, ev), prob, base)
+    assert s["chosen"] == ["load_line"] and s["final"]["parameters"][0]["interval"].startswith("linearised")
 
 
 def test_two_mechanisms_that_mask_each_other_are_named_as_a_pair():

@@ -18,7 +18,8 @@ and the finder is told it. Each case's seed is ``base + its index``, base 2026 (
 2026-2036), or ``TIKNEE_DIAG_SEED`` to run any other.
 
 Criteria (the issue's): the hidden mechanism named; each parameter within 20 % of its true value,
-or its reported 95 % interval covering the truth while narrower than 40 % of its prior range; a
+or its reported 95 % interval (the profile likelihood's for a measurement model, value +- 1.96 se
+for a re-simulated one) covering the truth while narrower than 40 % of its prior range; a
 positive held-out gain. The null case: "no discrepancy beyond noise". The effect outside the
 catalogue, a robot that applies 70 % of its nominal moments (a calibration error none of the
 mechanisms can make: every one of them acts on the load or the tissue, none on the moment's
@@ -85,9 +86,9 @@ def _close(p: dict, truth: float) -> bool:
 
 
 SENSOR_XFAIL = pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
-    "the sensor is named (explained, held-out gain 351, p = 0.006), but its two parameters trade off "
-    "on these data: uncovered 1.70 +- 3.5 mm and offset_ml -8.0 +- 4.4 mm against 2.98 and -6.39 hidden "
-    "(seed 2029); neither within 20 % nor a 95 % interval narrower than 40 % of the prior"))
+    "the sensor is named (explained), but its two parameters trade off on these data: uncovered 1.93 mm "
+    "against 2.98 hidden (seed 2029), its 95 % profile interval [1.07, 4.29] mm covering the truth but 3.22 mm "
+    "wide, against 40 % of the prior, 3.2 mm (the offset: -7.68 mm, [-8, -3.62], against -6.39)"))
 
 
 PAIR_XFAIL = pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
@@ -140,7 +141,8 @@ def test_the_diagnosis_finds_the_hidden_effect(case, caches):
     final = s["final"]
     assert final["heldout_gain"] > 0, said
     for p in final["parameters"]:
-        assert _close(p, hidden[p["key"]]), f"{p['key']}: true {hidden[p['key']]:.4g}; " + said
+        assert _close(p, hidden[p["key"]]), (f"{p['key']}: true {hidden[p['key']]:.4g}, fitted {p['value']:.4g}, "
+                                             f"{p['interval']} 95 % interval {p['ci95']}; " + said)
     assert set(hidden) == {p["key"] for p in final["parameters"]}
     assert all(k.split(".")[0] in CATALOGUE for k in hidden)
 
@@ -203,6 +205,8 @@ def test_the_command_line_resumes_a_killed_diagnosis_and_dask_gives_the_same_res
     # 1.4e-13 apart (relative), before the local workers' BLAS was pinned to one thread as Dask's
     # is; the cause was not isolated, so the tolerance allows round-off
     assert va == pytest.approx(vb, rel=1e-9) and ja["final"]["chi2"] == pytest.approx(jb["final"]["chi2"], rel=1e-9)
+    ca, cb = (j["final"]["parameters"][0] for j in (ja, jb))
+    assert ca["ci95"] == pytest.approx(cb["ci95"], rel=1e-9)
     assert abs(va[0] - hidden["load_line.offset_ml"]) <= 0.2 * abs(hidden["load_line.offset_ml"])
     for name in ("diagnosis.md", "diagnosis_curves.png", "diagnosis_residuals.png",
                  "diagnosis_residuals_extended.png", "diagnosis_pressure_map.png"):

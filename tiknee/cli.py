@@ -552,7 +552,9 @@ def _diagnose(args: argparse.Namespace) -> None:
     if summ.get("final"):
         f = summ["final"]
         line += f": {f['name']} (" + ", ".join(f"{p['key'].split('.', 1)[1]} {p['value']:.3g}" + (
-            "" if p["se"] is None else f" +- {p['se']:.2g}") for p in f["parameters"]) + ")"
+            "" if p["se"] is None else f" +- {p['se']:.2g}") + (
+            f" [95 % profile: {p['ci95'][0]:.3g}, {p['ci95'][1]:.3g}]" if p.get("interval") == "profile likelihood"
+            else "") for p in f["parameters"]) + ")"
     print(line)
     conf = summ.get("extended", {}).get("confirmation")
     if conf and "chi2" in conf:

@@ -46,6 +46,11 @@ Given measured data, a baseline knee scenario and the noise model:
      significantly better than (the same test, level :data:`LEVEL_NOISE`) is listed as not
      distinguished from it by these data.
 
+   An explained measurement model's parameters get profile-likelihood 95 % intervals
+   (:func:`~tiknee.diagnose.fit.profile_interval`, at no sweep) in place of value +- 1.96 se,
+   which is far off where the sensor's chi^2 is flat, then steep; a re-simulated or a partly
+   explained model keeps value +- 1.96 se.
+
 5. **Extension.** The chosen mechanisms at their fitted values are the extended scenario
    (``OUT/extended_scenario.json``, a scenario file ``tiknee run --scenario-file`` runs) and the
    extended sensor (``OUT/extended_sensor.json``, the measurement model applied to its run).
@@ -58,7 +63,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .fit import FD_FRACTION, Fit, Problem, cross_validate, fit, heldout_test, linear_fit
+from .fit import FD_FRACTION, Fit, Problem, cross_validate, fit, heldout_test, linear_fit, profile_interval
 from .mechanisms import Mechanism, apply, off_values
 
 LEVEL_CAUSE = 0.01
@@ -289,7 +294,7 @@ def diagnose(prob: Problem, baseline, mechanisms: list[Mechanism], evaluator, *,
         if pair is None:
             result.update(verdict="unexplained", final=None)
             return result
-        return _conclude(result, pair, n)
+        return _conclude(result, pair, n, lambda c: _profile(prob, model, c, baseline, say))
     best = significant[0]
     final = best
     alike = []
@@ -330,17 +335,31 @@ def diagnose(prob: Problem, baseline, mechanisms: list[Mechanism], evaluator, *,
         g, p = pair.extra["gain_over_first"], pair.extra["p_over_first"]
         if g > 0 and p < LEVEL_CAUSE and (final is best or g > final.extra["gain_over_first"]):
             final = pair
-    return _conclude(result, final, n)
+    return _conclude(result, final, n, lambda c: _profile(prob, model, c, baseline, say))
 
 
-def _conclude(result: dict, final: Candidate, n: int) -> dict:
+def _profile(prob: Problem, model: Model, c: Candidate, baseline, say) -> None:
+    """The chosen model's profile-likelihood intervals (:func:`~tiknee.diagnose.fit.profile_interval`)
+    into its fit, where every parameter is measurement-only (its evaluations cost no sweep)."""
+    keys, _, low, high, cheap = _ranges(c.mechanisms, baseline)
+    if cheap.all():
+        say(f"profile: {c.name}")
+        c.fit.ci95 = profile_interval(prob, model.bound(c.mechanisms, keys), c.fit, low, high)
+
+
+def _conclude(result: dict, final: Candidate, n: int, profile=None) -> dict:
     """The chosen model into ``result``: "explained" where its chi^2 over n - k is consistent
-    with the noise model (level :data:`LEVEL_NOISE`), else "partly explained"."""
+    with the noise model (level :data:`LEVEL_NOISE`), else "partly explained". ``profile(final)``
+    (its profile-likelihood intervals) runs only where it is explained: under a model that
+    fails its own consistency test a chi^2 interval has no meaning as a confidence interval."""
     from scipy.stats import chi2 as chi2_dist
 
     final_p = float(chi2_dist.sf(final.fit.chi2, max(n - final.k, 1)))
+    explained = final_p >= LEVEL_NOISE
+    if explained and profile is not None:
+        profile(final)
     result.update(final=final, final_p=final_p, chosen=[m.name for m in final.mechanisms],
-                  verdict="explained" if final_p >= LEVEL_NOISE else "partly explained")
+                  verdict="explained" if explained else "partly explained")
     return result
 
 
@@ -440,9 +459,11 @@ def summary(result: dict, prob: Problem, baseline) -> dict:
             mech, pname = key.split(".")
             p = next(q for m in c.mechanisms for q in m.parameters if m.name == mech and q.name == pname)
             se = float(c.fit.se[i]) if np.isfinite(c.fit.se[i]) else None  # None: the data do not see it
-            params.append({"key": key, "value": float(c.fit.theta[i]), "se": se,
-                           "ci95": None if se is None else [float(c.fit.theta[i] - 1.96 * se),
-                                                            float(c.fit.theta[i] + 1.96 * se)],
+            profiled = se is not None and c.fit.ci95 is not None
+            ci95 = (None if se is None else [float(x) for x in c.fit.ci95[i]] if profiled else
+                    [float(c.fit.theta[i] - 1.96 * se), float(c.fit.theta[i] + 1.96 * se)])
+            params.append({"key": key, "value": float(c.fit.theta[i]), "se": se, "ci95": ci95,
+                           "interval": "profile likelihood" if profiled else "linearised (value +- 1.96 se)",
                            "unit": p.unit, "off": p.off(baseline), "prior": [p.low, p.high], "meaning": p.meaning})
         aic, bic = information(c, n)
         return {"name": c.name, "refined": c.refined, "parameters": params, "correlation": c.fit.corr.tolist(),

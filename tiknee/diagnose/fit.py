@@ -16,7 +16,8 @@ increments: a medial dish near the condyle's radius took 5000-11 000 a state aga
 step that does not lower chi^2 is rejected and the damping raised. It stops when the step is
 below 1 % of every prior range, the predicted gain below 0.05 in chi^2, or after ``max_evals``
 evaluations. Parameter covariance: (J^T W J)^-1 at the end (J the last secant Jacobian), and
-the correlation from it.
+the correlation from it. For a measurement model, whose evaluations are free, the
+profile-likelihood intervals (:func:`profile_interval`).
 
 **Cross-validation** (:func:`cross_validate`): the states split into two folds (alternate
 states in moment order: the even-placed and the odd-placed), the parameters fitted on one fold
@@ -109,6 +110,8 @@ class Fit:
     history: list = field(default_factory=list)
     converged: bool = True
     message: str = ""
+    ci95: np.ndarray | None = None
+    """(k, 2) profile-likelihood 95 % intervals (:func:`profile_interval`); None: not profiled."""
 
 
 def _covariance(prob: Problem, m, J) -> tuple[np.ndarray, np.ndarray]:
@@ -147,12 +150,13 @@ def _linear_step(prob: Problem, m, J, theta, low, high, lam, rows=None) -> np.nd
 
 
 def fit(prob: Problem, model, theta0, low, high, cheap, *, m0=None, J0=None, max_evals: int = 5,
-        keys=()) -> Fit:
+        keys=(), step_tol: float = STEP_TOL, gain_tol: float = GAIN_TOL) -> Fit:
     """Levenberg-Marquardt from ``theta0`` (see the module docstring).
 
     ``model(list of theta) -> list of model vectors`` (None where an evaluation failed), run as
     one batch; ``cheap`` (p,) bool: columns that cost no sweep; ``m0``, ``J0``: the model and
-    Jacobian at ``theta0`` when known (the shared baseline sensitivities)."""
+    Jacobian at ``theta0`` when known (the shared baseline sensitivities); ``step_tol``, ``gain_tol``:
+    the stopping tests (fractions of the prior ranges; chi^2)."""
     theta = np.asarray(theta0, float).copy()
     low, high, cheap = np.asarray(low, float), np.asarray(high, float), np.asarray(cheap, bool)
     width = high - low
@@ -191,7 +195,7 @@ def fit(prob: Problem, model, theta0, low, high, cheap, *, m0=None, J0=None, max
                     J[:, i] = (r - m) / (p[i] - theta[i])
         step = _linear_step(prob, m, J, theta, low, high, lam)
         predicted_gain = chi - prob.chi2(m + J @ step)
-        if np.all(np.abs(step) <= STEP_TOL * width) or predicted_gain < GAIN_TOL:
+        if np.all(np.abs(step) <= step_tol * width) or predicted_gain < gain_tol:
             converged, message = True, "converged: step or predicted gain below tolerance"
             break
         if lam > 1e4:
@@ -222,6 +226,76 @@ def fit(prob: Problem, model, theta0, low, high, cheap, *, m0=None, J0=None, max
         message = f"stopped after {MAX_STEPS} steps"
     se, corr = _covariance(prob, m, J)
     return Fit(tuple(keys), theta, m, J, chi, se, corr, evals, history, converged, message)
+
+
+PROFILE_LEVEL = 0.95
+PROFILE_SCAN = 32
+"""Points per side of a profile scan, from the optimum to the prior bound."""
+PROFILE_BISECT = 8
+"""Bisections of the first scan interval whose end exceeds the quantile."""
+
+
+def profile_interval(prob: Problem, model, f: Fit, low, high, *, level: float = PROFILE_LEVEL) -> np.ndarray:
+    """Each parameter's profile-likelihood interval at ``level`` (k, 2), for a model whose
+    evaluations cost no sweep (a measurement model on a run file).
+
+    The interval of parameter i holds the values t where the profile chi^2 (the least chi^2
+    over the other parameters with theta_i = t) exceeds the least chi^2 by less than the
+    chi^2(1) quantile q (3.84 at 95 %), clipped to the prior range. Unlike theta_i +- 1.96 se,
+    it is not the linearised model's. The sensor's chi^2 is flat and then steep as the sheet's
+    rim crosses rows of sensels, and its placement and coverage trade off along a curved valley:
+    there value +- 1.96 se runs past both prior bounds where the profile spans 27 % and 40 % of
+    them (docs/diagnosis.md).
+
+    Each side is scanned (:data:`PROFILE_SCAN` points from the optimum to the bound, the others
+    refitted at each from the fit's values, to 1e-4 of their ranges), and its first crossing
+    bisected (:data:`PROFILE_BISECT` times); a side that stays below q ends at the bound. The
+    least chi^2 is the fit's. A failed evaluation counts as above q.
+
+    Not used for re-simulated parameters: on the hidden-effect tests' 3 mm knee, at its
+    equilibrium tolerance of 5e-3, the chi^2 along a load-line offset went 9.70, 13.11 at -7.04
+    and -7.00 mm, so a profile of single sweeps follows the solver's scatter; their
+    interval stays value +- 1.96 se, the slope taken over 5 % of the prior range."""
+    from scipy.stats import chi2 as chi2_dist
+
+    theta, low, high = np.asarray(f.theta, float), np.asarray(low, float), np.asarray(high, float)
+    k = len(theta)
+    q = float(chi2_dist.ppf(level, 1))
+
+    def excess(i, t_i):  # profile chi^2 - least chi^2 - q with theta_i = t_i
+        t = theta.copy()
+        t[i] = t_i
+        m = model([t])[0]
+        if m is None:
+            return np.inf
+        chi = prob.chi2(m)
+        others = [j for j in range(k) if j != i]
+        if others:
+            def sub(thetas):
+                full = [t.copy() for _ in thetas]
+                for x, th in zip(full, thetas):
+                    x[others] = th
+                return model(full)
+
+            g = fit(prob, sub, t[others], low[others], high[others], np.ones(len(others), bool), m0=m,
+                    J0=f.J[:, others].copy(), step_tol=1e-4, gain_tol=1e-4)
+            chi = min(chi, g.chi2)
+        return chi - f.chi2 - q
+
+    ci = np.column_stack([low, high]).astype(float)
+    for i in range(k):
+        for side, bound in ((0, low[i]), (1, high[i])):
+            prev = theta[i]
+            for t_i in np.linspace(theta[i], bound, PROFILE_SCAN + 1)[1:]:
+                if excess(i, t_i) >= 0.0:
+                    a, b = prev, t_i
+                    for _ in range(PROFILE_BISECT):
+                        mid = 0.5 * (a + b)
+                        a, b = (a, mid) if excess(i, mid) >= 0.0 else (mid, b)
+                    ci[i, side] = 0.5 * (a + b)
+                    break
+                prev = t_i
+    return ci
 
 
 def linear_fit(prob: Problem, m0, J0, theta0, low, high, rows=None) -> tuple[np.ndarray, np.ndarray]:

@@ -154,6 +154,10 @@ def _pct(d: dict, c: str, kind: str) -> str:
 def _param_text(p: dict) -> str:
     unit = "" if p["unit"] == "-" else f" {p['unit']}"
     se = "(not seen by the data)" if p["se"] is None else f"+- {p['se']:.2g}"
+    ci = p.get("ci95")
+    if ci is not None and p.get("interval") == "profile likelihood":
+        se += f"{unit}, 95 % profile interval [{ci[0]:.3g}, {ci[1]:.3g}]"
+        unit = ""
     return f"{p['key'].split('.', 1)[1]} = {p['value']:.3g} {se}{unit}"
 
 
