@@ -253,7 +253,7 @@ def profile_interval(prob: Problem, model, f: Fit, low, high, *, level: float = 
     least chi^2 is the fit's. A failed evaluation counts as above q.
 
     Not used for re-simulated parameters: on the hidden-effect tests' 3 mm knee, at its
-    equilibrium tolerance of 5e-3, the chi^2 along a load-line offset went 9.70, 13.11 at -7.04
+    equilibrium tolerance of 5e-3, the chi^2 along a load-line offset went 9.70, 13.11 at -7.0403
     and -7.00 mm, so a profile of single sweeps follows the solver's scatter; their
     interval stays value +- 1.96 se, the slope taken over 5 % of the prior range."""
     from scipy.stats import chi2 as chi2_dist
