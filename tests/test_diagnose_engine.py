@@ -442,7 +442,8 @@ def test_an_explained_measurement_model_reports_profile_intervals_and_a_resimula
     truth = dataclasses.replace(base, load_offset_ml=-4.37)
     prob = Problem.from_measured(_measured_of(ev.curves(truth, VirtualSensor()), 7, noise), noise)
     s = summary(diagnose(prob, base, mechs, ev), prob, base)
-    assert s["chosen"] == ["load_line"] and s["final"]["parameters"][0]["interval"].startswith("linearised")
+    assert s["verdict"] == "explained" and s["chosen"] == ["load_line"]
+    assert s["final"]["parameters"][0]["interval"].startswith("linearised")
 
 
 def test_two_mechanisms_that_mask_each_other_are_named_as_a_pair():

@@ -87,7 +87,7 @@ def _close(p: dict, truth: float) -> bool:
 
 SENSOR_XFAIL = pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
     "the sensor is named (explained), but its two parameters trade off on these data: uncovered 1.93 mm "
-    "against 2.98 hidden (seed 2029), its 95 % profile interval [1.07, 4.29] mm covering the truth but 3.22 mm "
+    "against 2.98 hidden (seed 2029), its 95 % profile interval [1.07, 4.31] mm covering the truth but 3.24 mm "
     "wide, against 40 % of the prior, 3.2 mm (the offset: -7.68 mm, [-8, -3.62], against -6.39)"))
 
 

@@ -463,7 +463,8 @@ def summary(result: dict, prob: Problem, baseline) -> dict:
             ci95 = (None if se is None else [float(x) for x in c.fit.ci95[i]] if profiled else
                     [float(c.fit.theta[i] - 1.96 * se), float(c.fit.theta[i] + 1.96 * se)])
             params.append({"key": key, "value": float(c.fit.theta[i]), "se": se, "ci95": ci95,
-                           "interval": "profile likelihood" if profiled else "linearised (value +- 1.96 se)",
+                           "interval": None if se is None else "profile likelihood" if profiled else
+                           "linearised (value +- 1.96 se)",
                            "unit": p.unit, "off": p.off(baseline), "prior": [p.low, p.high], "meaning": p.meaning})
         aic, bic = information(c, n)
         return {"name": c.name, "refined": c.refined, "parameters": params, "correlation": c.fit.corr.tolist(),

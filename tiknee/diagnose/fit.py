@@ -229,6 +229,7 @@ def fit(prob: Problem, model, theta0, low, high, cheap, *, m0=None, J0=None, max
 
 
 PROFILE_LEVEL = 0.95
+"""Confidence level of the profile-likelihood intervals."""
 PROFILE_SCAN = 32
 """Points per side of a profile scan, from the optimum to the prior bound."""
 PROFILE_BISECT = 8
@@ -244,13 +245,17 @@ def profile_interval(prob: Problem, model, f: Fit, low, high, *, level: float = 
     chi^2(1) quantile q (3.84 at 95 %), clipped to the prior range. Unlike theta_i +- 1.96 se,
     it is not the linearised model's. The sensor's chi^2 is flat and then steep as the sheet's
     rim crosses rows of sensels, and its placement and coverage trade off along a curved valley:
-    there value +- 1.96 se runs past both prior bounds where the profile spans 27 % and 40 % of
-    them (docs/diagnosis.md).
+    there value +- 1.96 se runs past each parameter's lower prior bound, where the profile spans
+    27 % and 40 % of the priors (docs/diagnosis.md).
 
     Each side is scanned (:data:`PROFILE_SCAN` points from the optimum to the bound, the others
-    refitted at each from the fit's values, to 1e-4 of their ranges), and its first crossing
-    bisected (:data:`PROFILE_BISECT` times); a side that stays below q ends at the bound. The
-    least chi^2 is the fit's. A failed evaluation counts as above q.
+    refitted at each, starting where the last point's refit ended, so that the scan follows a
+    curved valley), and its first crossing bisected (:data:`PROFILE_BISECT` times); a side that
+    stays below q ends at the bound. So the interval is the stretch around the optimum up to
+    the first crossing: a second basin beyond it is not looked for. The refits stop at 1e-4 of
+    their ranges, but their differences are 10 % of the ranges wide
+    (:data:`FD_FRACTION`), so their optimum is a little off (0.6 % of the interval's width on
+    the curved test). The reference is the fit's chi^2. A failed evaluation counts as above q.
 
     Not used for re-simulated parameters: on the hidden-effect tests' 3 mm knee, at its
     equilibrium tolerance of 5e-3, the chi^2 along a load-line offset went 9.70, 13.11 at -7.0403
@@ -262,39 +267,43 @@ def profile_interval(prob: Problem, model, f: Fit, low, high, *, level: float = 
     k = len(theta)
     q = float(chi2_dist.ppf(level, 1))
 
-    def excess(i, t_i):  # profile chi^2 - least chi^2 - q with theta_i = t_i
-        t = theta.copy()
+    def excess(i, t_i, start):  # profile chi^2 - fit's chi^2 - q with theta_i = t_i; and the others' optimum
+        t = start.copy()
         t[i] = t_i
         m = model([t])[0]
         if m is None:
-            return np.inf
-        chi = prob.chi2(m)
+            return np.inf, start
         others = [j for j in range(k) if j != i]
-        if others:
-            def sub(thetas):
-                full = [t.copy() for _ in thetas]
-                for x, th in zip(full, thetas):
-                    x[others] = th
-                return model(full)
+        if not others:
+            return prob.chi2(m) - f.chi2 - q, t
 
-            g = fit(prob, sub, t[others], low[others], high[others], np.ones(len(others), bool), m0=m,
-                    J0=f.J[:, others].copy(), step_tol=1e-4, gain_tol=1e-4)
-            chi = min(chi, g.chi2)
-        return chi - f.chi2 - q
+        def sub(thetas):
+            full = [t.copy() for _ in thetas]
+            for x, th in zip(full, thetas):
+                x[others] = th
+            return model(full)
+
+        g = fit(prob, sub, t[others], low[others], high[others], np.ones(len(others), bool), m0=m,
+                J0=f.J[:, others].copy(), step_tol=1e-4, gain_tol=1e-4)
+        t[others] = g.theta
+        return g.chi2 - f.chi2 - q, t
 
     ci = np.column_stack([low, high]).astype(float)
     for i in range(k):
         for side, bound in ((0, low[i]), (1, high[i])):
-            prev = theta[i]
+            if bound == theta[i]:  # the fit at this bound
+                continue
+            prev, start = theta[i], theta
             for t_i in np.linspace(theta[i], bound, PROFILE_SCAN + 1)[1:]:
-                if excess(i, t_i) >= 0.0:
+                e, t_opt = excess(i, t_i, start)
+                if e >= 0.0:
                     a, b = prev, t_i
                     for _ in range(PROFILE_BISECT):
                         mid = 0.5 * (a + b)
-                        a, b = (a, mid) if excess(i, mid) >= 0.0 else (mid, b)
+                        a, b = (a, mid) if excess(i, mid, start)[0] >= 0.0 else (mid, b)
                     ci[i, side] = 0.5 * (a + b)
                     break
-                prev = t_i
+                prev, start = t_i, t_opt  # the next point's refit starts where this one's ended
     return ci
 
 

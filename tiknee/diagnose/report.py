@@ -157,7 +157,6 @@ def _param_text(p: dict) -> str:
     ci = p.get("ci95")
     if ci is not None and p.get("interval") == "profile likelihood":
         se += f"{unit}, 95 % profile interval [{ci[0]:.3g}, {ci[1]:.3g}]"
-        unit = ""
     return f"{p['key'].split('.', 1)[1]} = {p['value']:.3g} {se}{unit}"
 
 
