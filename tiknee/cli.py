@@ -528,6 +528,7 @@ def _diagnose(args: argparse.Namespace) -> None:
         bar = tqdm(unit="sweep", desc="diagnose")
         evaluator.progress = bar.update
     from .diagnose.pipeline import run_diagnosis
+    from .diagnose.report import param_text
 
     def log(msg: str) -> None:
         if bar is not None:
@@ -551,10 +552,7 @@ def _diagnose(args: argparse.Namespace) -> None:
     line = f"verdict: {summ['verdict']}"
     if summ.get("final"):
         f = summ["final"]
-        line += f": {f['name']} (" + ", ".join(f"{p['key'].split('.', 1)[1]} {p['value']:.3g}" + (
-            "" if p["se"] is None else f" +- {p['se']:.2g}") + (
-            f" [95 % profile: {p['ci95'][0]:.3g}, {p['ci95'][1]:.3g}]" if p.get("interval") == "profile likelihood"
-            else "") for p in f["parameters"]) + ")"
+        line += f": {f['name']} (" + "; ".join(param_text(p) for p in f["parameters"]) + ")"
     print(line)
     conf = summ.get("extended", {}).get("confirmation")
     if conf and "chi2" in conf:

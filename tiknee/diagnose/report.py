@@ -151,7 +151,9 @@ def _pct(d: dict, c: str, kind: str) -> str:
     return "-" if v is None else f"{v:.1f}"
 
 
-def _param_text(p: dict) -> str:
+def param_text(p: dict) -> str:
+    """One fitted parameter as the report and the command line print it: value, standard error,
+    unit, and the profile-likelihood interval where it has one."""
     unit = "" if p["unit"] == "-" else f" {p['unit']}"
     se = "(not seen by the data)" if p["se"] is None else f"+- {p['se']:.2g}"
     ci = p.get("ci95")
@@ -173,7 +175,7 @@ def _cause_lines(s: dict) -> list[str]:
              f"**Verdict: {s['verdict']}**" + (f": {' + '.join(s['chosen'])}" if s["chosen"] else "") + ".", ""]
     if s.get("final"):
         f = s["final"]
-        lines += [f"The named model: {f['name']}, " + "; ".join(_param_text(p) for p in f["parameters"]) +
+        lines += [f"The named model: {f['name']}, " + "; ".join(param_text(p) for p in f["parameters"]) +
                   f". chi^2 {base['chi2']:.1f} -> {f['chi2']:.1f} over {s['rows']} values (p = "
                   f"{f['p_consistent']:.3g} with {len(f['parameters'])} parameters fitted); held-out gain "
                   f"{f['heldout_gain']:.1f} (p = {f['p']:.2g}).", ""]
@@ -203,7 +205,7 @@ def _cause_lines(s: dict) -> list[str]:
               "|---|---|---|---|---|---|---|---|---|",
               f"| baseline | - | {base['chi2']:.1f} | {base['chi2']:.1f} | 0 | - | {base['aic']:.1f} | - | - |"]
     for c in s["candidates"] + [p for p in s["pairs"] if "parameters" in p]:
-        lines.append(f"| {c['name']} | {'; '.join(_param_text(p) for p in c['parameters'])} | {c['chi2']:.1f} | "
+        lines.append(f"| {c['name']} | {'; '.join(param_text(p) for p in c['parameters'])} | {c['chi2']:.1f} | "
                      f"{c['chi2_cv']:.1f} | {c['heldout_gain']:.1f} | {c['p']:.2g} | {c['aic']:.1f} | "
                      f"{c['evaluations']} | {'fitted' if c['refined'] else 'linearised'} |")
     lines += ["", "FSE (%) against the measured values, absolute / normalised, in-sample and held-out:", "",
