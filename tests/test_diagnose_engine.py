@@ -288,12 +288,12 @@ def test_the_profile_interval_of_a_linear_model_is_the_linearised_one_and_stops_
 
 def test_the_profile_interval_follows_a_curved_chi2_where_the_linearised_one_does_not():
     """A factor a whose effect saturates (force ~ a / (0.1 + a), pressure ~ a / (0.5 + a)) and a
-    slope b, 5 % noise, eight seeds: each end of the profile interval lies within 1 % of the
+    slope b, 5 % noise, eight seeds: each end of the profile interval lies within 0.2 % of the
     interval's width of the exact profile's end (the other parameter minimised by
-    ``scipy.optimize.least_squares``, the crossing by a root finder; 0.6 %: the refit's
-    differences are a tenth of the prior wide, so its optimum is a little off). The linearised
-    interval misses by more than 8 % of the width at some end (10.4 %): the case is curved
-    enough to tell the two apart."""
+    ``scipy.optimize.least_squares``, the crossing by a root finder; measured 0.023 %, about
+    the resolution of 32 scan points and 8 bisections; 0.6 % when the refit's step left out
+    sigma's slope). The linearised interval misses by more than 8 % of the width at some end
+    (10.4 %): the case is curved enough to tell the two apart."""
     from scipy.optimize import brentq, least_squares
 
     x = np.linspace(-1.0, 1.0, 9)
@@ -336,7 +336,7 @@ def test_the_profile_interval_follows_a_curved_chi2_where_the_linearised_one_doe
             lin = [best[i] - math.sqrt(q) * f.se[i], best[i] + math.sqrt(q) * f.se[i]]
             worst_profile = max(worst_profile, *(abs(ci[i][e] - exact[e]) / width for e in (0, 1)))
             worst_linear = max(worst_linear, *(abs(lin[e] - exact[e]) / width for e in (0, 1)))
-    assert worst_profile < 0.01, worst_profile
+    assert worst_profile < 0.002, worst_profile
     assert worst_linear > 0.08, worst_linear
 
 
@@ -444,6 +444,57 @@ def test_an_explained_measurement_model_reports_profile_intervals_and_a_resimula
     s = summary(diagnose(prob, base, mechs, ev), prob, base)
     assert s["verdict"] == "explained" and s["chosen"] == ["load_line"]
     assert s["final"]["parameters"][0]["interval"].startswith("linearised")
+
+
+def _lateral_rise(m, vals):
+    """An effect outside the catalogue: the lateral peak pressure rises 12 % per N m of valgus."""
+    return {**vals, "lateral_peak_pressure": vals["lateral_peak_pressure"] * (1.0 + 0.12 * np.clip(-m, 0, None))}
+
+
+def test_a_free_fit_reaches_the_least_chi2_under_a_misfit():
+    """A calibration (medial pad 20 % low, lateral 15 % high) under a lateral pressure that
+    rises with valgus, which no gain can make (chi^2 about 450 on 36 values). Started on its
+    grid's point (0.8, 1.4), the lateral gain at its bound, the fit must end at the least chi^2
+    that an independent bounded optimiser finds (scipy's L-BFGS-B from five starts), not on the
+    start: weights merely re-taken at the prediction, without sigma's slope, stopped there."""
+    from scipy.optimize import minimize
+
+    from tiknee.diagnose.engine import Model, _ranges
+
+    base, noise, ev = ANALYTIC_BASE, ANALYTIC_NOISE, AnalyticEvaluator()
+    mechs = select("sensor_calibration", base)
+    keys, _, low, high, cheap = _ranges(mechs, base)
+    for seed in range(3):
+        measured = _measured_of(ev.curves(base, VirtualSensor(medial_gain=0.8, lateral_gain=1.15)), seed, noise,
+                                _lateral_rise)
+        prob = Problem.from_measured(measured, noise)
+        model = Model(prob, base, ev).bound(mechs, keys)
+        f = fit(prob, model, [0.8, 1.4], low, high, cheap, keys=keys)
+        refs = [minimize(lambda t: prob.chi2(model([t])[0]), x0, method="L-BFGS-B", bounds=list(zip(low, high)),
+                         options={"ftol": 1e-14, "gtol": 1e-10}) for x0 in ([0.8, 1.4], [0.7, 1.0], [1.0, 1.2],
+                                                                              [0.65, 1.35], [1.3, 0.7])]
+        ref = min(refs, key=lambda r: r.fun)
+        assert f.chi2 <= ref.fun + 1e-4 and np.all(np.abs(f.theta - ref.x) <= 1e-3), (seed, f.theta, ref.x)
+        assert abs(f.theta[0] - 0.8) > 1e-3, seed  # it moved off the start
+
+
+def test_a_partly_explained_measurement_model_keeps_the_linearised_intervals():
+    """The same data with a load line among the candidates: where the calibration is named but
+    misfits ("partly explained"), its intervals are value +- 1.96 se, not the profile's (under a
+    model that fails its own test a chi^2 interval is no confidence interval)."""
+    from tiknee.diagnose.engine import summary
+
+    base, noise, ev = ANALYTIC_BASE, ANALYTIC_NOISE, AnalyticEvaluator()
+    mechs = select("sensor_calibration,load_line", base)
+    for seed in (1, 2, 3):
+        measured = _measured_of(ev.curves(base, VirtualSensor(medial_gain=0.8, lateral_gain=1.15)), seed, noise,
+                                _lateral_rise)
+        prob = Problem.from_measured(measured, noise)
+        s = summary(diagnose(prob, base, mechs, ev), prob, base)
+        assert s["verdict"] == "partly explained" and s["chosen"] == ["sensor_calibration"], seed
+        for p in s["final"]["parameters"]:
+            assert p["interval"].startswith("linearised"), seed
+            assert p["ci95"] == pytest.approx([p["value"] - 1.96 * p["se"], p["value"] + 1.96 * p["se"]])
 
 
 def test_two_mechanisms_that_mask_each_other_are_named_as_a_pair():

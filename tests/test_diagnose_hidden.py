@@ -86,20 +86,21 @@ def _close(p: dict, truth: float) -> bool:
 
 
 SENSOR_XFAIL = pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
-    "the sensor is named (explained), but its two parameters trade off on these data: uncovered 1.93 mm "
-    "against 2.98 hidden (seed 2029), its 95 % profile interval [1.07, 4.31] mm covering the truth but 3.24 mm "
-    "wide, against 40 % of the prior, 3.2 mm (the offset: -7.68 mm, [-8, -3.62], against -6.39)"))
+    "the sensor is named (explained), but its two parameters trade off on these data: uncovered 2.21 mm "
+    "against 2.98 hidden (seed 2029), its 95 % profile interval [1.06, 4.31] mm covering the truth but 3.25 mm "
+    "wide, against 40 % of the prior, 3.2 mm (the offset: -7.30 mm, [-8, -3.60], against -6.39)"))
 
 
 PAIR_XFAIL = pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
-    "unexplained: neither single fit's held-out gain is significant at 0.01 (sensor 603, p = 0.018, its "
-    "offset at +8 mm against -7.56 hidden; load line -4.42 +- 0.19 mm against -4.95, gain 155, p = 0.12), "
+    "unexplained: neither single fit's held-out gain is significant at 0.01 (sensor 615, p = 0.013, its "
+    "offset at +8 mm against -7.56 hidden; load line -3.53 +- 0.22 mm against -4.95, gain 1.6, p = 0.47), "
     "so no pair is tried (seed 2032)"))
 PRESTRAIN_XFAIL = pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
-    "partly explained: the fit ends at collateral 0.79 %, cruciate 1.17 % against -3.03 % and 1.79 % hidden "
-    "(seed 2033); the truth sits in a basin of its own (chi^2 37 at the fit, 89, 160 and 221 a quarter, half and "
-    "three quarters of the way to the truth, 25 at it): the valgus states' medial force jumps between the two "
-    "(77 N at the baseline, 96 N at -2.24 %, 130 N at -3.03 %) and no local fit crosses that ridge"))
+    "named (explained, p = 0.024) at the wrong values: the fit ends at collateral 1.09 +- 0.26 %, cruciate "
+    "0.91 +- 0.13 % against -3.03 % and 1.79 % hidden (seed 2033); the truth sits in a basin of its own "
+    "(chi^2 31.7 at the fit, 25 at the truth; from (0.79 %, 1.17 %), 89, 160 and 221 a quarter, half and three "
+    "quarters of the way to it): the valgus states' medial force jumps between the two (77 N at the baseline, "
+    "96 N at -2.24 %, 130 N at -3.03 %) and no local fit crosses that ridge"))
 COMPRESSION_XFAIL = pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
     "unexplained (held-out gain 32, p = 0.028): the effect is at the noise; chi^2 over the prior falls "
     "smoothly from 65 at the solid bundle to 15 at tension-only, 16.6 at the hidden 0.176 (seed 2034): its "

@@ -14,7 +14,8 @@ the prior range and within a trust region of 30 % of it per step (a secant Jacob
 to be believed further; a far step can also land where the solver needs many times the
 increments: a medial dish near the condyle's radius took 5000-11 000 a state against 600); a
 step that does not lower chi^2 is rejected and the damping raised. It stops when the step is
-below 1 % of every prior range, the predicted gain below 0.05 in chi^2, or after ``max_evals``
+below 1 % of every prior range, the predicted gain below 0.05 in chi^2 (a measurement model,
+whose evaluations cost no sweep: both below :data:`FREE_TOL`), or after ``max_evals``
 evaluations. Parameter covariance: (J^T W J)^-1 at the end (J the last secant Jacobian), and
 the correlation from it. For a measurement model, whose evaluations are free, the
 profile-likelihood intervals (:func:`profile_interval`).
@@ -43,6 +44,11 @@ import numpy as np
 FD_FRACTION = 0.10
 STEP_TOL = 0.01
 GAIN_TOL = 0.05
+FREE_TOL = 1e-4
+"""The step and gain tolerances of a fit whose every parameter costs no sweep (a measurement
+model): iterated to 1e-4 of the prior ranges and of chi^2, since an evaluation is free and its
+chi^2 is the reference of the profile intervals; at :data:`STEP_TOL` it could stop 1 % of the
+range from its optimum, where a calibration's standard error is about 1.4 % of the range."""
 MAX_STEPS = 30
 TRUST = 0.3
 
@@ -126,39 +132,56 @@ def _covariance(prob: Problem, m, J) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _linear_step(prob: Problem, m, J, theta, low, high, lam, rows=None) -> np.ndarray:
-    """The bounded, damped Gauss-Newton step in units of the prior ranges (weights at the
-    linear model's own prediction, iterated three times)."""
+    """The bounded, damped Gauss-Newton step in units of the prior ranges: towards the least
+    chi^2 of the linear model m + J step, sigma taken at the linear model's own prediction (three
+    Gauss-Newton iterations on z = (y - pred) / sigma(pred), whose Jacobian carries sigma's own
+    slope). Weights merely re-taken at the prediction make a fixed point that is not chi^2's
+    least: under a misfit of chi^2 about 460, with a gain at its bound, that step raised chi^2
+    and the fit stopped on its start, 1.6 above the least chi^2 (docs/diagnosis.md)."""
     from scipy.optimize import lsq_linear
 
     width = high - low
     rows = np.ones(len(m), bool) if rows is None else rows
     Js = (J * width)[rows]
-    r = (prob.y - m)[rows]
+    y, m_r = prob.y[rows], m[rows]
     lb = np.maximum((low - theta) / width, -TRUST)
     ub = np.minimum((high - theta) / width, TRUST)
     ds = np.zeros(len(theta))
     curve = [c for c, k in zip(prob.curve, rows) if k]
+
+    def sig(v):
+        return np.array([float(prob.noise.sigma(c, x)) for c, x in zip(curve, v)])
+
     for _ in range(3):
-        pred = m[rows] + Js @ ds
-        s = np.array([float(prob.noise.sigma(c, v)) for c, v in zip(curve, pred)])
-        A, b = Js / s[:, None], r / s
-        if lam > 0:
+        pred = m_r + Js @ ds
+        s = sig(pred)
+        h = 1e-6 * np.maximum(1.0, np.abs(pred))
+        slope = (sig(pred + h) - sig(pred - h)) / (2.0 * h)  # d sigma / d m, per row
+        z = (y - pred) / s
+        A = -(1.0 + z * slope)[:, None] * Js / s[:, None]  # dz / d(step)
+        b = -z
+        if lam > 0:  # damping on the whole step
             A = np.vstack([A, math.sqrt(lam) * np.eye(len(theta))])
-            b = np.concatenate([b, np.zeros(len(theta))])
-        ds = lsq_linear(A, b, bounds=(lb, ub + 1e-15)).x
+            b = np.concatenate([b, -math.sqrt(lam) * ds])
+        ds = ds + lsq_linear(A, b, bounds=(lb - ds, ub - ds + 1e-15)).x
+        ds = np.clip(ds, lb, ub)
     return ds * width
 
 
 def fit(prob: Problem, model, theta0, low, high, cheap, *, m0=None, J0=None, max_evals: int = 5,
-        keys=(), step_tol: float = STEP_TOL, gain_tol: float = GAIN_TOL) -> Fit:
+        keys=(), step_tol: float | None = None, gain_tol: float | None = None) -> Fit:
     """Levenberg-Marquardt from ``theta0`` (see the module docstring).
 
     ``model(list of theta) -> list of model vectors`` (None where an evaluation failed), run as
     one batch; ``cheap`` (p,) bool: columns that cost no sweep; ``m0``, ``J0``: the model and
     Jacobian at ``theta0`` when known (the shared baseline sensitivities); ``step_tol``, ``gain_tol``:
-    the stopping tests (fractions of the prior ranges; chi^2)."""
+    the stopping tests (fractions of the prior ranges; chi^2), by default :data:`STEP_TOL` and
+    :data:`GAIN_TOL`, or :data:`FREE_TOL` where every column is ``cheap``."""
     theta = np.asarray(theta0, float).copy()
     low, high, cheap = np.asarray(low, float), np.asarray(high, float), np.asarray(cheap, bool)
+    free = bool(cheap.all())
+    step_tol = (FREE_TOL if free else STEP_TOL) if step_tol is None else step_tol
+    gain_tol = (FREE_TOL if free else GAIN_TOL) if gain_tol is None else gain_tol
     width = high - low
     evals = 0
 
@@ -252,10 +275,10 @@ def profile_interval(prob: Problem, model, f: Fit, low, high, *, level: float = 
     refitted at each, starting where the last point's refit ended, so that the scan follows a
     curved valley), and its first crossing bisected (:data:`PROFILE_BISECT` times); a side that
     stays below q ends at the bound. So the interval is the stretch around the optimum up to
-    the first crossing: a second basin beyond it is not looked for. The refits stop at 1e-4 of
-    their ranges, but their differences are 10 % of the ranges wide
-    (:data:`FD_FRACTION`), so their optimum is a little off (0.6 % of the interval's width on
-    the curved test). The reference is the fit's chi^2. A failed evaluation counts as above q.
+    the first crossing: a second basin beyond it is not looked for. The refits stop at
+    :data:`FREE_TOL` of their ranges; on the curved test the ends lie within 0.023 % of the
+    interval's width of the exact profile's. The reference is the fit's chi^2. A failed
+    evaluation counts as above q.
 
     Not used for re-simulated parameters: on the hidden-effect tests' 3 mm knee, at its
     equilibrium tolerance of 5e-3, the chi^2 along a load-line offset went 9.70, 13.11 at -7.0403
@@ -284,7 +307,7 @@ def profile_interval(prob: Problem, model, f: Fit, low, high, *, level: float = 
             return model(full)
 
         g = fit(prob, sub, t[others], low[others], high[others], np.ones(len(others), bool), m0=m,
-                J0=f.J[:, others].copy(), step_tol=1e-4, gain_tol=1e-4)
+                J0=f.J[:, others].copy())
         t[others] = g.theta
         return g.chi2 - f.chi2 - q, t
 
