@@ -453,7 +453,7 @@ def _lateral_rise(m, vals):
 
 def test_a_free_fit_reaches_the_least_chi2_under_a_misfit():
     """A calibration (medial pad 20 % low, lateral 15 % high) under a lateral pressure that
-    rises with valgus, which no gain can make (chi^2 about 450 on 36 values). Started on its
+    rises with valgus, which no gain can make (chi^2 440-460 on 36 values). Started on its
     grid's point (0.8, 1.4), the lateral gain at its bound, the fit must end at the least chi^2
     that an independent bounded optimiser finds (scipy's L-BFGS-B from five starts), not on the
     start: weights merely re-taken at the prediction, without sigma's slope, stopped there."""

@@ -13,7 +13,8 @@ sweep. Each step solves the damped, bounded linear problem (``scipy.optimize.lsq
 the prior range and within a trust region of 30 % of it per step (a secant Jacobian is not
 to be believed further; a far step can also land where the solver needs many times the
 increments: a medial dish near the condyle's radius took 5000-11 000 a state against 600); a
-step that does not lower chi^2 is rejected and the damping raised. It stops when the step is
+step that does not lower chi^2 is rejected and the damping raised (and so, before any
+evaluation, is one that the linear model itself predicts to raise chi^2). It stops when the step is
 below 1 % of every prior range, the predicted gain below 0.05 in chi^2 (a measurement model,
 whose evaluations cost no sweep: both below :data:`FREE_TOL`), or after ``max_evals``
 evaluations. Parameter covariance: (J^T W J)^-1 at the end (J the last secant Jacobian), and
@@ -136,8 +137,10 @@ def _linear_step(prob: Problem, m, J, theta, low, high, lam, rows=None) -> np.nd
     chi^2 of the linear model m + J step, sigma taken at the linear model's own prediction (three
     Gauss-Newton iterations on z = (y - pred) / sigma(pred), whose Jacobian carries sigma's own
     slope). Weights merely re-taken at the prediction make a fixed point that is not chi^2's
-    least: under a misfit of chi^2 about 460, with a gain at its bound, that step raised chi^2
-    and the fit stopped on its start, 1.6 above the least chi^2 (docs/diagnosis.md)."""
+    least: under a misfit of chi^2 about 440-460, with a gain at its bound, that step raised
+    chi^2 and the fit stopped on its start, up to 2.2 above the least chi^2 (docs/diagnosis.md).
+    Of the three iterates (no line search) the one of the least linearised chi^2 (damping
+    included) is returned."""
     from scipy.optimize import lsq_linear
 
     width = high - low
@@ -152,6 +155,7 @@ def _linear_step(prob: Problem, m, J, theta, low, high, lam, rows=None) -> np.nd
     def sig(v):
         return np.array([float(prob.noise.sigma(c, x)) for c, x in zip(curve, v)])
 
+    best, best_chi = None, np.inf
     for _ in range(3):
         pred = m_r + Js @ ds
         s = sig(pred)
@@ -163,9 +167,12 @@ def _linear_step(prob: Problem, m, J, theta, low, high, lam, rows=None) -> np.nd
         if lam > 0:  # damping on the whole step
             A = np.vstack([A, math.sqrt(lam) * np.eye(len(theta))])
             b = np.concatenate([b, -math.sqrt(lam) * ds])
-        ds = ds + lsq_linear(A, b, bounds=(lb - ds, ub - ds + 1e-15)).x
-        ds = np.clip(ds, lb, ub)
-    return ds * width
+        ds = np.clip(ds + lsq_linear(A, b, bounds=(lb - ds, ub - ds + 1e-15)).x, lb, ub)
+        pred = m_r + Js @ ds
+        chi = float(np.sum(((y - pred) / sig(pred)) ** 2) + lam * ds @ ds)
+        if chi < best_chi:  # the iterations carry no line search: keep the best of the three
+            best, best_chi = ds, chi
+    return best * width
 
 
 def fit(prob: Problem, model, theta0, low, high, cheap, *, m0=None, J0=None, max_evals: int = 5,
@@ -218,7 +225,11 @@ def fit(prob: Problem, model, theta0, low, high, cheap, *, m0=None, J0=None, max
                     J[:, i] = (r - m) / (p[i] - theta[i])
         step = _linear_step(prob, m, J, theta, low, high, lam)
         predicted_gain = chi - prob.chi2(m + J @ step)
-        if np.all(np.abs(step) <= step_tol * width) or predicted_gain < gain_tol:
+        small = bool(np.all(np.abs(step) <= step_tol * width))
+        if predicted_gain < 0.0 and not small and lam <= 1e4:  # the linear model's step overshoots
+            lam = max(10.0 * lam, 1e-2)  # damp it and solve again: no evaluation spent
+            continue
+        if small or predicted_gain < gain_tol:
             converged, message = True, "converged: step or predicted gain below tolerance"
             break
         if lam > 1e4:
