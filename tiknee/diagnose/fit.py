@@ -90,8 +90,11 @@ class Problem:
         idx = [int(np.flatnonzero(np.abs(m - x) <= 1e-6)[0]) for x in self.moment]
         return np.array([curves[c][k] for c, k in zip(self.curve, idx)], float)
 
-    def sigma(self, m: np.ndarray) -> np.ndarray:
-        return np.array([float(self.noise.sigma(c, v)) for c, v in zip(self.curve, m)])
+    def sigma(self, m: np.ndarray, rows=None) -> np.ndarray:
+        """The noise model's sigma at model values ``m``, of all rows or (boolean ``rows``) of those
+        rows, ``m`` then being theirs alone."""
+        curve = self.curve if rows is None else [c for c, k in zip(self.curve, rows) if k]
+        return np.array([float(self.noise.sigma(c, v)) for c, v in zip(curve, m)])
 
     def z(self, m: np.ndarray) -> np.ndarray:
         return (self.y - m) / self.sigma(m)
@@ -150,17 +153,12 @@ def _linear_step(prob: Problem, m, J, theta, low, high, lam, rows=None) -> np.nd
     lb = np.maximum((low - theta) / width, -TRUST)
     ub = np.minimum((high - theta) / width, TRUST)
     ds = np.zeros(len(theta))
-    curve = [c for c, k in zip(prob.curve, rows) if k]
-
-    def sig(v):
-        return np.array([float(prob.noise.sigma(c, x)) for c, x in zip(curve, v)])
-
     best, best_chi = None, np.inf
     for _ in range(3):
         pred = m_r + Js @ ds
-        s = sig(pred)
+        s = prob.sigma(pred, rows)
         h = 1e-6 * np.maximum(1.0, np.abs(pred))
-        slope = (sig(pred + h) - sig(pred - h)) / (2.0 * h)  # d sigma / d m, per row
+        slope = (prob.sigma(pred + h, rows) - prob.sigma(pred - h, rows)) / (2.0 * h)  # d sigma / d m, per row
         z = (y - pred) / s
         A = -(1.0 + z * slope)[:, None] * Js / s[:, None]  # dz / d(step)
         b = -z
@@ -169,26 +167,26 @@ def _linear_step(prob: Problem, m, J, theta, low, high, lam, rows=None) -> np.nd
             b = np.concatenate([b, -math.sqrt(lam) * ds])
         ds = np.clip(ds + lsq_linear(A, b, bounds=(lb - ds, ub - ds + 1e-15)).x, lb, ub)
         pred = m_r + Js @ ds
-        chi = float(np.sum(((y - pred) / sig(pred)) ** 2) + lam * ds @ ds)
+        chi = float(np.sum(((y - pred) / prob.sigma(pred, rows)) ** 2) + lam * ds @ ds)
         if chi < best_chi:  # the iterations carry no line search: keep the best of the three
             best, best_chi = ds, chi
     return best * width
 
 
 def fit(prob: Problem, model, theta0, low, high, cheap, *, m0=None, J0=None, max_evals: int = 5,
-        keys=(), step_tol: float | None = None, gain_tol: float | None = None) -> Fit:
+        keys=()) -> Fit:
     """Levenberg-Marquardt from ``theta0`` (see the module docstring).
 
     ``model(list of theta) -> list of model vectors`` (None where an evaluation failed), run as
     one batch; ``cheap`` (p,) bool: columns that cost no sweep; ``m0``, ``J0``: the model and
-    Jacobian at ``theta0`` when known (the shared baseline sensitivities); ``step_tol``, ``gain_tol``:
-    the stopping tests (fractions of the prior ranges; chi^2), by default :data:`STEP_TOL` and
-    :data:`GAIN_TOL`, or :data:`FREE_TOL` where every column is ``cheap``."""
+    Jacobian at ``theta0`` when known (the shared baseline sensitivities). The stopping tests
+    (fractions of the prior ranges; chi^2) are :data:`STEP_TOL` and :data:`GAIN_TOL`, or
+    :data:`FREE_TOL` where every column is ``cheap``."""
     theta = np.asarray(theta0, float).copy()
     low, high, cheap = np.asarray(low, float), np.asarray(high, float), np.asarray(cheap, bool)
     free = bool(cheap.all())
-    step_tol = (FREE_TOL if free else STEP_TOL) if step_tol is None else step_tol
-    gain_tol = (FREE_TOL if free else GAIN_TOL) if gain_tol is None else gain_tol
+    step_tol = FREE_TOL if free else STEP_TOL
+    gain_tol = FREE_TOL if free else GAIN_TOL
     width = high - low
     evals = 0
 
@@ -215,14 +213,18 @@ def fit(prob: Problem, model, theta0, low, high, cheap, *, m0=None, J0=None, max
     chi = prob.chi2(m)
     history = [(theta.copy(), chi)]
     lam, converged, message = 0.0, False, ""
+    cheap_at = None  # the iterate whose sensor columns J holds
     for _ in range(MAX_STEPS):
-        if cheap.any():  # the sensor columns at this iterate, exactly by differences (no sweep)
+        if cheap.any() and (cheap_at is None or np.any(cheap_at != theta)):
+            # the sensor columns at this iterate, exactly by differences (no sweep); a damped
+            # retry or a rejected step leaves the iterate, and so these columns, as they were
             cols = list(np.flatnonzero(cheap))
             pts = fd_points(theta, cols)
             res = model(pts)
             if all(r is not None for r in res):
                 for r, p, i in zip(res, pts, cols):
                     J[:, i] = (r - m) / (p[i] - theta[i])
+                cheap_at = theta.copy()
         step = _linear_step(prob, m, J, theta, low, high, lam)
         predicted_gain = chi - prob.chi2(m + J @ step)
         small = bool(np.all(np.abs(step) <= step_tol * width))
