@@ -140,8 +140,8 @@ def _linear_step(prob: Problem, m, J, theta, low, high, lam, rows=None) -> np.nd
     chi^2 of the linear model m + J step, sigma taken at the linear model's own prediction (three
     Gauss-Newton iterations on z = (y - pred) / sigma(pred), whose Jacobian carries sigma's own
     slope). Weights merely re-taken at the prediction have a fixed point that is not chi^2's
-    least where sigma grows with the value (docs/diagnosis.md). Of the three iterates (no line search) the one of the least linearised chi^2 (damping
-    included) is returned."""
+    least where sigma grows with the value (docs/diagnosis.md). Of the three iterates (no line
+    search) the one of the least linearised chi^2 (damping included) is returned."""
     from scipy.optimize import lsq_linear
 
     width = high - low
