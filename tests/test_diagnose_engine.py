@@ -446,6 +446,31 @@ def test_an_explained_measurement_model_reports_profile_intervals_and_a_resimula
     assert s["final"]["parameters"][0]["interval"].startswith("linearised")
 
 
+def test_a_joint_fit_starts_its_measurement_parameters_from_a_grid():
+    """A pair's joint fit (forward selection) starts from its members' own optima; a measurement
+    member's optimum found with the other mechanism absent can be far off. On the analytic
+    stand-in (load line at -4.37 mm, pads reading 20 % low and 15 % high), a start with the
+    gains at the far ends of their prior (1.4, 0.6) and a budget of one sweep: the fit must still
+    end at the gains within 5 %, which it can only do from the best point of the grid over their
+    prior (three trust-region steps of 30 % would be needed from the given start)."""
+    from tiknee.diagnose.engine import Model, _candidate, sensitivities
+
+    base, noise, ev = ANALYTIC_BASE, ANALYTIC_NOISE, AnalyticEvaluator()
+    mechs = select("load_line,sensor_calibration", base)
+    truth = dataclasses.replace(base, load_offset_ml=-4.37)
+    measured = _measured_of(ev.curves(truth, VirtualSensor(medial_gain=0.8, lateral_gain=1.15)), 3, noise)
+    prob = Problem.from_measured(measured, noise)
+    model = Model(prob, base, ev)
+    m0, cols = sensitivities(model, mechs, base)
+    J0 = np.column_stack([cols[k] for k in ("load_line.offset_ml", "sensor_calibration.medial_gain",
+                                            "sensor_calibration.lateral_gain")])
+    pair = _candidate(prob, model, mechs, base, m0, cols, True, 1, start=(np.array([-4.0, 1.4, 0.6]), J0))
+    theta = dict(zip(pair.fit.keys, pair.fit.theta))
+    assert theta["sensor_calibration.medial_gain"] == pytest.approx(0.8, rel=0.05), theta
+    assert theta["sensor_calibration.lateral_gain"] == pytest.approx(1.15, rel=0.05), theta
+    assert pair.fit.history[0][1] < prob.chi2(model(mechs, pair.fit.keys, [np.array([-4.0, 1.4, 0.6])])[0])
+
+
 def _lateral_rise(m, vals):
     """An effect outside the catalogue: the lateral peak pressure rises 12 % per N m of valgus."""
     return {**vals, "lateral_peak_pressure": vals["lateral_peak_pressure"] * (1.0 + 0.12 * np.clip(-m, 0, None))}

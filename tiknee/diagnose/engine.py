@@ -161,6 +161,8 @@ def _candidate(prob, model, mech_list, baseline, m0, cols, refine: bool, max_eva
             f = fit(prob, bound, off, low, high, cheap, m0=m0, J0=J0, max_evals=max_evals, keys=keys)
         else:
             theta0, J_start = start
+            if cheap.any():
+                theta0 = _grid_start(prob, bound, theta0, off, low, high, cheap)
             m_start = bound([theta0])[0]
             if m_start is None:
                 raise RuntimeError(f"{label}: the sweep at the start of the joint fit failed")
@@ -219,6 +221,21 @@ def _grid_fit(prob: Problem, bound, off, low, high, cheap, keys) -> Fit:
             best = g
     best.message += f" (best of 3 starts from a {GRID}-point-per-parameter grid)"
     return best
+
+
+def _grid_start(prob: Problem, bound, theta0, off, low, high, cheap) -> np.ndarray:
+    """A joint fit's start with its measurement parameters at the best point of the grid of
+    :func:`_prior_grid` over their prior, the re-simulating ones as given (one sweep, which the
+    fit's start needs anyway, then the measurement model at each point): a member's own
+    optimum, fitted with the other mechanism absent, can lie in the wrong basin of a response
+    that is not convex (a sheet shifted the wrong way that makes up for a load line). The given
+    start is among the points, so the start is never worse than it."""
+    grid = _prior_grid(off[cheap], low[cheap], high[cheap])
+    pts = np.repeat(np.asarray(theta0, float)[None, :], len(grid) + 1, axis=0)
+    pts[1:, cheap] = grid
+    vals = bound(list(pts))
+    chis = np.array([np.inf if v is None else prob.chi2(v) for v in vals])
+    return pts[int(np.argmin(chis))] if np.isfinite(chis).any() else np.asarray(theta0, float)
 
 
 def _local_jacobian(prob: Problem, bound, f: Fit, low, high, cheap) -> None:
