@@ -9,8 +9,8 @@ with the finder's answer only here.
 The knee is CI-sized (3 mm elements, states 0, +-4, +-8 N m, equilibrium to 5e-3 of the load);
 the finder's baseline and
 sensitivity sweeps are shared by every case through a session fixture (its cache on disk).
-The finder fits the two best candidates of its screening and every measurement-only one in
-earnest (``refine=2``), with the command line's own budget of 4 sweeps a fit (with 2, the
+The finder fits the two best re-simulating candidates of its screening and every
+measurement-only one in earnest (``refine=2``), with the command line's own budget of 4 sweeps a fit (with 2, the
 cartilage and meniscus cases of seed base 4242 stopped short of the truth: "partly explained"
 and "unexplained").
 The noise model of the data is a good sensor's, 5 % relative with floors of 2 N and 0.05 MPa,

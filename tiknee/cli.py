@@ -365,7 +365,8 @@ def build_parser(scenario: str | None = None) -> argparse.ArgumentParser:
     d.add_argument("--candidates", default=None, metavar="A,B",
                    help="the mechanisms to try (default: all of " + ", ".join(_catalogue_names()) + ")")
     d.add_argument("--refine", type=int, default=None, metavar="N",
-                   help="fit only the N best candidates of the linearised screening in earnest (default: all)")
+                   help="fit in earnest only the N best re-simulating candidates of the linearised screening; the "
+                        "measurement-only ones are always fitted (default: all)")
     d.add_argument("--max-evals", type=int, default=4, metavar="N",
                    help="sweeps per candidate fit at most (default: %(default)s)")
     d.add_argument("--masked-pairs", action="store_true",

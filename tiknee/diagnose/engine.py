@@ -7,8 +7,8 @@ Given measured data, a baseline knee scenario and the noise model:
    independent jobs (:class:`~tiknee.diagnose.evaluate.Evaluator`), shared by every candidate's
    fit and cached for the next diagnosis of the same baseline.
 2. **Screening.** Each candidate's linearised bounded fit from those sensitivities (no sweep),
-   ranked by its predicted chi^2 gain; the ``refine`` best (default all) and every
-   measurement-only candidate are then fitted in earnest (:func:`~tiknee.diagnose.fit.fit`,
+   ranked by its predicted chi^2 gain; the ``refine`` best of those that re-simulate (default
+   all) and every measurement-only candidate are then fitted in earnest (:func:`~tiknee.diagnose.fit.fit`,
    one sweep per iteration, at most ``max_evals``), and their Jacobian taken afresh at the
    optimum by finite differences (one sweep per parameter, side by side).
 3. **Score.** Each fitted candidate's two-fold cross-validated prediction and its held-out gain
@@ -284,7 +284,10 @@ def diagnose(prob: Problem, baseline, mechanisms: list[Mechanism], evaluator, *,
         _, pred = linear_fit(prob, m0, J0, off, low, high)
         screened.append((base_chi2 - prob.chi2(pred), mech))
     screened.sort(key=lambda t: -t[0])
-    chosen_refine = [m for i, (_, m) in enumerate(screened) if refine is None or i < refine or not m.resimulate]
+    # the `refine` best of the candidates that re-simulate (the fits that cost sweeps), and every
+    # measurement-only one: those cost none and do not take a re-simulating candidate's place
+    ranked = [m for _, m in screened if m.resimulate]
+    chosen_refine = [m for _, m in screened if not m.resimulate or refine is None or ranked.index(m) < refine]
     if base_p >= LEVEL_NOISE:  # nothing to explain: the screening's linearised fits are reported, no sweep more
         chosen_refine = [m for m in chosen_refine if not m.resimulate]
     from concurrent.futures import ThreadPoolExecutor
