@@ -468,17 +468,21 @@ def test_a_joint_fit_starts_its_measurement_parameters_from_a_grid():
     theta = dict(zip(pair.fit.keys, pair.fit.theta))
     assert theta["sensor_calibration.medial_gain"] == pytest.approx(0.8, rel=0.05), theta
     assert theta["sensor_calibration.lateral_gain"] == pytest.approx(1.15, rel=0.05), theta
+    assert pair.fit.history[0][0][0] == -4.0  # the re-simulating parameter's start as given
     assert pair.fit.history[0][1] < prob.chi2(model(mechs, pair.fit.keys, [np.array([-4.0, 1.4, 0.6])])[0])
+
+
 def test_refine_counts_the_resimulating_candidates_only():
     """``refine=1`` fits the best re-simulating candidate of the screening in earnest, whatever the
     measurement-only ones (always fitted, at no sweep) rank: with pads that read 20 % low and
-    15 % high over a load line 4.37 mm medial, the calibration screens first, and the load line
+    15 % high over a load line at -4.37 mm, the calibration screens first, and the load line
     must still be fitted, not left at its linearised value; the cartilage stays linearised."""
     base, noise, ev = ANALYTIC_BASE, ANALYTIC_NOISE, AnalyticEvaluator()
     mechs = select("sensor,sensor_calibration,load_line,cartilage_modulus", base)
     truth = dataclasses.replace(base, load_offset_ml=-4.37)
     measured = _measured_of(ev.curves(truth, VirtualSensor(medial_gain=0.8, lateral_gain=1.15)), 5, noise)
     res = diagnose(Problem.from_measured(measured, noise), base, mechs, ev, refine=1)
+    assert not res["candidates"][0].mechanisms[0].resimulate  # the candidates in screening order
     refined = {c.name: c.refined for c in res["candidates"]}
     assert refined == {"sensor": True, "sensor_calibration": True, "load_line": True, "cartilage_modulus": False}
 

@@ -8,9 +8,10 @@ Given measured data, a baseline knee scenario and the noise model:
    fit and cached for the next diagnosis of the same baseline.
 2. **Screening.** Each candidate's linearised bounded fit from those sensitivities (no sweep),
    ranked by its predicted chi^2 gain; the ``refine`` best of those that re-simulate (default
-   all) and every measurement-only candidate are then fitted in earnest (:func:`~tiknee.diagnose.fit.fit`,
-   one sweep per iteration, at most ``max_evals``), and their Jacobian taken afresh at the
-   optimum by finite differences (one sweep per parameter, side by side).
+   all) and every measurement-only candidate are then fitted in earnest
+   (:func:`~tiknee.diagnose.fit.fit`, one sweep per iteration, at most ``max_evals``), and their
+   Jacobian taken afresh at the optimum by finite differences (one sweep per parameter, side
+   by side).
 3. **Score.** Each fitted candidate's two-fold cross-validated prediction and its held-out gain
    over the baseline, tested by a one-sided Wilcoxon signed-rank test at level
    :data:`LEVEL_CAUSE`; also its in-sample chi^2, AIC = chi^2 + 2k and BIC = chi^2 + k ln n.
@@ -25,7 +26,8 @@ Given measured data, a baseline knee scenario and the noise model:
      measurement-only candidate is screened (:func:`_masked_pairs`): exactly in the
      measurement parameters (a grid over their prior on the baseline's run) and linearly in the
      physical ones (the baseline's sensitivities); the ``forward`` best are fitted jointly from
-     there. A pair is named only if its held-out gain over the baseline is significant at
+     there (the measurement parameters gridded again on the sweep at the physical start). A
+     pair is named only if its held-out gain over the baseline is significant at
      :data:`LEVEL_CAUSE` divided by the number of pairs screened (Bonferroni: the search has
      that many chances to find a spurious pair) and its gain over each of its members alone is
      significant at :data:`LEVEL_CAUSE` (each member needed). If none is, "unexplained". Off
@@ -161,7 +163,7 @@ def _candidate(prob, model, mech_list, baseline, m0, cols, refine: bool, max_eva
             f = fit(prob, bound, off, low, high, cheap, m0=m0, J0=J0, max_evals=max_evals, keys=keys)
         else:
             theta0, J_start = start
-            if cheap.any():
+            if cheap.any() and not cheap.all():
                 theta0 = _grid_start(prob, bound, theta0, off, low, high, cheap)
             m_start = bound([theta0])[0]
             if m_start is None:
@@ -224,8 +226,9 @@ def _grid_fit(prob: Problem, bound, off, low, high, cheap, keys) -> Fit:
 
 
 def _grid_start(prob: Problem, bound, theta0, off, low, high, cheap) -> np.ndarray:
-    """A joint fit's start with its measurement parameters at the best point of the grid of
-    :func:`_prior_grid` over their prior, the re-simulating ones as given (one sweep, which the
+    """A mixed joint fit's start (re-simulating and measurement parameters both) with its
+    measurement parameters at the best point of the grid of :func:`_prior_grid` over their
+    prior, the re-simulating ones as given (one sweep, which the
     fit's start needs anyway, then the measurement model at each point): a member's own
     optimum, fitted with the other mechanism absent, can lie in the wrong basin of a response
     that is not convex (a sheet shifted the wrong way that makes up for a load line). The given
@@ -235,6 +238,7 @@ def _grid_start(prob: Problem, bound, theta0, off, low, high, cheap) -> np.ndarr
     pts[1:, cheap] = grid
     vals = bound(list(pts))
     chis = np.array([np.inf if v is None else prob.chi2(v) for v in vals])
+    chis[~np.isfinite(chis)] = np.inf
     return pts[int(np.argmin(chis))] if np.isfinite(chis).any() else np.asarray(theta0, float)
 
 
@@ -390,7 +394,8 @@ def _masked_pairs(prob, model, cands, baseline, m0, cols, max_evals, forward, re
     prior, the measurement model on the baseline's run plus the physical parameters' linearised
     bounded fit (the baseline's sensitivity columns); the pair's screening chi^2 is the best
     point's. The ``forward`` best pairs are fitted jointly from their screening optimum (its
-    sweep, Levenberg-Marquardt, the Jacobian at the optimum) and cross-validated. A pair is
+    sweep, the measurement parameters gridded again on it by :func:`_grid_start`,
+    Levenberg-Marquardt, the Jacobian at the optimum) and cross-validated. A pair is
     named if its held-out gain is significant over the baseline at ``LEVEL_CAUSE / pairs
     screened`` and over each member alone at :data:`LEVEL_CAUSE`; of those, the largest gain.
     Returns it, or None; every pair fitted is kept in ``result["pairs"]`` and the screening in

@@ -187,6 +187,7 @@ def fit(prob: Problem, model, theta0, low, high, cheap, *, m0=None, J0=None, max
     gain_tol = FREE_TOL if free else GAIN_TOL
     width = high - low
     evals = 0
+    cheap_at = None  # the iterate whose sensor columns J holds
 
     def fd_points(th, cols):
         pts = []
@@ -206,12 +207,12 @@ def fit(prob: Problem, model, theta0, low, high, cheap, *, m0=None, J0=None, max
             raise RuntimeError("the sensitivities could not be evaluated (a sweep failed)")
         m = res[0]
         J = np.column_stack([(r - m) / (p[i] - theta[i]) for r, p, i in zip(res[1:], pts, cols)])
+        cheap_at = theta.copy()  # every column, the sensor's included, is at theta0
     else:
         m, J = np.asarray(m0, float), np.asarray(J0, float).copy()
     chi = prob.chi2(m)
     history = [(theta.copy(), chi)]
     lam, converged, message = 0.0, False, ""
-    cheap_at = None  # the iterate whose sensor columns J holds
     for _ in range(MAX_STEPS):
         if cheap.any() and (cheap_at is None or np.any(cheap_at != theta)):
             # the sensor columns at this iterate, exactly by differences (no sweep); a damped
