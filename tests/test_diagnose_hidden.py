@@ -10,9 +10,9 @@ The knee is CI-sized (3 mm elements, states 0, +-4, +-8 N m, equilibrium to 5e-3
 the finder's baseline and
 sensitivity sweeps are shared by every case through a session fixture (its cache on disk).
 The finder fits the two best re-simulating candidates of its screening and every
-measurement-only one in earnest (``refine=2``), with the command line's own budget of 4 sweeps a fit (with 2, the
-cartilage and meniscus cases of seed base 4242 stopped short of the truth: "partly explained"
-and "unexplained").
+measurement-only one in earnest (``refine=2``), with the command line's own budget of 4 sweeps
+a fit (with 2, the cartilage and meniscus cases of seed base 4242 stopped short of the truth:
+"partly explained" and "unexplained").
 The noise model of the data is a good sensor's, 5 % relative with floors of 2 N and 0.05 MPa,
 and the finder is told it. Each case's seed is ``base + its index``, base 2026 (the listed set:
 2026-2036), or ``TIKNEE_DIAG_SEED`` to run any other.
@@ -93,7 +93,7 @@ SENSOR_XFAIL = pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
 
 PAIR_XFAIL = pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
     "unexplained: neither single fit's held-out gain is significant at 0.01 (sensor 615, p = 0.013, its "
-    "offset at +8 mm against -7.56 hidden; load line -3.53 +- 0.22 mm against -4.95, gain 1.6, p = 0.47), "
+    "offset at +8 mm against -7.56 hidden; load line -4.31 +- 0.17 mm against -4.95, gain 148, p = 0.15), "
     "so no pair is tried (seed 2032)"))
 PRESTRAIN_XFAIL = pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
     "named (explained, p = 0.024) at the wrong values: the fit ends at collateral 1.09 +- 0.26 %, cruciate "
@@ -102,10 +102,9 @@ PRESTRAIN_XFAIL = pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
     "quarters of the way to it): the valgus states' medial force jumps between the two (77 N at the baseline, "
     "96 N at -2.24 %, 130 N at -3.03 %) and no local fit crosses that ridge"))
 COMPRESSION_XFAIL = pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
-    "unexplained (held-out gain 32, p = 0.028): the effect is at the noise; chi^2 over the prior falls "
-    "smoothly from 65 at the solid bundle to 15 at tension-only, 16.6 at the hidden 0.176 (seed 2034): its "
-    "minimum, near 0 with a standard error of 0.13, is neither within 20 % nor a 95 % interval narrower than "
-    "40 % of the prior; the fit stopped at 0.70 +- 0.14"))
+    "unexplained (held-out gain 49, p = 0.022): the effect is at the noise; chi^2 over the prior falls "
+    "smoothly from 65 at the solid bundle to 15 at tension-only, 16.6 at the hidden 0.176 (seed 2034): the "
+    "fit ends at tension-only, 0 +- 0.057, its interval short of the truth"))
 KNOWN = {"sensor": SENSOR_XFAIL, "sensor+load_line": PAIR_XFAIL, "ligament_prestrain": PRESTRAIN_XFAIL,
          "ligament_compression": COMPRESSION_XFAIL}
 
