@@ -206,14 +206,20 @@ def _prior_grid(off, low, high) -> np.ndarray:
     return np.array(np.meshgrid(*axes, indexing="ij")).reshape(len(axes), -1).T
 
 
+def _grid_chi2(prob: Problem, vals) -> np.ndarray:
+    """chi^2 of each model vector of a grid's evaluation; a failed (None) or non-finite one counts as infinite."""
+    chis = np.array([np.inf if v is None else prob.chi2(v) for v in vals])
+    chis[~np.isfinite(chis)] = np.inf
+    return chis
+
+
 def _grid_fit(prob: Problem, bound, off, low, high, cheap, keys) -> Fit:
     """A measurement-only candidate (no sweep per evaluation): the chi^2 over a grid of
     :data:`GRID` points per parameter across the prior range (the off point among them), and the
     fit from each of the three best; the best fit kept. Its response need not be convex (a sheet
     shifted either way loses load), so a start at the off value can fall into the wrong basin."""
     grid = _prior_grid(off, low, high)
-    vals = bound(list(grid))
-    chis = np.array([np.inf if v is None else prob.chi2(v) for v in vals])
+    chis = _grid_chi2(prob, bound(list(grid)))
     best = None
     for k in np.argsort(chis)[:3]:
         if not np.isfinite(chis[k]):
@@ -236,10 +242,7 @@ def _grid_start(prob: Problem, bound, theta0, off, low, high, cheap) -> np.ndarr
     grid = _prior_grid(off[cheap], low[cheap], high[cheap])
     pts = np.repeat(np.asarray(theta0, float)[None, :], len(grid) + 1, axis=0)
     pts[1:, cheap] = grid
-    vals = bound(list(pts))
-    chis = np.array([np.inf if v is None else prob.chi2(v) for v in vals])
-    chis[~np.isfinite(chis)] = np.inf
-    return pts[int(np.argmin(chis))] if np.isfinite(chis).any() else np.asarray(theta0, float)
+    return pts[int(np.argmin(_grid_chi2(prob, bound(list(pts)))))]  # all failed: the first, the given start
 
 
 def _local_jacobian(prob: Problem, bound, f: Fit, low, high, cheap) -> None:

@@ -236,12 +236,12 @@ def fit(prob: Problem, model, theta0, low, high, cheap, *, m0=None, J0=None, max
         if lam > 1e4:
             converged, message = True, "converged: no step lowers chi^2"
             break
-        if evals >= max_evals and not cheap.all():
+        if evals >= max_evals and not free:
             message = f"stopped after {evals} sweeps"
             break
         new = theta + step
         m_new = model([new])[0]
-        evals += 0 if cheap.all() else 1
+        evals += 0 if free else 1
         if m_new is None:
             lam = max(10.0 * lam, 1e-2)
             message = "an evaluation failed; damping raised"
