@@ -164,8 +164,9 @@ def _candidate(prob, model, mech_list, baseline, m0, cols, refine: bool, max_eva
         else:
             theta0, J_start = start
             if cheap.any() and not cheap.all():
-                theta0 = _grid_start(prob, bound, theta0, off, low, high, cheap)
-            m_start = bound([theta0])[0]
+                theta0, m_start = _grid_start(prob, bound, theta0, off, low, high, cheap)
+            else:
+                m_start = bound([theta0])[0]
             if m_start is None:
                 raise RuntimeError(f"{label}: the sweep at the start of the joint fit failed")
             f = fit(prob, bound, theta0, low, high, cheap, m0=m_start, J0=J_start, max_evals=max_evals, keys=keys)
@@ -231,18 +232,21 @@ def _grid_fit(prob: Problem, bound, off, low, high, cheap, keys) -> Fit:
     return best
 
 
-def _grid_start(prob: Problem, bound, theta0, off, low, high, cheap) -> np.ndarray:
+def _grid_start(prob: Problem, bound, theta0, off, low, high, cheap) -> tuple[np.ndarray, np.ndarray | None]:
     """A mixed joint fit's start (re-simulating and measurement parameters both) with its
     measurement parameters at the best point of the grid of :func:`_prior_grid` over their
     prior, the re-simulating ones as given (one sweep, which the
     fit's start needs anyway, then the measurement model at each point): a member's own
     optimum, fitted with the other mechanism absent, can lie in the wrong basin of a response
     that is not convex (a sheet shifted the wrong way that makes up for a load line). The given
-    start is among the points, so the start is never worse than it."""
+    start is among the points, so the start is never worse than it. Returns the start and its
+    model vector (None where every point failed; the start is then the given one)."""
     grid = _prior_grid(off[cheap], low[cheap], high[cheap])
     pts = np.repeat(np.asarray(theta0, float)[None, :], len(grid) + 1, axis=0)
     pts[1:, cheap] = grid
-    return pts[int(np.argmin(_grid_chi2(prob, bound(list(pts)))))]  # all failed: the first, the given start
+    vals = bound(list(pts))
+    k = int(np.argmin(_grid_chi2(prob, vals)))  # all failed: the first, the given start
+    return pts[k], vals[k]
 
 
 def _local_jacobian(prob: Problem, bound, f: Fit, low, high, cheap) -> None:
@@ -294,7 +298,8 @@ def diagnose(prob: Problem, baseline, mechanisms: list[Mechanism], evaluator, *,
     # the `refine` best of the candidates that re-simulate (the fits that cost sweeps), and every
     # measurement-only one: those cost none and do not take a re-simulating candidate's place
     ranked = [m for _, m in screened if m.resimulate]
-    chosen_refine = [m for _, m in screened if not m.resimulate or refine is None or ranked.index(m) < refine]
+    refined = ranked if refine is None else ranked[:refine]
+    chosen_refine = [m for _, m in screened if not m.resimulate or m in refined]
     if base_p >= LEVEL_NOISE:  # nothing to explain: the screening's linearised fits are reported, no sweep more
         chosen_refine = [m for m in chosen_refine if not m.resimulate]
     from concurrent.futures import ThreadPoolExecutor
