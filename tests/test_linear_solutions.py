@@ -127,6 +127,36 @@ def test_frequency_estimate_on_a_piecewise_linear_model():
     assert max_frequency(apply_k, mass, free, scale, start=near)[0] == pytest.approx(omega, rel=1e-4)
 
 
+
+def test_frequency_estimates_run_blas_on_one_thread_and_give_the_threads_back():
+    """Inside both estimates (Lanczos and the power iteration) every BLAS library runs one thread,
+    seen from the force product they call; after them, each has its own count back."""
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    from test_launch import _model
+    from tiknee.solver.state import ForceBuffers
+    from tiknee.solver.timestep import max_frequency, power_iteration
+
+    model = _model()
+    buf = ForceBuffers(model)
+    seen = []
+
+    def apply_k(u):
+        seen.append({i["filepath"]: i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"})
+        return model.constrained_force_np(u, buf)
+
+    with threadpool_limits(limits=2, user_api="blas"):  # a multithreaded BLAS outside, on any machine
+        before = {i["filepath"]: i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"}
+        assert before
+        args = (model.node_mass_np, model.node_free_np, model.power_iteration_scale)
+        max_frequency(apply_k, *args)
+        n_lanczos = len(seen)
+        power_iteration(apply_k, *args, iterations=3, min_iterations=1)
+        after = {i["filepath"]: i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"}
+    assert n_lanczos > 3 and len(seen) == n_lanczos + 3
+    assert all(set(s) == set(before) and set(s.values()) == {1} for s in seen)
+    assert after == before
+
 def _counted_estimates(monkeypatch, replace=None):
     """Model._max_frequency wrapped: each call's (omega, node_mass, free, tol) is recorded, and
     ``replace(k, omega)`` (k the call's index) may change the omega the build sees."""

@@ -52,18 +52,40 @@ HOURGLASS = np.stack([CORNERS[:, 0] * CORNERS[:, 1], CORNERS[:, 1] * CORNERS[:, 
 _HG = HOURGLASS.astype(int).tolist()  # Python ints, unrolled into the kernels
 
 
+_DN = np.array(DN_GAUSS)  # (8 Gauss points, 8 nodes, 3): dN_a/dxi_j
+_N_GAUSS = shape(GAUSS)  # (8 Gauss points, 8 nodes): N_a
+
+
+def _jacobians(X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """det J (n_elem, 8) and the adjugate det J J^-1 (n_elem, 8, 3, 3) at the Gauss points, for
+    element nodes X (n_elem, 8, 3), with J_ij = dX_i/dxi_j.
+
+    J's columns c_j = dX/dxi_j come from one matrix product over all elements; row j of the
+    adjugate is c_(j+1) x c_(j+2), and det J = c_0 . (c_1 x c_2). No inverse and no division, so
+    a degenerate element gives a zero determinant, not an error."""
+    e = X.shape[0]
+    J = (X.transpose(0, 2, 1).reshape(3 * e, 8) @ _DN.transpose(1, 0, 2).reshape(8, 24)).reshape(e, 3, 8, 3)
+    c0, c1, c2 = (J[:, :, :, j].transpose(0, 2, 1) for j in range(3))  # (n_elem, 8, 3) each
+    adj = np.stack([np.cross(c1, c2), np.cross(c2, c0), np.cross(c0, c1)], axis=-2)  # (n_elem, 8, j, i)
+    return np.einsum("egi,egi->eg", c0, adj[:, :, 0, :]), adj
+
+
+def _mean_gradients(X: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """B (n_elem, 8, 3), V (n_elem,) and det J (n_elem, 8) of element nodes X (n_elem, 8, 3)."""
+    det, adj = _jacobians(X)
+    vol = det.sum(axis=1)
+    # V B_a = sum_g det J_g J_g^-T dN_a/dxi = sum_(g, j) dN_a/dxi_j (g) adj_g[j, :]: one product over (g, j)
+    B = _DN.transpose(1, 0, 2).reshape(8, 24) @ adj.reshape(X.shape[0], 24, 3)
+    return B / vol[:, None, None], vol, det
+
+
 def mean_gradients(nodes: np.ndarray, conn: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Exact mean shape-function gradients B (n_elem, 8, 3) 1/mm and volumes V (n_elem,) mm^3.
 
     B_a = (1/V) int dN_a/dX dV by the 2x2x2 Gauss rule, which is exact for it on any hexahedron.
     """
-    X = nodes[conn]  # (n_elem, 8, 3)
-    dN = np.array(DN_GAUSS)  # (8 gp, 8 nodes, 3)
-    J = np.einsum("eai,gaj->egij", X, dN)  # dX_i/dxi_j
-    detJ = np.linalg.det(J)
-    grad = np.einsum("gaj,egji->egai", dN, np.linalg.inv(J))  # dN_a/dX_i at each Gauss point
-    vol = detJ.sum(axis=1)
-    return np.einsum("eg,egai->eai", detJ, grad) / vol[:, None, None], vol
+    B, vol, _ = _mean_gradients(nodes[conn])
+    return B, vol
 
 
 def hourglass_vectors(X: np.ndarray, B: np.ndarray) -> np.ndarray:
@@ -87,13 +109,13 @@ def reference_data(nodes: np.ndarray, conn: np.ndarray,
     if not coefficient >= 0.0:
         raise ValueError(f"hourglass coefficient = {coefficient!r}: expected >= 0")
     X = nodes[conn]
-    B, vol = mean_gradients(nodes, conn)
-    detJ = np.linalg.det(np.einsum("eai,gaj->egij", X, np.array(DN_GAUSS)))
-    node_volume = np.einsum("eg,ga->ea", detJ, shape(GAUSS))
+    B, vol, detJ = _mean_gradients(X)
+    node_volume = detJ @ _N_GAUSS
     bb = np.einsum("eai,eai->e", B, B)
-    gamma2 = np.einsum("eka,eka->e", *(2 * [hourglass_vectors(X, B)]))
-    omega2_per_c2 = vol * bb * (1.0 + coefficient * gamma2 / 8.0) / node_volume.min(axis=1)
     hx = np.einsum("ka,eai->eki", HOURGLASS, X)
+    gamma = HOURGLASS[None] - np.einsum("eki,eai->eka", hx, B)
+    gamma2 = np.einsum("eka,eka->e", gamma, gamma)
+    omega2_per_c2 = vol * bb * (1.0 + coefficient * gamma2 / 8.0) / node_volume.min(axis=1)
     return {"B": B.reshape(-1, 24), "hx": hx.reshape(-1, 12), "vol": vol, "hg": coefficient * vol * bb / 8.0,
             "node_volume": node_volume, "length": 2.0 / np.sqrt(omega2_per_c2)}
 

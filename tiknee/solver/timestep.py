@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -83,46 +85,72 @@ def max_frequency(apply_k, mass: np.ndarray, free: np.ndarray, scale: float, *, 
     from scipy.sparse.linalg import ArpackError, LinearOperator, eigsh
 
     mass3 = np.repeat(np.asarray(mass, float)[:, None], 3, axis=1)
-    active = (mass3 > 0) & (np.asarray(free) != 0)
-    n_act = int(active.sum())
+    # the active DOFs' positions in the flat (n * 3) layout: the same entries, in the same order,
+    # as the boolean mask, read and written without the mask's scan on every product
+    active = np.flatnonzero(((mass3 > 0) & (np.asarray(free) != 0)).ravel())
+    n_act = active.size
     if n_act == 0:
         return 0.0, np.zeros(mass3.shape)
-    w = 1.0 / np.sqrt(mass3[active])
+    w = 1.0 / np.sqrt(mass3.ravel()[active])
 
     def shape(x):  # a vector of the active DOFs as a displacement (n, 3)
-        u = np.zeros(mass3.shape)
+        u = np.zeros(mass3.size)
         u[active] = w * x
-        return u
+        return u.reshape(mass3.shape)
 
     def matvec(x):
         u = shape(np.ravel(x))
         eps = scale / max(np.abs(u).max(), 1e-300)
-        y = w * apply_k(eps * u)[active] / eps
+        y = w * apply_k(eps * u).ravel()[active] / eps
         if not np.isfinite(y).all():
             raise _NotFinite
         return y
 
-    try:
-        if n_act <= 3:  # too small for ARPACK: the dense operator
-            A = np.column_stack([matvec(e) for e in np.eye(n_act)])
-            lam, vec = np.linalg.eigh(0.5 * (A + A.T))
-            x = vec[:, -1]
-        else:
-            if start is not None and np.any(np.asarray(start)[active]):
-                v0 = np.asarray(start, float)[active] / w
+    with one_blas_thread():  # see one_blas_thread
+        try:
+            if n_act <= 3:  # too small for ARPACK: the dense operator
+                A = np.column_stack([matvec(e) for e in np.eye(n_act)])
+                lam, vec = np.linalg.eigh(0.5 * (A + A.T))
+                x = vec[:, -1]
             else:
-                v0 = np.random.default_rng(seed).standard_normal(n_act)
-            try:
-                lam, vec = eigsh(LinearOperator((n_act, n_act), matvec=matvec, dtype=float), k=1, which="LA",
-                                 tol=tol, v0=v0, maxiter=50)
-            except ArpackError:  # no convergence, or no Krylov space to build
-                return power_iteration(apply_k, mass, free, scale, seed=seed)
-            x = vec[:, 0]
-        x = x / np.linalg.norm(x)
-        rq = max(float(lam[-1]), float(x @ matvec(x)), float(x @ -matvec(-x)))
-    except _NotFinite:  # a state that has blown up: no frequency (the divergence checks report it)
-        return float("nan"), np.zeros(mass3.shape)
-    return float(np.sqrt(max(rq, 0.0))), shape(x)
+                if start is not None and np.any(np.asarray(start, float).ravel()[active]):
+                    v0 = np.asarray(start, float).ravel()[active] / w
+                else:
+                    v0 = np.random.default_rng(seed).standard_normal(n_act)
+                try:
+                    lam, vec = eigsh(LinearOperator((n_act, n_act), matvec=matvec, dtype=float), k=1, which="LA",
+                                     tol=tol, v0=v0, maxiter=50)
+                except ArpackError:  # no convergence, or no Krylov space to build
+                    return power_iteration(apply_k, mass, free, scale, seed=seed)
+                x = vec[:, 0]
+            x = x / np.linalg.norm(x)
+            rq = max(float(lam[-1]), float(x @ matvec(x)), float(x @ -matvec(-x)))
+        except _NotFinite:  # a state that has blown up: no frequency (the divergence checks report it)
+            return float("nan"), np.zeros(mass3.shape)
+        return float(np.sqrt(max(rq, 0.0))), shape(x)
+
+
+@functools.cache
+def _blas_controller():
+    import scipy.sparse.linalg  # noqa: F401  (loads ARPACK's BLAS, so that the controller sees it)
+    from threadpoolctl import ThreadpoolController
+
+    return ThreadpoolController()
+
+
+@contextmanager
+def one_blas_thread():
+    """BLAS (OpenBLAS, MKL) on one thread inside the block, as it was outside after it.
+
+    The estimates interleave the force kernels, on Taichi's threads, with ARPACK's BLAS calls.
+    A multithreaded BLAS leaves its threads spinning after each call, on the cores Taichi's
+    threads then need: on the 2-core machine the 95 362-element layer's force product took 23 ms
+    inside an estimate with BLAS's default threads and 16 ms on one (9 ms alone). And the
+    threads split BLAS's reductions, so their number moved the estimated step (by 2e-9 of it on
+    the 2 mm knee): with one thread the step does not depend on the machine's core count.
+    """
+    with _blas_controller().limit(limits=1, user_api="blas"):
+        yield
 
 
 class _NotFinite(Exception):
@@ -144,14 +172,15 @@ def power_iteration(apply_k, mass: np.ndarray, free: np.ndarray, scale: float, i
     w = 1.0 / np.sqrt(np.where(mass > 0, mass, np.inf))[:, None] * free
     x = rng.standard_normal(mass.shape + (3,)) * free
     rq_old = 0.0
-    for it in range(iterations):
-        x /= np.linalg.norm(x)
-        u = w * x
-        eps = scale / max(np.abs(u).max(), 1e-300)
-        y = w * apply_k(eps * u) / eps
-        rq = float(np.sum(x * y))
-        x = y
-        if it >= min_iterations and abs(rq - rq_old) <= rtol * abs(rq):
-            break
-        rq_old = rq
-    return float(np.sqrt(max(rq, 0.0))), w * x / np.linalg.norm(x)
+    with one_blas_thread():
+        for it in range(iterations):
+            x /= np.linalg.norm(x)
+            u = w * x
+            eps = scale / max(np.abs(u).max(), 1e-300)
+            y = w * apply_k(eps * u) / eps
+            rq = float(np.sum(x * y))
+            x = y
+            if it >= min_iterations and abs(rq - rq_old) <= rtol * abs(rq):
+                break
+            rq_old = rq
+        return float(np.sqrt(max(rq, 0.0))), w * x / np.linalg.norm(x)
