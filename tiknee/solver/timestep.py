@@ -147,7 +147,8 @@ def one_blas_thread():
     threads then need: on the 2-core machine the 95 362-element layer's force product took 23 ms
     inside an estimate with BLAS's default threads and 16 ms on one (9 ms alone). And the
     threads split BLAS's reductions, so their number moved the estimated step (by 2e-9 of it on
-    the 2 mm knee): with one thread the step does not depend on the machine's core count.
+    the 2 mm knee): with one thread it no longer depends on BLAS's thread count, which is the
+    machine's core count by default.
     """
     with _blas_controller().limit(limits=1, user_api="blas"):
         yield
