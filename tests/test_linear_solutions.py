@@ -127,7 +127,6 @@ def test_frequency_estimate_on_a_piecewise_linear_model():
     assert max_frequency(apply_k, mass, free, scale, start=near)[0] == pytest.approx(omega, rel=1e-4)
 
 
-
 def test_frequency_estimates_run_blas_on_one_thread_and_give_the_threads_back():
     """Inside both estimates (Lanczos and the power iteration) every BLAS library runs one thread,
     seen from the force product they call; after them, each has its own count back."""
@@ -145,9 +144,10 @@ def test_frequency_estimates_run_blas_on_one_thread_and_give_the_threads_back():
         seen.append({i["filepath"]: i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"})
         return model.constrained_force_np(u, buf)
 
-    with threadpool_limits(limits=2, user_api="blas"):  # a multithreaded BLAS outside, on any machine
+    with threadpool_limits(limits=2, user_api="blas"):  # a multithreaded BLAS outside
         before = {i["filepath"]: i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"}
-        assert before
+        if 2 not in before.values():
+            pytest.skip(f"no BLAS library here runs two threads ({before})")
         args = (model.node_mass_np, model.node_free_np, model.power_iteration_scale)
         max_frequency(apply_k, *args)
         n_lanczos = len(seen)
@@ -156,6 +156,7 @@ def test_frequency_estimates_run_blas_on_one_thread_and_give_the_threads_back():
     assert n_lanczos > 3 and len(seen) == n_lanczos + 3
     assert all(set(s) == set(before) and set(s.values()) == {1} for s in seen)
     assert after == before
+
 
 def _counted_estimates(monkeypatch, replace=None):
     """Model._max_frequency wrapped: each call's (omega, node_mass, free, tol) is recorded, and

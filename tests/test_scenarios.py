@@ -233,6 +233,23 @@ def test_bench_kernel_ab_times_each_checkout_in_turn(tmp_path):
         bench_kernel_ab.main([str(tmp_path), "--rounds", "1"])
 
 
+
+def test_bench_estimate_blas_alternates_and_puts_the_limit_back():
+    """The BLAS A/B of the step estimate on a small layer, one round: a finite positive time each
+    way, the same omega to round-off, and the module's limit in place again afterwards."""
+    import math
+
+    import bench_estimate_blas
+    from tiknee.solver import timestep
+
+    limit = timestep.one_blas_thread
+    rec = bench_estimate_blas.run(h_min=0.6, rounds=1)
+    assert timestep.one_blas_thread is limit
+    assert all(len(rec[k]) == 1 and math.isfinite(rec[k][0]) and rec[k][0] > 0
+               for k in ("one_thread", "default_threads"))
+    omega = rec["omega"]
+    assert omega["one_thread"] > 0 and omega["default_threads"] == pytest.approx(omega["one_thread"], rel=1e-9)
+
 @pytest.mark.slow
 def test_profile_knee_times_every_phase(tmp_path):
     """One coarse state profiled: every element group, contact pass and integrator phase is timed

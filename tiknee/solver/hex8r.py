@@ -112,9 +112,8 @@ def reference_data(nodes: np.ndarray, conn: np.ndarray,
     B, vol, detJ = _mean_gradients(X)
     node_volume = detJ @ _N_GAUSS
     bb = np.einsum("eai,eai->e", B, B)
+    gamma2 = np.einsum("eka,eka->e", *(2 * [hourglass_vectors(X, B)]))
     hx = np.einsum("ka,eai->eki", HOURGLASS, X)
-    gamma = HOURGLASS[None] - np.einsum("eki,eai->eka", hx, B)
-    gamma2 = np.einsum("eka,eka->e", gamma, gamma)
     omega2_per_c2 = vol * bb * (1.0 + coefficient * gamma2 / 8.0) / node_volume.min(axis=1)
     return {"B": B.reshape(-1, 24), "hx": hx.reshape(-1, 12), "vol": vol, "hg": coefficient * vol * bb / 8.0,
             "node_volume": node_volume, "length": 2.0 / np.sqrt(omega2_per_c2)}

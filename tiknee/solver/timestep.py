@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import functools
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 
@@ -85,8 +84,7 @@ def max_frequency(apply_k, mass: np.ndarray, free: np.ndarray, scale: float, *, 
     from scipy.sparse.linalg import ArpackError, LinearOperator, eigsh
 
     mass3 = np.repeat(np.asarray(mass, float)[:, None], 3, axis=1)
-    # the active DOFs' positions in the flat (n * 3) layout: the same entries, in the same order,
-    # as the boolean mask, read and written without the mask's scan on every product
+    # flat indices (C order) of the active DOFs
     active = np.flatnonzero(((mass3 > 0) & (np.asarray(free) != 0)).ravel())
     n_act = active.size
     if n_act == 0:
@@ -106,7 +104,7 @@ def max_frequency(apply_k, mass: np.ndarray, free: np.ndarray, scale: float, *, 
             raise _NotFinite
         return y
 
-    with one_blas_thread():  # see one_blas_thread
+    with one_blas_thread():
         try:
             if n_act <= 3:  # too small for ARPACK: the dense operator
                 A = np.column_stack([matvec(e) for e in np.eye(n_act)])
@@ -130,27 +128,22 @@ def max_frequency(apply_k, mass: np.ndarray, free: np.ndarray, scale: float, *, 
         return float(np.sqrt(max(rq, 0.0))), shape(x)
 
 
-@functools.cache
-def _blas_controller():
-    import scipy.sparse.linalg  # noqa: F401  (loads ARPACK's BLAS, so that the controller sees it)
-    from threadpoolctl import ThreadpoolController
-
-    return ThreadpoolController()
-
-
 @contextmanager
 def one_blas_thread():
-    """BLAS (OpenBLAS, MKL) on one thread inside the block, as it was outside after it.
+    """Every BLAS library loaded (OpenBLAS, MKL, ...) on one thread inside the block, and on its
+    own count again after it (threadpoolctl; a library it cannot detect is left as it is).
 
-    The estimates interleave the force kernels, on Taichi's threads, with ARPACK's BLAS calls.
-    A multithreaded BLAS leaves its threads spinning after each call, on the cores Taichi's
-    threads then need: on the 2-core machine the 95 362-element layer's force product took 23 ms
-    inside an estimate with BLAS's default threads and 16 ms on one (9 ms alone). And the
-    threads split BLAS's reductions, so their number moved the estimated step (by 2e-9 of it on
-    the 2 mm knee): with one thread it no longer depends on BLAS's thread count, which is the
-    machine's core count by default.
+    The estimates interleave the force kernels, on Taichi's threads, with BLAS calls (ARPACK's
+    orthogonalisation, the norms). A multithreaded BLAS leaves its threads spinning after each
+    call, on the cores that Taichi's threads need next, which slows the force products. And the
+    threads split BLAS's reductions, so their number changes the estimate's round-off, and with
+    it the time step: on one thread the step does not depend on BLAS's thread count, which is
+    the machine's core count by default. The figures are in docs/benchmarks.md.
     """
-    with _blas_controller().limit(limits=1, user_api="blas"):
+    import scipy.sparse.linalg  # noqa: F401  (loads ARPACK's BLAS before the limit is set)
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1, user_api="blas"):
         yield
 
 
