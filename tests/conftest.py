@@ -11,6 +11,9 @@ import taichi as ti
 @pytest.fixture(scope="session", autouse=True)
 def taichi_cpu_f64():
     backend = os.environ.get("TIKNEE_TEST_BACKEND", "cpu")
+    from tiknee.runtime import unwrapped_source_positions
+
+    unwrapped_source_positions()
     if backend == "cpu":
         ti.init(arch=ti.cpu, default_fp=ti.f64, random_seed=0, log_level=ti.WARN)
     else:

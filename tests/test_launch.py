@@ -117,3 +117,29 @@ def test_prepared_launch_follows_its_arguments():
         assert total(x) == pytest.approx(xs.sum())
     assert len(axpy.prepared.entries) <= launch._CACHED_CONTEXTS
     assert not total.prepared.ok  # a returned value: Taichi's own launch
+
+
+def test_taichi_source_positions_are_unwrapped_and_an_error_still_names_its_line():
+    """The tests' fixture, like ``init_taichi``, keeps Taichi's source positions unwrapped; a kernel
+    that cannot compile still fails with its file, line and source text in the message."""
+    import inspect
+
+    import taichi as ti
+    from taichi.lang.ast import ast_transformer_utils as atu
+    from taichi.lang.exception import TaichiCompilationError
+
+    from tiknee.runtime import _Unwrapped
+
+    assert atu.TextWrapper is _Unwrapped
+
+    @ti.kernel
+    def broken(x: ti.types.ndarray()):
+        for i in range(x.shape[0]):
+            x[i] = a_name_no_scope_defines + 1.0  # noqa: F821
+
+    line = inspect.getsourcelines(broken.__wrapped__)[1] + 3  # the undefined name's line
+    with pytest.raises(TaichiCompilationError) as err:
+        broken(np.zeros(3))
+    msg = str(err.value)
+    assert f'File "{__file__}", line {line}, in broken:' in msg, msg
+    assert "x[i] = a_name_no_scope_defines + 1.0" in msg and "^^^^" in msg, msg

@@ -30,6 +30,7 @@ def init_taichi(backend: str, precision: str = "f64", **options) -> str:
     if precision not in PRECISIONS:
         raise ValueError(f"precision {precision!r}: expected one of {list(PRECISIONS)}")
     options.setdefault("log_level", ti.WARN)
+    unwrapped_source_positions()
     ti.init(arch=archs[backend], default_fp=ti.f64 if precision == "f64" else ti.f32, **options)
     running = ti.cfg.arch
     if backend == "cuda" and running != ti.cuda:
@@ -37,3 +38,34 @@ def init_taichi(backend: str, precision: str = "f64", **options) -> str:
                            "CUDA device or driver and fell back to the CPU. Run on a machine with an NVIDIA GPU and "
                            "its driver, or with --backend cpu.")
     return running.name
+
+
+class _Unwrapped:
+    """TextWrapper's interface for Taichi's source positions, each line kept whole."""
+
+    def __init__(self, width: int = 80):
+        pass
+
+    @staticmethod
+    def wrap(text: str) -> list[str]:
+        return [text] if text.strip() else []
+
+
+def unwrapped_source_positions() -> None:
+    """Taichi's source positions without wrapping their lines at 80 columns.
+
+    While it turns a kernel's Python into its IR, Taichi writes a position for every expression
+    and statement, the file, line and the source line with a caret line under it, in case the
+    compiler later reports an error there. It wraps both lines with ``textwrap.TextWrapper``,
+    which is most of the Python side of that transformation, and Taichi runs it on every process
+    start, its offline cache notwithstanding (docs/benchmarks.md). The positions keep their file,
+    line and text, unwrapped. An error message is the only thing that reads
+    them; the compiled kernels are the same. Applied by :func:`init_taichi` (and the tests'
+    fixture); where Taichi's internals differ from 1.7's, nothing is changed.
+    """
+    try:
+        from taichi.lang.ast import ast_transformer_utils as atu
+    except ImportError:
+        return
+    if hasattr(atu, "TextWrapper"):
+        atu.TextWrapper = _Unwrapped
