@@ -140,19 +140,22 @@ def test_frequency_estimates_run_blas_on_one_thread_and_give_the_threads_back():
     buf = ForceBuffers(model)
     seen = []
 
+    def blas_threads():
+        return {i["filepath"]: i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"}
+
     def apply_k(u):
-        seen.append({i["filepath"]: i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"})
+        seen.append(blas_threads())
         return model.constrained_force_np(u, buf)
 
     with threadpool_limits(limits=2, user_api="blas"):  # a multithreaded BLAS outside
-        before = {i["filepath"]: i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"}
+        before = blas_threads()
         if 2 not in before.values():
             pytest.skip(f"no BLAS library here runs two threads ({before})")
         args = (model.node_mass_np, model.node_free_np, model.power_iteration_scale)
         max_frequency(apply_k, *args)
         n_lanczos = len(seen)
         power_iteration(apply_k, *args, iterations=3, min_iterations=1)
-        after = {i["filepath"]: i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"}
+        after = blas_threads()
     assert n_lanczos > 3 and len(seen) == n_lanczos + 3
     assert all(set(s) == set(before) and set(s.values()) == {1} for s in seen)
     assert after == before

@@ -233,7 +233,6 @@ def test_bench_kernel_ab_times_each_checkout_in_turn(tmp_path):
         bench_kernel_ab.main([str(tmp_path), "--rounds", "1"])
 
 
-
 def test_bench_estimate_blas_alternates_and_puts_the_limit_back():
     """The BLAS A/B of the step estimate on a small layer, one round: a finite positive time each
     way, the same omega to round-off, and the module's limit in place again afterwards."""
@@ -249,6 +248,7 @@ def test_bench_estimate_blas_alternates_and_puts_the_limit_back():
                for k in ("one_thread", "default_threads"))
     omega = rec["omega"]
     assert omega["one_thread"] > 0 and omega["default_threads"] == pytest.approx(omega["one_thread"], rel=1e-9)
+
 
 @pytest.mark.slow
 def test_profile_knee_times_every_phase(tmp_path):

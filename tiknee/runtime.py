@@ -59,9 +59,9 @@ def unwrapped_source_positions() -> None:
     compiler later reports an error there. It wraps both lines with ``textwrap.TextWrapper``,
     which is most of the Python side of that transformation, and Taichi runs it on every process
     start, its offline cache notwithstanding (docs/benchmarks.md). The positions keep their file,
-    line and text, unwrapped. An error message is the only thing that reads
-    them; the compiled kernels are the same. Applied by :func:`init_taichi` (and the tests'
-    fixture); where Taichi's internals differ from 1.7's, nothing is changed.
+    line and text, unwrapped. An error message is the only thing that reads them; the compiled
+    kernels are the same. Applied by :func:`init_taichi` (and the tests' fixture); where Taichi's
+    internals differ from 1.7's, nothing is changed.
     """
     try:
         from taichi.lang.ast import ast_transformer_utils as atu
