@@ -43,8 +43,16 @@ def test_every_settable_field_has_an_option_with_help_and_reaches_the_settings(n
         value = getattr(default, field)
         if value is None:
             continue
+        if isinstance(value, bool):  # a flag pair: --field / --no-field
+            argv += [option if value else "--no-" + option[2:]]
+            continue
         argv += [option, ",".join(f"{v!r}" for v in value) if isinstance(value, tuple) else str(value)]
     assert scenario_from_args(parser.parse_args(argv)) == default
+    for field, option, (kind, _) in fields:  # a flag's other value reaches its field
+        value = getattr(default, field)
+        if kind == "bool":
+            flag = "--no-" + option[2:] if value else option
+            assert getattr(scenario_from_args(parser.parse_args(["run", name, flag])), field) is (not value), field
     # one changed value per kind reaches its field
     for field, option, (kind, _) in fields:
         value = getattr(default, field)

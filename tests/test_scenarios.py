@@ -251,6 +251,19 @@ def test_bench_estimate_blas_alternates_and_puts_the_limit_back():
 
 
 @pytest.mark.slow
+def test_bench_creep_jumps_runs_a_case_both_ways(tmp_path):
+    """The creep-jump A/B on the coarse knee's 0 N m state: both runs read back, and where no jump
+    is taken (this state creeps too little) the answers are bitwise those without jumps."""
+    import bench_creep_jumps
+
+    out = bench_creep_jumps.run_case("3mm", tmp_path, {"moments_nm": (0.0,)})
+    assert out["plain"]["creep_jumps"] == [0] and out["jumps"]["creep_jumps"] == [0]
+    assert out["jumps"]["n_steps"] == out["plain"]["n_steps"]
+    d = out["against_plain"]
+    assert d["medial_force_max_abs_N"] == 0.0 and d["lateral_force_max_abs_N"] == 0.0
+
+
+@pytest.mark.slow
 def test_profile_knee_times_every_phase(tmp_path):
     """One coarse state profiled: every element group, contact pass and integrator phase is timed
     once per increment, the increments match the run file's, and the phases (disjoint in time)

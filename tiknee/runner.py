@@ -188,7 +188,8 @@ def state_datasets(res: StepResult) -> tuple[dict, dict]:
     attrs = {"name": res.name, "n_steps": res.n_steps, "time": res.time, "residual": res.residual,
              "disp_change": res.disp_change, "kinetic_energy": res.kinetic_energy,
              "internal_energy": res.internal_energy, "ke_ie_ratio": res.ke_ie_ratio, "wall_s": res.wall_s,
-             "dt": res.dt, "damping_c": res.damping_c, "converged": bool(res.converged)}
+             "dt": res.dt, "damping_c": res.damping_c, "converged": bool(res.converged),
+             "creep_jumps": res.creep_jumps, "creep_undone": res.creep_undone}
     contact = {name: {"fn": c["normal_force"], "pressure": c["pressure"], "gap": c["gap"]}
                for name, c in res.contact.items()}
     return attrs, {"u": res.u, "contact": contact, "elements": res.elements}

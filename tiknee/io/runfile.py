@@ -26,8 +26,10 @@ all ids int64 and 0-based)::
     /states/0000, /states/0001, ...   one group per converged state, 4-digit index, in order
         attrs: name, n_steps, time (s), residual, disp_change, kinetic_energy, internal_energy
                (mJ), ke_ie_ratio, wall_s, dt (s) (:data:`STATE_ATTRS`); those the runner adds:
-               damping_c (1/s), converged (False: stalled below the acceptance limit), parent
-               (the state it started from, -1: the reference state); any extra attrs; and
+               damping_c (1/s), converged (False: stalled below the acceptance limit),
+               creep_jumps and creep_undone (the creep jumps kept and undone,
+               :class:`~tiknee.solver.creep.CreepJump`), parent (the state it started from, -1:
+               the reference state); any extra attrs; and
                complete = True, written LAST
         u                    (n, 3) displacements, mm
         contact/<pass>/fn        (k,) normal force per slave node, N (>= 0)

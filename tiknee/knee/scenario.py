@@ -166,6 +166,13 @@ class SweepScenario:
         (the default): the full checks only. 10 ends the main job's states in 21 830 increments
         against 23 850 (measured), but did not lower its solving time in two side-by-side runs
         (docs/benchmarks.md), so it is not the default
+    creep_jumps : secant jumps of the tibia and the soft tissue it carries along a creep
+        (:class:`~tiknee.solver.creep.CreepJump`), taken only while the residual stays above
+        ten times the tolerance six checks after the ramp. Measured on the 3 mm knee
+        (docs/benchmarks.md): with the collaterals 3 % short, 3600 increments against 15 200 at a
+        tolerance of 5e-3 (5200 against 34 800 at 1e-3, the answers within 1 N); without a
+        prestrain, slack collaterals and the 2 mm knee past lift-off, no jump is taken and the run
+        is bitwise the one without
     damping : "kinetic" (:class:`~tiknee.solver.KineticDamping`, the default here) or "adaptive"
         (the solver's default). Measured on the 1 mm knee, states 0, 3, 6, 9, 12 N m: 4450
         increments in all with kinetic damping, 6300 with adaptive (54.6 s against 75.6 s), the
@@ -189,6 +196,7 @@ class SweepScenario:
     max_steps: int = 40_000
     check_every: int = 50
     screen_every: int | None = None
+    creep_jumps: bool = True
     damping: str = "kinetic"
     model: KneeModelSettings = field(default_factory=KneeModelSettings)
     geometry: KneeGeometry = field(default_factory=KneeGeometry)
@@ -223,6 +231,8 @@ class SweepScenario:
                                  f"tol_force ({self.tol_force!r})")
         if self.screen_every is not None and not (_is_int(self.screen_every) and self.screen_every >= 1):
             raise ValueError(f"SweepScenario.screen_every = {self.screen_every!r}: expected None or an integer >= 1")
+        if not isinstance(self.creep_jumps, bool):
+            raise ValueError(f"SweepScenario.creep_jumps = {self.creep_jumps!r}: expected true or false")
         for name, low in (("stall_steps", 1), ("ramp_steps", 1), ("max_steps", 1), ("check_every", 1)):
             v = getattr(self, name)
             if not _is_int(v) or v < low:

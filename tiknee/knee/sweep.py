@@ -80,7 +80,8 @@ def sweep_states(knee: KneeModel, scenario: SweepScenario) -> list[StateSpec]:
                             ramp_steps=scenario.ramp_steps, max_steps=scenario.max_steps,
                             tol_force=scenario.tol_force, tol_disp=scenario.tol_disp,
                             check_every=scenario.check_every, accept_force=scenario.accept_force,
-                            stall_steps=scenario.stall_steps, screen_every=scenario.screen_every)
+                            stall_steps=scenario.stall_steps, screen_every=scenario.screen_every,
+                            creep_jumps=scenario.creep_jumps)
         return make
 
     return [StateSpec(f"{m:+g} Nm", p, load_step(m), {"moment_Nm": m, "axial_N": scenario.axial_n,

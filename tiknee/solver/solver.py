@@ -46,6 +46,10 @@ class LoadStep:
     check every ``check_every`` increments sees it pass the tolerance late. The displacement
     change of a screened check is taken since the last regular check (over fewer increments than
     ``check_every``).
+
+    With ``creep_jumps``, the free rigid bodies and the soft tissue between them take secant
+    jumps along their creep at the regular checks after the ramp
+    (:class:`~tiknee.solver.creep.CreepJump`; a jump that does not lower the residual is undone).
     """
 
     name: str
@@ -58,6 +62,7 @@ class LoadStep:
     accept_force: float | None = None
     stall_steps: int = 3000
     screen_every: int | None = None
+    creep_jumps: bool = False
 
     def __post_init__(self) -> None:
         for k in ("ramp_steps", "max_steps", "check_every"):
@@ -102,6 +107,8 @@ class StepResult:
     converged: bool = True
     energy_rise: float = 0.0  # the divergence test's margin used: its larger ratio is 1 at the limit (ENERGY_RISE)
     elements: dict = field(default_factory=dict)  # part -> ElementGroup.stresses() at the converged state
+    creep_jumps: int = 0  # creep jumps kept (LoadStep.creep_jumps)
+    creep_undone: int = 0  # and undone (at most one a step)
 
     @property
     def ke_ie_ratio(self) -> float:
@@ -130,6 +137,7 @@ class Solver:
         self._control = model.control()
         self._load_factor = self._load_factor_next = 0.0  # of the increment being taken
         self._probe = None  # the stable-step estimate's force buffers (made at its first use)
+        self._creep = None  # LoadStep.creep_jumps' CreepJump (made at its first use)
         # the equilibrium screen's two device sums and their loop setting
         self._screen_sums = (real_array(np.zeros(2)), serial_loop(model.n_nodes, NS_PER_NODE_UPDATE))
         self._phases = self._increment_phases()
@@ -254,6 +262,9 @@ class Solver:
                                bal.work_sample(start, step.control, 0.0, host, body),
                                max(bal.load_bound(start), bal.load_bound(step.control)))
         screen = step.screen_every
+        creep = self._creep_jump() if step.creep_jumps else None
+        if creep is not None:
+            creep.start()
         for it in range(step.max_steps):
             self._increment(lf_of(it), lf_of(it + 1))
             regular = (it + 1) % step.check_every == 0
@@ -307,15 +318,26 @@ class Solver:
                     wall_s=time.perf_counter() - t0, u=u, reactions=reac, body=body,
                     spring_force=s.spring_force.to_numpy()[: spr.n], damping_c=float(s.sums[Sum.C]), dt=self.dt,
                     contact=self._contact_results(u), converged=converged, energy_rise=energy.margin,
-                    elements=self.element_fields())
+                    elements=self.element_fields(),
+                    creep_jumps=0 if creep is None else creep.jumps - creep.undone,
+                    creep_undone=0 if creep is None else creep.undone)
                 self._control = step.control.copy()
                 self.results.append(result)
                 return result
+            if creep is not None and regular:
+                creep.observe(self, it + 1, worst, step.check_every, step.tol_force)
         residual, m_res, disp_change = last if last is not None else self._measure(step.control, u_last)[:3]
         host = s.to_numpy()
         slid_r = bal.slid_residual(host["residual"], s.bodies.to_numpy())
         raise NotConvergedError(diagnostics.not_converged(self.model, step, (residual, m_res, disp_change), host,
                                                           slid_r ** 2, len(self.results)), self.results)
+
+    def _creep_jump(self):
+        """The model's :class:`~tiknee.solver.creep.CreepJump` (its weights made at the first use)."""
+        if self._creep is None:
+            from .creep import CreepJump
+            self._creep = CreepJump(self.model)
+        return self._creep
 
     def _screen(self, step: LoadStep, u_last: np.ndarray) -> bool:
         """Whether the current state passes the equilibrium test (:meth:`Balance.measure`, with the

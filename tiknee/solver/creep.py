@@ -1,0 +1,200 @@
+"""Creep jumps: a secant step of each free rigid body, with the soft tissue it carries, along its creep.
+
+A damped explicit relaxation moves a body held by soft restraints (the tibia by its ligaments)
+slowly: each kinetic-damping reset, set off by the fast modes, takes its velocity away again.
+:class:`CreepJump` watches the convergence checks of a step, and where the bodies have moved
+along one direction with their residual falling linearly along it, it moves them to where that
+line crosses zero, in one go, together with the soft tissue between them: the bodies' rigid
+motion is extended to every node by harmonic weights (1 on the body's own nodes, 0 on every
+other body's and on fixed nodes, harmonic over the mesh's element graph in between). A jump
+that leaves the residual higher three checks later is undone (the state restored from a
+snapshot taken before it), and the step then goes on without jumps. Everything is host-side
+NumPy on the state's arrays at a check, in a fixed order: a run repeats bitwise, and a run
+resumed at a state boundary repeats the uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .kernels import Sum
+
+HISTORY = 6
+"""Checks a jump's secant is fitted to (the bodies' displacement along their last change, and
+their residual along it)."""
+MIN_R2 = 0.9
+"""How straight that residual must fall along the motion (coefficient of determination)."""
+MAX_STEP = 2.0
+"""The longest jump, as a multiple of the motion over the last :data:`HISTORY` checks."""
+GUARD = 3
+"""Checks after a jump at which its residual is compared with the residual before it."""
+JUMP_ABOVE = 10.0
+"""Jumps only while the residual is above this many times the step's tolerance: far from
+equilibrium a creeping body's residual falls along its motion as a line; near the tolerance the
+fast modes' share of the residual is as large as that line's fall, and jumps there were undone
+(docs/benchmarks.md)."""
+
+
+def harmonic_weights(model, body: int) -> np.ndarray:
+    """Per node, how much of body ``body``'s rigid motion it takes: 1 on the body's own nodes,
+    0 on every other body's and on nodes with a fixed DOF, harmonic over the element graph in
+    between (a node no path joins to either takes 0)."""
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as spla
+
+    n = model.n_nodes
+    rows, cols = [], []
+    for blk in model.mesh.blocks.values():
+        conn = np.asarray(blk.conn)
+        for a in range(conn.shape[1]):
+            for b in range(conn.shape[1]):
+                if a != b:
+                    rows.append(conn[:, a])
+                    cols.append(conn[:, b])
+    w = np.zeros(n)
+    if not rows:
+        w[model.node_body_np == body] = 1.0
+        return w
+    rows, cols = np.concatenate(rows), np.concatenate(cols)
+    adj = sp.csr_matrix((np.ones(rows.size), (rows, cols)), shape=(n, n))
+    adj.data[:] = 1.0  # an edge counts once, however many elements share it
+    deg = np.asarray(adj.sum(axis=1)).ravel()
+    nb = model.node_body_np
+    fixed = (model.node_free_np == 0.0).any(axis=1) & (nb == -1)
+    known = (nb >= 0) | fixed
+    w[nb == body] = 1.0
+    rest = ~known & (deg > 0)
+    if rest.any():
+        lap = sp.diags(deg) - adj
+        w[rest] = spla.spsolve(lap[rest][:, rest].tocsc(), -(lap[rest][:, known] @ w[known]))
+    return np.clip(w, 0.0, 1.0)
+
+
+class CreepJump:
+    """Creep jumps of a model's free rigid bodies (module docstring) for a :class:`~tiknee.solver.Solver`.
+
+    ``start()`` at each step; ``observe(solver, increment, residual, check_every, tol)`` at each
+    regular convergence check after the ramp that has not converged (``tol`` the step's
+    ``tol_force``). ``jumps`` counts this step's jumps, ``undone`` the one undone (at most one).
+    """
+
+    def __init__(self, model):
+        b = model.bodies
+        free = b.rb_free.to_numpy() if b.n else np.zeros((0, 6))
+        self.bodies = [k for k in range(b.n) if free[k].any()]
+        self.dofs = [np.flatnonzero(free[k]) for k in self.bodies]
+        self.weights = np.array([harmonic_weights(model, k) for k in self.bodies]).reshape(len(self.bodies), -1)
+        self.own = model.node_body_np == -1
+        self.free = model.node_free_np
+        self.start()
+
+    def start(self) -> None:
+        self.history: list[tuple[np.ndarray, np.ndarray]] = []
+        self.guard = None  # (increment, residual, snapshot) of the jump on trial
+        self.off = False
+        self.jumps = 0
+        self.undone = 0
+
+    def _coarse(self, solver):
+        """The bodies' free coordinates (translation mm, rotation vector rad) and the residual on
+        them (force N, moment N mm about each body's moved reference point), the soft tissue's
+        residual counted by its weights; and the host copies they came from."""
+        m, s = solver.model, solver.state
+        body = s.bodies.to_numpy()
+        u = s.node_u.to_numpy()
+        r = s.node_r.to_numpy() * self.free * self.own[:, None]
+        x = m.nodes_np + u
+        X = m.bodies.rb_X.to_numpy()
+        q, g, refs = [], [], []
+        for k, b in enumerate(self.bodies):
+            ref = X[b] + body["u"][b]
+            rw = r * self.weights[k][:, None]
+            res = body["residual"][b] + np.concatenate([rw.sum(axis=0), np.cross(x - ref, rw).sum(axis=0)])
+            q.append(np.concatenate([body["u"][b], body["rotation"][b]])[self.dofs[k]])
+            g.append(res[self.dofs[k]])
+            refs.append(ref)
+        return np.concatenate(q), np.concatenate(g), refs, u, x
+
+    def observe(self, solver, increment: int, residual: float, check_every: int, tol: float) -> None:
+        if self.off or not self.bodies:
+            return
+        if self.guard is not None:
+            at, before, snap = self.guard
+            if increment - at < GUARD * check_every:
+                return
+            self.guard = None
+            if residual > before:  # the jump did not help: back to before it, and no more jumps this step
+                solver.restore(snap)
+                self.undone += 1
+                self.off = True
+                return
+        q, g, refs, u, x = self._coarse(solver)
+        self.history.append((q, g))
+        if len(self.history) < HISTORY or residual <= JUMP_ABOVE * tol:
+            return
+        Q = np.array([h[0] for h in self.history[-HISTORY:]])
+        G = np.array([h[1] for h in self.history[-HISTORY:]])
+        d = Q[-1] - Q[0]
+        size = float(np.linalg.norm(d))
+        if size == 0.0:
+            return
+        d = d / size
+        s = (Q - Q[0]) @ d
+        p = G @ d  # the residual's work along the motion, per unit of it
+        slope, icpt = np.polyfit(s, p, 1)
+        spread = float(np.sum((p - p.mean()) ** 2))
+        r2 = 1.0 - float(np.sum((p - (slope * s + icpt)) ** 2)) / spread if spread > 0.0 else 0.0
+        if not slope < 0.0 or r2 < MIN_R2:
+            return
+        step = -icpt / slope - s[-1]
+        if not 0.0 < step <= MAX_STEP * size:
+            return
+        self.guard = (increment, residual, solver.snapshot())
+        self._jump(solver, step * d, refs, u, x)
+        self.history.clear()
+        self.jumps += 1
+
+    def _jump(self, solver, dq: np.ndarray, refs, u: np.ndarray, x: np.ndarray) -> None:
+        """Move the bodies by dq (their free coordinates) and the soft tissue by its weights; every
+        velocity zeroed. The next increment starts from rest with a full step: kinetic damping's
+        memory of the last kinetic energy is cleared, so it does not count the stop as a reset
+        (with the reset's half step instead, the 3 mm knee's prestrained 0 N m state took 8600
+        increments against 1700, one case measured)."""
+        m, s = solver.model, solver.state
+        bodies = s.bodies
+        rb_u, rb_R = bodies.rb_u.to_numpy(), bodies.rb_R.to_numpy()
+        du = np.zeros_like(u)
+        i = 0
+        for k, b in enumerate(self.bodies):
+            move = np.zeros(6)
+            move[self.dofs[k]] = dq[i:i + self.dofs[k].size]
+            i += self.dofs[k].size
+            t, th = move[:3], move[3:]
+            du += self.weights[k][:, None] * (t + np.cross(th, x - refs[k]))
+            rb_u[b] += t
+            rb_R[b] = _rotation(th) @ rb_R[b]
+        du *= self.free * self.own[:, None]
+        s.node_u.from_numpy(u + du)
+        s.node_v.from_numpy(np.zeros_like(u))
+        bodies.rb_u.from_numpy(rb_u)
+        bodies.rb_R.from_numpy(rb_R)
+        zero = np.zeros((bodies.n, 3))
+        bodies.rb_v.from_numpy(zero)
+        bodies.rb_w.from_numpy(zero)
+        m.bodies.place_members(bodies, m.node_X, s.node_u, s.node_v)
+        m.ties.place(s.node_u, s.node_v)
+        for cs in s.contacts:
+            cs.invalidate_grid()
+        sums = s.sums.to_numpy()
+        sums[Sum.KE_PREV] = 0.0  # the kinetic energy before the jump does not make the next increment a reset
+        s.sums.from_numpy(sums)
+
+
+def _rotation(phi: np.ndarray) -> np.ndarray:
+    """Rodrigues' formula, exp(skew(phi)) (the NumPy twin of ``rigid.rotation_from_vector``)."""
+    th = float(np.linalg.norm(phi))
+    if th <= 1e-12:
+        return np.eye(3)
+    k = phi / th
+    K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    return np.eye(3) + np.sin(th) * K + (1.0 - np.cos(th)) * (K @ K)
