@@ -96,7 +96,7 @@ PAIR_XFAIL = pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
     "offset at +8 mm against -7.56 hidden; load line -4.31 +- 0.17 mm against -4.95, gain 148, p = 0.15), "
     "so no pair is tried (seed 2032)"))
 PRESTRAIN_XFAIL = pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
-    "named (explained, p = 0.024) at the wrong values: the fit ends at collateral 1.09 +- 0.26 %, cruciate "
+    "named (explained, p = 0.00016) at the wrong values: the fit ends at collateral 1.09 +- 0.26 %, cruciate "
     "0.91 +- 0.13 % against -3.03 % and 1.79 % hidden (seed 2033); the truth sits in a basin of its own "
     "(chi^2 31.7 at the fit, 25 at the truth; from (0.79 %, 1.17 %), 89, 160 and 221 a quarter, half and three "
     "quarters of the way to it): the valgus states' medial force jumps between the two (77 N at the baseline, "
