@@ -1,6 +1,6 @@
-"""Creep jumps on and off (``SweepScenario.creep_jumps``), alternating in one process: increments and answers.
+"""Creep jumps off, then on (``SweepScenario.creep_jumps``), in one process: increments and answers.
 
-Each case is a knee sweep run twice in a row, without and with creep jumps
+Each case is a knee sweep run twice in a row, first without and then with creep jumps
 (:class:`tiknee.solver.creep.CreepJump`), into run files under a temporary folder; the answers
 are read back with the post-processor and the run with jumps is compared with the one without
 (compartment forces in N, peak pressures relative, medial share in points, lift-off). The cases:
@@ -98,15 +98,14 @@ def main(argv=None) -> dict:
     from tiknee.runtime import init_taichi
 
     init_taichi("cpu", cpu_max_num_threads=args.threads)
+    from tiknee.bench.env import write_ab_json
+
     overrides = {k: v for k, v in (("tol_force", args.tol_force), ("max_steps", args.max_steps)) if v is not None}
-    record = {"threads": args.threads, "overrides": overrides, "cases": {}}
     with tempfile.TemporaryDirectory(prefix="bench_creep_") as tmp:
-        for case in args.cases.split(","):
-            record["cases"][case] = run_case(case, Path(tmp), overrides)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "bench_creep_jumps.json").write_text(json.dumps(record, indent=2))
-    return record
+        cases = {case: run_case(case, Path(tmp), overrides) for case in args.cases.split(",")}
+    write_ab_json(Path(args.out) / "bench_creep_jumps.json", {"threads": args.threads, "overrides": overrides},
+                  [HERE.parent], cases=cases)
+    return cases
 
 
 if __name__ == "__main__":

@@ -167,12 +167,13 @@ class SweepScenario:
         against 23 850 (measured), but did not lower its solving time in two side-by-side runs
         (docs/benchmarks.md), so it is not the default
     creep_jumps : secant jumps of the tibia and the soft tissue it carries along a creep
-        (:class:`~tiknee.solver.creep.CreepJump`), taken only while the residual stays above
-        ten times the tolerance six checks after the ramp. Measured on the 3 mm knee
-        (docs/benchmarks.md): with the collaterals 3 % short, 3600 increments against 15 200 at a
-        tolerance of 5e-3 (5200 against 34 800 at 1e-3, the answers within 1 N); without a
-        prestrain, slack collaterals and the 2 mm knee past lift-off, no jump is taken and the run
-        is bitwise the one without
+        (:class:`~tiknee.solver.creep.CreepJump`): at a check six or more checks after the ramp
+        (or the last jump) whose residual is above ten times the tolerance, where the residual
+        has fallen as a line along the tibia's motion. Measured on the 3 mm knee
+        (docs/benchmarks.md): with the collaterals 3 % short, 3900 increments against 15 150 at
+        a tolerance of 5e-3 (5200 against 34 800 at 1e-3, the answers within 1 N); without a
+        prestrain, with slack collaterals and on the 2 mm knee past lift-off no jump was taken,
+        so those runs are the ones without
     damping : "kinetic" (:class:`~tiknee.solver.KineticDamping`, the default here) or "adaptive"
         (the solver's default). Measured on the 1 mm knee, states 0, 3, 6, 9, 12 N m: 4450
         increments in all with kinetic damping, 6300 with adaptive (54.6 s against 75.6 s), the

@@ -29,20 +29,31 @@ MAX_STEP = 2.0
 GUARD = 3
 """Checks after a jump at which its residual is compared with the residual before it."""
 JUMP_ABOVE = 10.0
-"""Jumps only while the residual is above this many times the step's tolerance: far from
-equilibrium a creeping body's residual falls along its motion as a line; near the tolerance the
-fast modes' share of the residual is as large as that line's fall, and jumps there were undone
-(docs/benchmarks.md)."""
+"""A jump is taken only at a check whose residual is above this many times the step's
+tolerance. Far from equilibrium a creeping body's residual falls along its motion as a line;
+near the tolerance the fast modes' share of the residual is as large as that line's fall
+(docs/benchmarks.md has the cases)."""
 
 
 def harmonic_weights(model, body: int) -> np.ndarray:
-    """Per node, how much of body ``body``'s rigid motion it takes: 1 on the body's own nodes,
-    0 on every other body's and on nodes with a fixed DOF, harmonic over the element graph in
-    between (a node no path joins to either takes 0)."""
+    """How much of body ``body``'s rigid motion each node takes (n_nodes,).
+
+    1 on the body's own nodes (slaved or slid), 0 on every other body's and on own nodes with a
+    fixed DOF, harmonic over the mesh's element graph in between (each node the mean of its
+    neighbours). A piece of the graph that holds none of those nodes (a part joined to the rest
+    only by ties or springs, a node of no element) takes 0. Solved by a sparse direct solve
+    (deterministic) with BLAS on one thread.
+    """
     import scipy.sparse as sp
     import scipy.sparse.linalg as spla
+    from scipy.sparse.csgraph import connected_components
+
+    from .timestep import one_blas_thread
 
     n = model.n_nodes
+    nb = model.node_body_np
+    w = np.zeros(n)
+    w[nb == body] = 1.0
     rows, cols = [], []
     for blk in model.mesh.blocks.values():
         conn = np.asarray(blk.conn)
@@ -51,71 +62,80 @@ def harmonic_weights(model, body: int) -> np.ndarray:
                 if a != b:
                     rows.append(conn[:, a])
                     cols.append(conn[:, b])
-    w = np.zeros(n)
     if not rows:
-        w[model.node_body_np == body] = 1.0
         return w
     rows, cols = np.concatenate(rows), np.concatenate(cols)
     adj = sp.csr_matrix((np.ones(rows.size), (rows, cols)), shape=(n, n))
     adj.data[:] = 1.0  # an edge counts once, however many elements share it
-    deg = np.asarray(adj.sum(axis=1)).ravel()
-    nb = model.node_body_np
     fixed = (model.node_free_np == 0.0).any(axis=1) & (nb == -1)
     known = (nb >= 0) | fixed
-    w[nb == body] = 1.0
-    rest = ~known & (deg > 0)
+    _, piece = connected_components(adj, directed=False)
+    anchored = np.zeros(piece.max() + 1, bool)
+    anchored[piece[known]] = True
+    rest = ~known & anchored[piece]  # unknown nodes of pieces that hold a known node (none isolated)
     if rest.any():
-        lap = sp.diags(deg) - adj
-        w[rest] = spla.spsolve(lap[rest][:, rest].tocsc(), -(lap[rest][:, known] @ w[known]))
+        lap = sp.diags(np.asarray(adj.sum(axis=1)).ravel()) - adj
+        with one_blas_thread():
+            w[rest] = spla.spsolve(lap[rest][:, rest].tocsc(), -(lap[rest][:, known] @ w[known]))
     return np.clip(w, 0.0, 1.0)
 
 
 class CreepJump:
     """Creep jumps of a model's free rigid bodies (module docstring) for a :class:`~tiknee.solver.Solver`.
 
-    ``start()`` at each step; ``observe(solver, increment, residual, check_every, tol)`` at each
-    regular convergence check after the ramp that has not converged (``tol`` the step's
-    ``tol_force``). ``jumps`` counts this step's jumps, ``undone`` the one undone (at most one).
+    :meth:`start` at each step; :meth:`observe` at each regular convergence check after the ramp
+    that has not converged. ``jumps`` counts this step's jumps, ``undone`` the one undone (at
+    most one). The bodies' coordinates are their translations and rotation vectors; a jump turns
+    a body by exp(dtheta) in the spatial frame, which the rotation vectors' differences describe
+    while the bodies' rotations stay small (the knee's tibia: below a few degrees).
     """
 
     def __init__(self, model):
         b = model.bodies
-        free = b.rb_free.to_numpy() if b.n else np.zeros((0, 6))
-        self.bodies = [k for k in range(b.n) if free[k].any()]
-        self.dofs = [np.flatnonzero(free[k]) for k in self.bodies]
-        self.weights = np.array([harmonic_weights(model, k) for k in self.bodies]).reshape(len(self.bodies), -1)
+        body_free = b.rb_free.to_numpy() if b.n else np.zeros((0, 6))
+        self.bodies = [k for k in range(b.n) if body_free[k].any()]
+        self.dofs = [np.flatnonzero(body_free[k]) for k in self.bodies]
+        self.weights = np.array([harmonic_weights(model, k) for k in self.bodies]).reshape(len(self.bodies),
+                                                                                             model.n_nodes)
+        self.ref0 = b.rb_X.to_numpy() if b.n else np.zeros((0, 3))
         self.own = model.node_body_np == -1
-        self.free = model.node_free_np
+        self.node_free = model.node_free_np
+        self.slid = [b.slid_nodes[b.slid_body == k] for k in self.bodies] if b.n else []
         self.start()
 
     def start(self) -> None:
+        """Forget the last step's checks (a new step)."""
         self.history: list[tuple[np.ndarray, np.ndarray]] = []
         self.guard = None  # (increment, residual, snapshot) of the jump on trial
         self.off = False
         self.jumps = 0
         self.undone = 0
 
-    def _coarse(self, solver):
+    def _coarse(self, model, host: dict, body: dict):
         """The bodies' free coordinates (translation mm, rotation vector rad) and the residual on
-        them (force N, moment N mm about each body's moved reference point), the soft tissue's
-        residual counted by its weights; and the host copies they came from."""
-        m, s = solver.model, solver.state
-        body = s.bodies.to_numpy()
-        u = s.node_u.to_numpy()
-        r = s.node_r.to_numpy() * self.free * self.own[:, None]
-        x = m.nodes_np + u
-        X = m.bodies.rb_X.to_numpy()
+        them (force N, moment N mm about each body's moved reference point, as the bodies' own
+        residual is taken), the soft tissue's residual counted by its weights; and each body's
+        moved reference point and the nodes' current positions."""
+        r = host["residual"] * self.node_free * self.own[:, None]
+        x = model.nodes_np + host["u"]
         q, g, refs = [], [], []
         for k, b in enumerate(self.bodies):
-            ref = X[b] + body["u"][b]
+            ref = self.ref0[b] + body["u"][b]
             rw = r * self.weights[k][:, None]
             res = body["residual"][b] + np.concatenate([rw.sum(axis=0), np.cross(x - ref, rw).sum(axis=0)])
             q.append(np.concatenate([body["u"][b], body["rotation"][b]])[self.dofs[k]])
             g.append(res[self.dofs[k]])
             refs.append(ref)
-        return np.concatenate(q), np.concatenate(g), refs, u, x
+        return np.concatenate(q), np.concatenate(g), refs, x
 
-    def observe(self, solver, increment: int, residual: float, check_every: int, tol: float) -> None:
+    def observe(self, solver, increment: int, residual: float, check_every: int, tol: float, host: dict,
+                body: dict) -> None:
+        """One check: judge a jump on trial, or record the check and jump where the secant allows.
+
+        ``residual`` is the check's relative residual (the larger of force and moment), ``tol``
+        the step's ``tol_force``; ``host`` and ``body`` the check's host copies
+        (``State.to_numpy()``, ``BodyState.to_numpy()``).
+        """
         if self.off or not self.bodies:
             return
         if self.guard is not None:
@@ -128,7 +148,7 @@ class CreepJump:
                 self.undone += 1
                 self.off = True
                 return
-        q, g, refs, u, x = self._coarse(solver)
+        q, g, refs, x = self._coarse(solver.model, host, body)
         self.history.append((q, g))
         if len(self.history) < HISTORY or residual <= JUMP_ABOVE * tol:
             return
@@ -136,34 +156,34 @@ class CreepJump:
         G = np.array([h[1] for h in self.history[-HISTORY:]])
         d = Q[-1] - Q[0]
         size = float(np.linalg.norm(d))
-        if size == 0.0:
+        if not size > 0.0:
             return
         d = d / size
-        s = (Q - Q[0]) @ d
-        p = G @ d  # the residual's work along the motion, per unit of it
-        slope, icpt = np.polyfit(s, p, 1)
-        spread = float(np.sum((p - p.mean()) ** 2))
-        r2 = 1.0 - float(np.sum((p - (slope * s + icpt)) ** 2)) / spread if spread > 0.0 else 0.0
+        along = (Q - Q[0]) @ d  # each check's place along the motion
+        work = G @ d  # the residual's work along the motion, per unit of it
+        slope, icpt = np.polyfit(along, work, 1)
+        spread = float(np.sum((work - work.mean()) ** 2))
+        r2 = 1.0 - float(np.sum((work - (slope * along + icpt)) ** 2)) / spread if spread > 0.0 else 0.0
         if not slope < 0.0 or r2 < MIN_R2:
             return
-        step = -icpt / slope - s[-1]
+        step = -icpt / slope - along[-1]
         if not 0.0 < step <= MAX_STEP * size:
             return
         self.guard = (increment, residual, solver.snapshot())
-        self._jump(solver, step * d, refs, u, x)
+        self._jump(solver, step * d, refs, host["u"], x)
         self.history.clear()
         self.jumps += 1
 
     def _jump(self, solver, dq: np.ndarray, refs, u: np.ndarray, x: np.ndarray) -> None:
-        """Move the bodies by dq (their free coordinates) and the soft tissue by its weights; every
-        velocity zeroed. The next increment starts from rest with a full step: kinetic damping's
-        memory of the last kinetic energy is cleared, so it does not count the stop as a reset
-        (with the reset's half step instead, the 3 mm knee's prestrained 0 N m state took 8600
-        increments against 1700, one case measured)."""
+        """Move the bodies by dq (their free coordinates), their slid nodes with them and the soft
+        tissue by its weights; every velocity zeroed. The next increment starts from rest with a
+        full step: kinetic damping's memory of the last kinetic energy is cleared, so it does not
+        take the stop for a peak (docs/benchmarks.md: the reset's half step did worse)."""
         m, s = solver.model, solver.state
         bodies = s.bodies
         rb_u, rb_R = bodies.rb_u.to_numpy(), bodies.rb_R.to_numpy()
-        du = np.zeros_like(u)
+        du = np.zeros(u.shape)
+        slid = np.zeros(u.shape)
         i = 0
         for k, b in enumerate(self.bodies):
             move = np.zeros(6)
@@ -171,11 +191,13 @@ class CreepJump:
             i += self.dofs[k].size
             t, th = move[:3], move[3:]
             du += self.weights[k][:, None] * (t + np.cross(th, x - refs[k]))
+            j = self.slid[k]  # a slid node keeps its offset along the axis, which turns with the body
+            slid[j] = t + np.cross(th, x[j] - refs[k])
             rb_u[b] += t
             rb_R[b] = _rotation(th) @ rb_R[b]
-        du *= self.free * self.own[:, None]
-        s.node_u.from_numpy(u + du)
-        s.node_v.from_numpy(np.zeros_like(u))
+        du *= self.node_free * self.own[:, None]
+        s.node_u.from_numpy(u + du + slid)
+        s.node_v.from_numpy(np.zeros(u.shape))
         bodies.rb_u.from_numpy(rb_u)
         bodies.rb_R.from_numpy(rb_R)
         zero = np.zeros((bodies.n, 3))
@@ -186,7 +208,7 @@ class CreepJump:
         for cs in s.contacts:
             cs.invalidate_grid()
         sums = s.sums.to_numpy()
-        sums[Sum.KE_PREV] = 0.0  # the kinetic energy before the jump does not make the next increment a reset
+        sums[Sum.KE_PREV] = 0.0
         s.sums.from_numpy(sums)
 
 

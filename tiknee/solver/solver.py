@@ -325,7 +325,7 @@ class Solver:
                 self.results.append(result)
                 return result
             if creep is not None and regular:
-                creep.observe(self, it + 1, worst, step.check_every, step.tol_force)
+                creep.observe(self, it + 1, worst, step.check_every, step.tol_force, host, body)
         residual, m_res, disp_change = last if last is not None else self._measure(step.control, u_last)[:3]
         host = s.to_numpy()
         slid_r = bal.slid_residual(host["residual"], s.bodies.to_numpy())
