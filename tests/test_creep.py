@@ -8,6 +8,7 @@ from helpers import box
 from tiknee.materials import StVenantKirchhoff
 from tiknee.solver import FixedDofs, LoadStep, Model, RigidBody, Solver
 from tiknee.solver import creep
+from tiknee.solver.rigid import rotation_from_vector_np
 
 MAT = StVenantKirchhoff(100.0, 0.3, 1e-9)
 
@@ -34,7 +35,7 @@ def _moving(model, seed=0):
     s.node_u.from_numpy(1e-3 * rng.standard_normal((model.n_nodes, 3)) * model.node_free_np)
     s.node_v.from_numpy(rng.standard_normal((model.n_nodes, 3)) * model.node_free_np)
     s.bodies.rb_u.from_numpy(np.array([[0.01, -0.02, 0.005]]))
-    s.bodies.rb_R.from_numpy(creep._rotation(np.array([0.0, 0.15, -0.12]))[None])
+    s.bodies.rb_R.from_numpy(rotation_from_vector_np(np.array([0.0, 0.15, -0.12]))[None])
     s.bodies.rb_v.from_numpy(np.array([[1.0, 2.0, 3.0]]))
     s.bodies.rb_w.from_numpy(np.array([[0.0, 0.5, -0.5]]))
     model.bodies.place_members(s.bodies, model.node_X, s.node_u, s.node_v)
@@ -77,7 +78,7 @@ def test_a_jump_moves_the_body_its_slid_nodes_and_its_tissue_and_stops_them():
     jump._jump(solver, dq, refs, host["u"], x)
     after = s.bodies.to_numpy()
     assert np.allclose(after["u"][0] - body["u"][0], dq[:3], atol=1e-15)
-    turn = creep._rotation(np.array([0.0, dq[3], dq[4]]))
+    turn = rotation_from_vector_np(np.array([0.0, dq[3], dq[4]]))
     assert np.allclose(after["R"][0], turn @ body["R"][0], atol=1e-14)  # turned in the spatial frame
     u = s.node_u.to_numpy()
     rigid = dq[:3] + np.cross(np.r_[0.0, dq[3:]], x - refs[0])

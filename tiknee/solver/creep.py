@@ -18,6 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from .kernels import Sum
+from .rigid import rotation_from_vector_np
 
 HISTORY = 6
 """Checks a jump's secant is fitted to (the bodies' displacement along their last change, and
@@ -35,25 +36,14 @@ near the tolerance the fast modes' share of the residual is as large as that lin
 (docs/benchmarks.md has the cases)."""
 
 
-def harmonic_weights(model, body: int) -> np.ndarray:
-    """How much of body ``body``'s rigid motion each node takes (n_nodes,).
-
-    1 on the body's own nodes (slaved or slid), 0 on every other body's and on own nodes with a
-    fixed DOF, harmonic over the mesh's element graph in between (each node the mean of its
-    neighbours). A piece of the graph that holds none of those nodes (a part joined to the rest
-    only by ties or springs, a node of no element) takes 0. Solved by a sparse direct solve
-    (deterministic) with BLAS on one thread.
-    """
+def element_graph(model):
+    """The mesh's node graph (an edge between two nodes of one element, counted once) as a
+    sparse (n_nodes, n_nodes) matrix, and each node's connected piece; None for a mesh without
+    elements."""
     import scipy.sparse as sp
-    import scipy.sparse.linalg as spla
     from scipy.sparse.csgraph import connected_components
 
-    from .timestep import one_blas_thread
-
     n = model.n_nodes
-    nb = model.node_body_np
-    w = np.zeros(n)
-    w[nb == body] = 1.0
     rows, cols = [], []
     for blk in model.mesh.blocks.values():
         conn = np.asarray(blk.conn)
@@ -63,13 +53,36 @@ def harmonic_weights(model, body: int) -> np.ndarray:
                     rows.append(conn[:, a])
                     cols.append(conn[:, b])
     if not rows:
-        return w
+        return None
     rows, cols = np.concatenate(rows), np.concatenate(cols)
     adj = sp.csr_matrix((np.ones(rows.size), (rows, cols)), shape=(n, n))
     adj.data[:] = 1.0  # an edge counts once, however many elements share it
+    return adj, connected_components(adj, directed=False)[1]
+
+
+def harmonic_weights(model, body: int, graph=None) -> np.ndarray:
+    """How much of body ``body``'s rigid motion each node takes (n_nodes,).
+
+    1 on the body's own nodes (slaved or slid), 0 on every other body's and on own nodes with a
+    fixed DOF, harmonic over the mesh's element graph in between (each node the mean of its
+    neighbours). A piece of the graph that holds none of those nodes (a part joined to the rest
+    only by ties or springs, a node of no element) takes 0. Solved by a sparse direct solve
+    (deterministic) with BLAS on one thread. ``graph``: :func:`element_graph` (made here if None).
+    """
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as spla
+
+    from .timestep import one_blas_thread
+
+    nb = model.node_body_np
+    w = np.zeros(model.n_nodes)
+    w[nb == body] = 1.0
+    graph = element_graph(model) if graph is None else graph
+    if graph is None:
+        return w
+    adj, piece = graph
     fixed = (model.node_free_np == 0.0).any(axis=1) & (nb == -1)
     known = (nb >= 0) | fixed
-    _, piece = connected_components(adj, directed=False)
     anchored = np.zeros(piece.max() + 1, bool)
     anchored[piece[known]] = True
     rest = ~known & anchored[piece]  # unknown nodes of pieces that hold a known node (none isolated)
@@ -95,8 +108,9 @@ class CreepJump:
         body_free = b.rb_free.to_numpy() if b.n else np.zeros((0, 6))
         self.bodies = [k for k in range(b.n) if body_free[k].any()]
         self.dofs = [np.flatnonzero(body_free[k]) for k in self.bodies]
-        self.weights = np.array([harmonic_weights(model, k) for k in self.bodies]).reshape(len(self.bodies),
-                                                                                             model.n_nodes)
+        graph = element_graph(model) if self.bodies else None  # one graph for every body's weights
+        self.weights = np.array([harmonic_weights(model, k, graph) for k in self.bodies]).reshape(len(self.bodies),
+                                                                                                    model.n_nodes)
         self.ref0 = b.rb_X.to_numpy() if b.n else np.zeros((0, 3))
         self.own = model.node_body_np == -1
         self.node_free = model.node_free_np
@@ -194,7 +208,7 @@ class CreepJump:
             j = self.slid[k]  # a slid node keeps its offset along the axis, which turns with the body
             slid[j] = t + np.cross(th, x[j] - refs[k])
             rb_u[b] += t
-            rb_R[b] = _rotation(th) @ rb_R[b]
+            rb_R[b] = rotation_from_vector_np(th) @ rb_R[b]
         du *= self.node_free * self.own[:, None]
         s.node_u.from_numpy(u + du + slid)
         s.node_v.from_numpy(np.zeros(u.shape))
@@ -210,13 +224,3 @@ class CreepJump:
         sums = s.sums.to_numpy()
         sums[Sum.KE_PREV] = 0.0
         s.sums.from_numpy(sums)
-
-
-def _rotation(phi: np.ndarray) -> np.ndarray:
-    """Rodrigues' formula, exp(skew(phi)) (the NumPy twin of ``rigid.rotation_from_vector``)."""
-    th = float(np.linalg.norm(phi))
-    if th <= 1e-12:
-        return np.eye(3)
-    k = phi / th
-    K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
-    return np.eye(3) + np.sin(th) * K + (1.0 - np.cos(th)) * (K @ K)

@@ -64,6 +64,16 @@ def orthonormalise(R):
     return ti.Matrix.cols([c0, c1, c2])
 
 
+def rotation_from_vector_np(phi: np.ndarray) -> np.ndarray:
+    """NumPy twin of :func:`rotation_from_vector` for one rotation vector phi (3,): exp(skew(phi))."""
+    th = float(np.linalg.norm(phi))
+    if th <= 1e-12:
+        return np.eye(3)
+    k = np.asarray(phi, float) / th
+    K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    return np.eye(3) + np.sin(th) * K + (1.0 - np.cos(th)) * (K @ K)
+
+
 def rotation_vector_np(R: np.ndarray) -> np.ndarray:
     """NumPy twin of :func:`vector_from_rotation` for R (..., 3, 3)."""
     c = np.clip(0.5 * (np.trace(R, axis1=-2, axis2=-1) - 1.0), -1.0, 1.0)
