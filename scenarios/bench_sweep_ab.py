@@ -12,6 +12,12 @@ share (points) and lift-off moments, each checkout's run against the first's.
     git worktree add /tmp/base <commit>
     python scenarios/bench_sweep_ab.py /tmp/base . --rounds 1
     python scenarios/bench_sweep_ab.py /tmp/base . --element-size 3 --moments 0,4,8,-4,-8 --tol-force 5e-3
+    python scenarios/bench_sweep_ab.py /tmp/base . . --jobs 1,1,2     # this checkout serial and side by side
+
+The solving time compared is the sweep's elapsed time less its build (``solve_s``: its states,
+outputs and writes; with ``--jobs`` above 1, the branches side by side in as many processes);
+``states_s`` is the sum of the states' own solving times, from which the time per increment is
+taken.
 
 Writes ``--out``/bench_sweep_ab_<h>mm.json with every round's figures, each checkout's commit and
 whether its tiknee had uncommitted edits, and the CPU time other processes used meanwhile
@@ -31,13 +37,15 @@ import numpy as np
 
 
 def child(root: Path, path: Path, threads: int, element_size: float, moments: str | None,
-          tol_force: float | None, precision: str = "f64") -> None:
-    """Run the sweep with ``root``'s tiknee into ``path``; print one JSON line of timings."""
+          tol_force: float | None, precision: str = "f64", jobs: int = 1) -> None:
+    """Run the sweep with ``root``'s tiknee into ``path``, ``jobs`` processes side by side on
+    ``threads // jobs`` threads each; print one JSON line of timings (``sweep_s``: the sweep's
+    elapsed time less its build, the states' solving, outputs and writes)."""
     t0 = time.perf_counter()
     sys.path[:0] = [str(root)]
     from tiknee.runtime import init_taichi
 
-    init_taichi("cpu", precision, cpu_max_num_threads=threads)
+    init_taichi("cpu", precision, cpu_max_num_threads=max(1, threads // jobs))
     from tiknee.knee import sweep
     from tiknee.knee.scenario import SweepScenario
 
@@ -55,9 +63,11 @@ def child(root: Path, path: Path, threads: int, element_size: float, moments: st
         return knee
 
     sweep.build = timed_build
+    t_sweep = time.perf_counter()
     sweep.run_sweep(SweepScenario(**kw), path, resume=False, progress=False,
-                    metadata={"backend": "cpu", "precision": precision})
-    print(json.dumps(timed | {"process_s": time.perf_counter() - t0}))
+                    metadata={"backend": "cpu", "precision": precision}, **({"jobs": jobs} if jobs > 1 else {}))
+    sweep_s = time.perf_counter() - t_sweep - timed["build_s"]
+    print(json.dumps(timed | {"process_s": time.perf_counter() - t0, "sweep_s": sweep_s, "jobs": jobs}))
 
 
 def read_run(path: Path) -> dict:
@@ -99,7 +109,11 @@ def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("roots", nargs="*", type=Path, help="checkouts to compare (default: this one)")
     ap.add_argument("--rounds", type=int, default=1)
-    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--threads", type=int, default=2,
+                    help="CPU threads in all (each of --jobs processes: threads / jobs)")
+    ap.add_argument("--jobs", type=str, default="1",
+                    help="processes side by side, one number for every checkout or one each, comma separated "
+                         "(a checkout may be named twice with different jobs)")
     ap.add_argument("--element-size", type=float, default=1.0)
     ap.add_argument("--moments", type=str, default=None, help="N m, comma separated (default: the scenario's 31)")
     ap.add_argument("--tol-force", type=float, default=None, help="the equilibrium tolerance (default: the scenario's)")
@@ -110,7 +124,7 @@ def main(argv=None) -> None:
     args = ap.parse_args(argv)
     if args.child is not None:
         child(args.child, args.run_file, args.threads, args.element_size, args.moments, args.tol_force,
-              args.precision)
+              args.precision, int(args.jobs))
         return
     from tiknee.bench.env import OtherLoad, write_ab_json  # the parent's (a child's path starts with its checkout)
 
@@ -118,6 +132,11 @@ def main(argv=None) -> None:
     for r in roots:
         if not (r / "tiknee" / "knee" / "sweep.py").is_file():
             sys.exit(f"{r}: not a tiknee checkout (no tiknee/knee/sweep.py)")
+    jobs = [int(j) for j in args.jobs.split(",")]
+    jobs = jobs * len(roots) if len(jobs) == 1 else jobs
+    if len(jobs) != len(roots) or min(jobs) < 1:
+        sys.exit(f"--jobs {args.jobs}: expected one number >= 1, or one for each of the {len(roots)} checkouts")
+    labels = [f"{r} jobs={j}" for r, j in zip(roots, jobs)]
 
     rounds = []
     with tempfile.TemporaryDirectory(prefix="bench_sweep_ab_") as tmp:
@@ -127,7 +146,7 @@ def main(argv=None) -> None:
                 path = Path(tmp) / f"r{k}_{i}.h5"
                 cmd = [sys.executable, str(Path(__file__).resolve()), "--child", str(r), "--run-file", str(path),
                        "--threads", str(args.threads), "--element-size", str(args.element_size),
-                       "--precision", args.precision]
+                       "--precision", args.precision, "--jobs", str(jobs[i])]
                 cmd += ["--moments", args.moments] if args.moments else []
                 cmd += ["--tol-force", str(args.tol_force)] if args.tol_force is not None else []
                 load = OtherLoad()
@@ -138,33 +157,36 @@ def main(argv=None) -> None:
                     sys.exit(f"{r}: the sweep failed (exit {proc.returncode}):\n{proc.stderr[-3000:]}")
                 timing = json.loads(proc.stdout.strip().splitlines()[-1])
                 run = read_run(path)
-                entry = timing | run | {"solve_s": float(np.sum(run["wall_s"])),
+                entry = timing | run | {"states_s": float(np.sum(run["wall_s"])), "solve_s": timing["sweep_s"],
                                         "increments": int(np.sum(run["n_steps"])),
                                         "other_cores_mean": other["other_cores_mean"]}
-                entry["ms_per_increment"] = 1e3 * entry["solve_s"] / entry["increments"]
+                entry["ms_per_increment"] = 1e3 * entry["states_s"] / entry["increments"]
                 if i:
                     entry["against_first"] = compare(row[0], entry)
                 row.append(entry)
-                print(f"round {k + 1}/{args.rounds} {r}: solve {entry['solve_s']:.1f} s, {entry['increments']} "
+                print(f"round {k + 1}/{args.rounds} {labels[i]}: solve {entry['solve_s']:.1f} s (states "
+                      f"{entry['states_s']:.1f} s), {entry['increments']} "
                       f"increments ({entry['ms_per_increment']:.2f} ms each), build {entry['build_s']:.1f} s, "
                       f"process {entry['process_s']:.1f} s", flush=True)
             rounds.append(row)
 
-    lines = [f"{'checkout':40s} {'solve s':>8s} {'ratio':>6s} {'increments':>10s} {'ms/incr':>8s} {'build s':>8s}"]
+    lines = [f"{'checkout':48s} {'solve s':>8s} {'ratio':>6s} {'increments':>10s} {'ms/incr':>8s} {'build s':>8s}"]
     summary = []
     for i, r in enumerate(roots):
         solve = [rounds[k][i]["solve_s"] for k in range(args.rounds)]
         ratio = [rounds[k][0]["solve_s"] / rounds[k][i]["solve_s"] for k in range(args.rounds)]
         last = rounds[-1][i]
-        summary.append({"root": str(r), "solve_s": solve, "speed_up_against_first": ratio,
+        summary.append({"root": str(r), "jobs": jobs[i], "solve_s": solve,
+                        "states_s": [rounds[k][i]["states_s"] for k in range(args.rounds)],
+                        "speed_up_against_first": ratio,
                         "increments": last["increments"], "ms_per_increment": last["ms_per_increment"],
                         "build_s": last["build_s"], "against_first": last.get("against_first")})
-        lines.append(f"{str(r)[-40:]:40s} {np.median(solve):8.1f} {np.median(ratio):6.2f} {last['increments']:10d} "
+        lines.append(f"{labels[i][-48:]:48s} {np.median(solve):8.1f} {np.median(ratio):6.2f} {last['increments']:10d} "
                      f"{last['ms_per_increment']:8.2f} {last['build_s']:8.1f}")
     print("\n".join(lines))
     for s in summary[1:]:
         print(f"{s['root']} against the first: {json.dumps(s['against_first'])}")
-    meta = {"threads": args.threads, "precision": args.precision, "rounds": args.rounds,
+    meta = {"threads": args.threads, "jobs": jobs, "precision": args.precision, "rounds": args.rounds,
             "element_size": args.element_size, "moments": args.moments, "tol_force": args.tol_force}
     write_ab_json(args.out / f"bench_sweep_ab_{args.element_size:g}mm_{args.precision}.json", meta, roots,
                   summary=summary, rounds=rounds)

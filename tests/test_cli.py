@@ -226,6 +226,10 @@ CASES = [
     ("diagnose, screening moments out of order", 'scenario text:moment_Nm,medial_force_exp\n0,1\n',
      ["diagnose", "--measured", "{out}", "--screen-moments", "5,0", "--out", "{out}_d"], 2,
      "--screen-moments = 5,0: the first state must be 0 N m"),
+    ("--jobs 0", None, BASE + ["--out", "{out}", "--jobs", "0"], 2, "argument --jobs: '0': expected 'auto' or a "
+     "whole number"),
+    ("--jobs for a scenario of one chain", None, ["run", "passive_flexion", "--out", "{out}", "--jobs", "2"], 2,
+     "--jobs 2: scenario 'passive_flexion' runs its states in one process"),
     ("diagnose, no workers", 'scenario text:moment_Nm,medial_force_exp\n0,1\n',
      ["diagnose", "--measured", "{out}", "--workers", "0", "--out", "{out}_d"], 2, "--workers 0"),
 ]

@@ -128,6 +128,39 @@ def _count_states(h5: Path) -> int:
         return 0
 
 
+def _jobs_value(text: str) -> int | str:
+    """``--jobs``: 'auto' or a whole number of processes, at least 1."""
+    if text == "auto":
+        return text
+    try:
+        n = int(text)
+    except ValueError:
+        n = 0
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected 'auto' or a whole number of processes, at least 1")
+    return n
+
+
+def _jobs_and_threads(args: argparse.Namespace, entry) -> tuple[int, int | None]:
+    """``tiknee run``'s processes side by side and each one's CPU threads (None: Taichi's
+    default). 'auto': 2 on the CPU where the scenario has branches to share and this process may
+    use 2 cores or more, else 1. Raises :class:`UsageError` for a number above 1 where the
+    scenario runs in one process."""
+    import inspect
+
+    jobs = getattr(args, "jobs", "auto")
+    branches = "jobs" in inspect.signature(entry.functions.run_scenario).parameters
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    if jobs == "auto":
+        jobs = 2 if branches and args.backend == "cpu" and cores >= 2 else 1
+    elif jobs > 1 and not branches:
+        raise UsageError(f"--jobs {jobs}: scenario {entry.name!r} runs its states in one process; expected "
+                         "--jobs 1 or auto")
+    if jobs == 1 or args.backend != "cpu":
+        return jobs, None
+    return jobs, max(1, cores // jobs)
+
+
 def run_scenario(args: argparse.Namespace) -> list[Path]:
     """``tiknee run``: check, start Taichi, run (or resume) the scenario's run files, report each,
     write the scenario's own summary, print a short summary.
@@ -146,8 +179,9 @@ def run_scenario(args: argparse.Namespace) -> list[Path]:
         print(f"{out}: all {planned} states are already there; nothing to resume", file=sys.stderr)
         _report_all(entry, scenario, targets, out, failure=None)
         return [t.path for t in targets]
+    jobs, threads = _jobs_and_threads(args, entry)
     try:
-        arch = init_taichi(args.backend, args.precision)
+        arch = init_taichi(args.backend, args.precision, **({"cpu_max_num_threads": threads} if threads else {}))
     except BackendError as exc:
         raise UsageError(str(exc)) from None
     for t in targets:
@@ -167,7 +201,8 @@ def run_scenario(args: argparse.Namespace) -> list[Path]:
     failure = None
     try:
         entry.functions.run_scenario(scenario, out, resume=args.resume, progress=not args.quiet,
-                                     metadata={"backend": args.backend, "arch": arch, "precision": args.precision})
+                                     metadata={"backend": args.backend, "arch": arch, "precision": args.precision},
+                                     **({"jobs": jobs} if jobs > 1 else {}))
     except SolverError as exc:
         first = str(exc).strip().splitlines()[0]
         first = re.sub(r"\s*\d+ converged steps? (are|is) kept\.?$", "", first)  # the states kept are said below
@@ -315,6 +350,11 @@ def build_parser(scenario: str | None = None) -> argparse.ArgumentParser:
     r.add_argument("--precision", choices=PRECISIONS, default="f64",
                    help="floating-point precision of the solve: f64 (double, the verified one) or f32 (single) "
                         "(default: %(default)s)")
+    r.add_argument("--jobs", type=_jobs_value, default="auto", metavar="N",
+                   help="processes that solve the scenario's independent branches side by side (the sweep's varus "
+                        "and valgus moments, each from 0 N m), each on cores / N CPU threads; the answers are the "
+                        "same bit for bit. auto: 2 on the CPU where the scenario has branches and 2 cores are free "
+                        "to this process, else 1 (default: %(default)s)")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.add_argument("--debug", action="store_true", help="show the Python traceback of an error")
     p = sub.add_parser("report", help="post-process a run file (no Taichi)",

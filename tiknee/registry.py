@@ -6,8 +6,10 @@ Each scenario is a frozen dataclass of settings (checked when made, JSON round-t
 
 - ``run_files(settings, out)``: the run files it writes under ``out`` (:class:`RunTarget`), so
   the command line can check ``--resume`` and ``--overwrite`` before anything is built;
-- ``run_scenario(settings, out, *, resume, progress, metadata)``: solve (or resume) them, raising
-  the solver's error after the states finished before a failure are written;
+- ``run_scenario(settings, out, *, resume, progress, metadata[, jobs])``: solve (or resume) them,
+  raising the solver's error after the states finished before a failure are written; a scenario
+  whose states branch takes ``jobs``, the processes that solve its branches side by side
+  (:mod:`tiknee.branches`; ``tiknee run --jobs``);
 - ``summarise(settings, out)``: the scenario's own tables and figures from its run files (no
   Taichi; the run files' reports are ``tiknee report``'s).
 

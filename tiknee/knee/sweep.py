@@ -20,6 +20,7 @@ import numpy as np
 
 from ..conventions import ANTERIOR_AXIS, MEDIAL_AXIS, PROXIMAL_AXIS
 from ..geometry.knee_mesh import build_knee_mesh
+from ..branches import run_states_side_by_side
 from ..io import RunWriter
 from ..runner import StateSpec, open_run, run_states, state_datasets
 from ..solver import AdaptiveDamping, KineticDamping, LoadStep, Solver
@@ -89,16 +90,41 @@ def sweep_states(knee: KneeModel, scenario: SweepScenario) -> list[StateSpec]:
             for m, p in zip(scenario.moments_nm, scenario.parents())]
 
 
+def recorder(knee: KneeModel, timed=None):
+    """The sweep's ``record(index, result, solver)`` for :func:`tiknee.runner.run_states`: the
+    knee's outputs (:func:`state_record`) and the ligament moduli the state was solved with."""
+    timed = timed or (lambda name, fn: fn)
+
+    def record(i: int, res, solver) -> tuple[dict, dict]:
+        out = timed("step end: knee outputs (kinematics, loads)", knee.outputs)(solver, res)
+        attrs, datasets = state_record(knee, res, out)
+        moduli = solver.control.materials  # the step's, in force while it was solved
+        datasets["ligament_modulus"] = np.array([moduli[n].E for n in LIGAMENTS])
+        return attrs, datasets
+
+    return record
+
+
+def branch_setup(scenario: SweepScenario) -> tuple:
+    """A worker process's solver, states and ``record`` for the sweep's branches
+    (:func:`tiknee.branches.run_states_side_by_side`): the model built anew, as :func:`run_sweep` builds it."""
+    knee = build(scenario)
+    solver = Solver(knee.model, damping=DAMPING_SCHEMES[scenario.damping]())
+    return solver, sweep_states(knee, scenario), recorder(knee)
+
+
 def run_sweep(scenario: SweepScenario, path: str | Path, *, resume: bool = False, progress: bool = True,
               stop_after: int | None = None, metadata: dict | None = None, knee: KneeModel | None = None,
-              timer=None) -> Path:
+              timer=None, jobs: int = 1) -> Path:
     """Run (or resume) the sweep into the run file ``path``; returns the path.
 
     ``stop_after`` ends the run after that many states have been written in this call (to test
     interruption); ``knee`` reuses an already built model of the same scenario; ``timer`` (a
     ``tiknee.solver.profile.PhaseTimer``) times the build, the solver's phases, the outputs and
-    the writes (``scenarios/profile_knee.py``). A state that fails raises its
-    :class:`~tiknee.solver.SolverError` after the file records it.
+    the writes (``scenarios/profile_knee.py``). ``jobs``: processes solving the branches side
+    by side (varus and valgus from 0 N m; :mod:`tiknee.branches`), the same answers bit for bit;
+    each worker starts Taichi as this process did and builds its own model. A state that fails
+    raises its :class:`~tiknee.solver.SolverError` after the file records it.
     """
     timed = (lambda name, fn: fn) if timer is None else timer.wrap
     path = Path(path)
@@ -119,15 +145,13 @@ def run_sweep(scenario: SweepScenario, path: str | Path, *, resume: bool = False
         from tqdm import tqdm
         bar = tqdm(total=len(specs), initial=writer.n_complete, unit="state", desc=scenario.name)
 
-    def record(i: int, res, solver) -> tuple[dict, dict]:
-        out = timed("step end: knee outputs (kinematics, loads)", knee.outputs)(solver, res)
-        attrs, datasets = state_record(knee, res, out)
-        moduli = solver.control.materials  # the step's, in force while it was solved
-        datasets["ligament_modulus"] = np.array([moduli[n].E for n in LIGAMENTS])
-        return attrs, datasets
-
+    record = recorder(knee, timed)
     try:
-        run_states(solver, writer, specs, record, progress=bar, stop_after=stop_after, timed=timed)
+        if jobs > 1:
+            run_states_side_by_side(solver, writer, specs, record, jobs=jobs, setup=branch_setup,
+                                    setup_args=(scenario,), progress=bar, stop_after=stop_after, timed=timed)
+        else:
+            run_states(solver, writer, specs, record, progress=bar, stop_after=stop_after, timed=timed)
     finally:
         if bar is not None:
             bar.close()
@@ -143,16 +167,18 @@ def sweep_targets(sweeps) -> list:
 
 
 def run_sweeps(sweeps, *, resume: bool = False, progress: bool = True, metadata: dict | None = None,
-               one_model: bool = False) -> None:
+               one_model: bool = False, jobs: int = 1) -> None:
     """Run (or resume) each (path, :class:`SweepScenario`) pair in turn; a resume skips the finished
     ones without building their model. ``one_model``: the scenarios differ only in solver
-    settings, and the model built for the first one left to run serves them all."""
+    settings, and the model built for the first one left to run serves them all. ``jobs``: as
+    for :func:`run_sweep`."""
     from ..registry import finished
 
     todo = [(Path(p), sc) for p, sc in sweeps if not (resume and finished(Path(p), len(sc.moments_nm)))]
     knee = build(todo[0][1]) if one_model and todo else None
     for path, sc in todo:
-        run_sweep(sc, path, resume=resume and path.exists(), progress=progress, metadata=metadata, knee=knee)
+        run_sweep(sc, path, resume=resume and path.exists(), progress=progress, metadata=metadata, knee=knee,
+                  jobs=jobs)
 
 
 def _sweeps(scenario: SweepScenario, out: Path) -> list:
@@ -165,9 +191,9 @@ def run_files(scenario: SweepScenario, out: Path) -> list:
 
 
 def run_scenario(scenario: SweepScenario, out: Path, *, resume: bool = False, progress: bool = True,
-                 metadata: dict | None = None) -> None:
-    """``tiknee run mootanah2014``: :func:`run_sweep` into OUT/run.h5."""
-    run_sweeps(_sweeps(scenario, out), resume=resume, progress=progress, metadata=metadata)
+                 metadata: dict | None = None, jobs: int = 1) -> None:
+    """``tiknee run mootanah2014``: :func:`run_sweep` into OUT/run.h5, ``jobs`` processes side by side."""
+    run_sweeps(_sweeps(scenario, out), resume=resume, progress=progress, metadata=metadata, jobs=jobs)
 
 
 def summarise(scenario: SweepScenario, out: Path) -> list[Path]:

@@ -59,11 +59,12 @@ def run_files(study: BoneModelStudy, out: Path) -> list:
 
 
 def run_scenario(study: BoneModelStudy, out: Path, *, resume: bool = False, progress: bool = True,
-                 metadata: dict | None = None) -> None:
+                 metadata: dict | None = None, jobs: int = 1) -> None:
     """``tiknee run bone_model``: the sweep with rigid, then with deformable bones."""
     from tiknee.knee.sweep import run_sweeps
 
-    run_sweeps(_sweeps(study, out), resume=resume, progress=progress, metadata=metadata)
+    run_sweeps(_sweeps(study, out), resume=resume, progress=progress, metadata=metadata,
+               jobs=jobs)
 
 
 def summarise(study: BoneModelStudy, out: Path) -> list[Path]:

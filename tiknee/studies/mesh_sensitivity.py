@@ -77,11 +77,12 @@ def run_files(study: MeshSensitivityStudy, out: Path) -> list:
 
 
 def run_scenario(study: MeshSensitivityStudy, out: Path, *, resume: bool = False, progress: bool = True,
-                 metadata: dict | None = None) -> None:
+                 metadata: dict | None = None, jobs: int = 1) -> None:
     """``tiknee run mesh_sensitivity``: one sweep per size, each resumable."""
     from tiknee.knee.sweep import run_sweeps
 
-    run_sweeps(_sweeps(study, out), resume=resume, progress=progress, metadata=metadata)
+    run_sweeps(_sweeps(study, out), resume=resume, progress=progress, metadata=metadata,
+               jobs=jobs)
 
 
 def summarise(study: MeshSensitivityStudy, out: Path) -> list[Path]:

@@ -72,11 +72,12 @@ def run_files(study: ToleranceStudy, out: Path) -> list:
 
 
 def run_scenario(study: ToleranceStudy, out: Path, *, resume: bool = False, progress: bool = True,
-                 metadata: dict | None = None) -> None:
+                 metadata: dict | None = None, jobs: int = 1) -> None:
     """``tiknee run tolerance_effect``: the sweep at each tolerance on one built model."""
     from tiknee.knee.sweep import run_sweeps
 
-    run_sweeps(_sweeps(study, out), resume=resume, progress=progress, metadata=metadata, one_model=True)
+    run_sweeps(_sweeps(study, out), resume=resume, progress=progress, metadata=metadata, one_model=True,
+               jobs=jobs)
 
 
 def summarise(study: ToleranceStudy, out: Path) -> list[Path]:
