@@ -23,3 +23,16 @@ def combine(**parts):
     surfaces renamed '<part>_<name>'. Nodes are not merged (separate bodies)."""
     from tiknee.mesh import join_meshes
     return join_meshes({name: (mesh, shift) for name, (mesh, shift) in parts.items()})
+
+
+def indentation_model(material):
+    """A 4 x 4 x 2 mm layer fixed at its base and a rigid 2 x 2 x 1 mm indenter just above it,
+    free only to move along z, with one contact pass ('press'): a small model of the user's own
+    (no knee) for the run loops' tests."""
+    from tiknee.solver import ContactPair, FixedDofs, Model, RigidBody
+
+    mesh = combine(layer=(box_hex((4, 4, 2), (4.0, 4.0, 2.0)), (0, 0, 0)),
+                   indenter=(box_hex((2, 2, 1), (2.0, 2.0, 1.0)), (1.0, 1.0, 2.01)))
+    return Model.from_mesh(mesh, {"layer": material, "indenter": material}, fixed=[FixedDofs("layer_zmin")],
+                           bodies=[RigidBody("indenter", part="indenter", fixed_dofs=(0, 1, 3, 4, 5))],
+                           contacts=[ContactPair("press", slave="layer_zmax", master="indenter_zmin")])

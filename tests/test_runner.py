@@ -7,12 +7,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from helpers import combine
+from helpers import indentation_model
 from tiknee.io import RunFile, RunWriter
 from tiknee.materials import NeoHookean
-from tiknee.mesh import box_hex
 from tiknee.runner import StateSpec, check_parents, open_run, run_states, state_datasets
-from tiknee.solver import ContactPair, FixedDofs, LoadStep, Model, RigidBody, Solver
+from tiknee.solver import LoadStep, Solver
 
 MAT = NeoHookean(E=10.0, nu=0.3, density=1e-9)
 LOADS = (4.0, 8.0, 2.0)  # N on the indenter; the third state branches from the first
@@ -20,11 +19,7 @@ PARENTS = (-1, 0, 0)
 
 
 def _model():
-    mesh = combine(layer=(box_hex((4, 4, 2), (4.0, 4.0, 2.0)), (0, 0, 0)),
-                   indenter=(box_hex((2, 2, 1), (2.0, 2.0, 1.0)), (1.0, 1.0, 2.01)))
-    return Model.from_mesh(mesh, {"layer": MAT, "indenter": MAT}, fixed=[FixedDofs("layer_zmin")],
-                           bodies=[RigidBody("indenter", part="indenter", fixed_dofs=(0, 1, 3, 4, 5))],
-                           contacts=[ContactPair("press", slave="layer_zmax", master="indenter_zmin")])
+    return indentation_model(MAT)
 
 
 def _specs(model):
