@@ -17,6 +17,7 @@ from helpers import indentation_model
 from tiknee.branches import chains, run_states_side_by_side
 from tiknee.io import RunFile, RunWriter
 from tiknee.materials import NeoHookean
+from tiknee.post.runs import state_differences
 from tiknee.runner import StateSpec, open_run, run_states, state_datasets
 from tiknee.solver import LoadStep, NotConvergedError, Solver
 
@@ -77,18 +78,6 @@ def _serial(path):
         return run_states(Solver(model), w, _specs(model), _record)
 
 
-def _same(a, b, where):
-    """Every item of two state trees the same bit for bit, but the process and the clock."""
-    assert sorted(a) == sorted(b), where
-    for k in a:
-        if k in ("pid", "wall_s"):
-            continue
-        if isinstance(a[k], dict):
-            _same(a[k], b[k], f"{where}/{k}")
-        else:
-            assert np.array_equal(np.asarray(a[k]), np.asarray(b[k])), f"{where}/{k}"
-
-
 def _same_files(a_path, b_path, n):
     """The two run files' states the same, restart arrays included; returns the pids of ``b``'s."""
     with RunFile(a_path) as a, RunFile(b_path) as b:
@@ -96,7 +85,8 @@ def _same_files(a_path, b_path, n):
         for i in range(n):
             sa, sb = a.state(i, restart=True), b.state(i, restart=True)
             assert sa["parent"] == PARENTS[i] and sa["load_N"] == LOADS[i]
-            _same(sa, sb, f"state {i}")
+            diffs, only, items = state_differences(sa, sb, ignore=("pid", "wall_s"))
+            assert not diffs and not only and items > 0, f"state {i}: {diffs} {only}"
         return [b.state(i)["pid"] for i in range(n)]
 
 

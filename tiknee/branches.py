@@ -33,7 +33,8 @@ import signal
 import threading
 from typing import Callable, Sequence
 
-from .runner import StateSpec, check_parents, flatten_snapshot, run_states, unflatten_snapshot
+from .runner import (StateSpec, check_parents, flatten_snapshot, record_failure, run_states, step_monitor,
+                     unflatten_snapshot, write_solved)
 
 WAIT_S = 1.0
 """Seconds between the checks that the parent is alive while a worker waits for a chain."""
@@ -208,10 +209,7 @@ def run_states_side_by_side(solver, writer, specs: Sequence[StateSpec], record, 
         while state["next"] in done:
             i = state["next"]
             attrs, datasets, restart = done.pop(i)
-            attrs = {**attrs, **dict(specs[i].attrs), "parent": parents[i]}
-            resumable = {p for p in parents[i + 1:] if 0 <= p <= i}
-            timed("step end: run-file write", writer.write_state)(
-                i, attrs, datasets, restart=restart if i in resumable else None, keep_restarts=resumable)
+            write_solved(writer, specs, i, attrs, datasets, restart, timed)
             state["next"] += 1
             state["written"] += 1
             if progress is not None:
@@ -285,10 +283,7 @@ def run_states_side_by_side(solver, writer, specs: Sequence[StateSpec], record, 
     def record_failure_and_raise() -> None:
         i = state["next"]
         name, message, exc = failed[i]
-        try:
-            writer.record_failure(i, specs[i].name, name, message)
-        except Exception:  # e.g. the disk is full: the states before it are in the file all the same
-            pass
+        record_failure(writer, i, specs[i].name, name, message)
         raise exc if exc is not None else RuntimeError(f"{name}: {message}")
 
     mine = todo[0]
@@ -335,15 +330,8 @@ def run_states_side_by_side(solver, writer, specs: Sequence[StateSpec], record, 
             if i >= first_failure():  # a state after a failed one is never solved
                 mine = None
                 continue
-            if progress is not None:
-                progress.set_postfix_str(specs[i].name)
-
-                def monitor(it, res, name=specs[i].name):
-                    progress.set_postfix_str(f"{name}  step {it}  residual {res:.2e}")
-            else:
-                monitor = None
             try:
-                res = solver.solve_step(specs[i].load_step(), monitor=monitor)
+                res = solver.solve_step(specs[i].load_step(), monitor=step_monitor(progress, specs[i].name))
                 attrs, datasets = record(i, res, solver)
             except Exception as exc:
                 failed[i] = (type(exc).__name__, str(exc), exc)

@@ -96,7 +96,6 @@ def run_states(solver: Solver, writer: RunWriter, specs: Sequence[StateSpec],
     """
     check_parents(specs)
     timed = timed or (lambda label, fn: fn)
-    parents = [s.parent for s in specs]
     start = writer.n_complete
     kept: dict[int, dict] = {}  # snapshots of this call's states that later states start from
     written = 0
@@ -110,37 +109,58 @@ def run_states(solver: Solver, writer: RunWriter, specs: Sequence[StateSpec],
                                  "has already run cannot return to")
             snap = kept.get(spec.parent)
             solver.restore(snap if snap is not None else unflatten_snapshot(writer.restart(spec.parent)))
-        if progress is not None:
-            progress.set_postfix_str(spec.name)
-
-            def monitor(it, res, name=spec.name):
-                progress.set_postfix_str(f"{name}  step {it}  residual {res:.2e}")
-        else:
-            monitor = None
+        monitor = step_monitor(progress, spec.name)
         try:
             res = solver.solve_step(spec.load_step(), monitor=monitor)
             attrs, datasets = record(i, res, solver)
         except Exception as exc:  # a failed state, or a fault in preparing or recording it
-            try:
-                writer.record_failure(i, spec.name, type(exc).__name__, str(exc))
-            except Exception:  # e.g. the disk is full: the states before it are in the file all the same
-                pass
+            record_failure(writer, i, spec.name, type(exc).__name__, str(exc))
             raise
-        attrs = {**attrs, **dict(spec.attrs), "parent": spec.parent}
-        # restart arrays only where a resume may start: the states that later states start from
-        resumable = {p for p in parents[i + 1:] if 0 <= p <= i}
         snap = solver.snapshot()  # taken at every state: it also marks the contact grids for a rebuild, as a
-        if i in resumable:        # restore does, so that a resumed run continues as the uninterrupted one
+        if i in resumable(specs, i):  # restore does, so that a resumed run continues as the uninterrupted one
             kept[i] = snap
-        timed("step end: run-file write", writer.write_state)(
-            i, attrs, datasets, restart=flatten_snapshot(snap) if i in resumable else None,
-            keep_restarts=resumable)
+        write_solved(writer, specs, i, attrs, datasets, flatten_snapshot(snap) if i in kept else None, timed)
         written += 1
         if progress is not None:
             progress.update(1)
         if stop_after is not None and written >= stop_after:
             break
     return written
+
+
+def resumable(specs: Sequence[StateSpec], i: int) -> set[int]:
+    """The states up to ``i`` that a later state starts from: those keep restart arrays in the
+    run file once state ``i`` is written, for a resume to start from."""
+    return {s.parent for s in specs[i + 1:] if 0 <= s.parent <= i}
+
+
+def write_solved(writer: RunWriter, specs: Sequence[StateSpec], i: int, attrs: dict, datasets: dict,
+                 restart: dict | None, timed: Callable) -> None:
+    """Write solved state ``i`` as every run loop does: ``record``'s attrs with the spec's and
+    its parent, ``restart`` (flat snapshot arrays, or None) kept only where a later state starts
+    from it, and the restart arrays no later state needs dropped."""
+    keep = resumable(specs, i)
+    attrs = {**attrs, **dict(specs[i].attrs), "parent": specs[i].parent}
+    timed("step end: run-file write", writer.write_state)(
+        i, attrs, datasets, restart=restart if i in keep else None, keep_restarts=keep)
+
+
+def record_failure(writer: RunWriter, i: int, name: str, error: str, message: str) -> None:
+    """Record state ``i``'s failure in the run file; where that fails too (a full disk), the
+    states before it are in the file all the same, and the caller raises the state's error."""
+    try:
+        writer.record_failure(i, name, error, message)
+    except Exception:
+        pass
+
+
+def step_monitor(progress, name: str):
+    """Show state ``name`` on ``progress`` (a tqdm bar, or None); returns the solver's monitor,
+    which adds the step and the residual, or None."""
+    if progress is None:
+        return None
+    progress.set_postfix_str(name)
+    return lambda it, res: progress.set_postfix_str(f"{name}  step {it}  residual {res:.2e}")
 
 
 def open_run(path: str | Path, model, *, scenario_name: str, scenario: Mapping[str, Any], planned_states: int,
