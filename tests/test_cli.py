@@ -297,3 +297,30 @@ def test_an_unwritable_out_is_refused_before_the_build(tmp_path):
         subprocess.run(["umount", str(ro)], capture_output=True)
     assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
     assert "cannot write in" in proc.stderr and "Starting on arch" not in proc.stdout
+
+
+def test_jobs_auto_counts_the_branches_a_resume_has_left(tmp_path):
+    """``--jobs``: two processes on cores / 2 threads for a sweep with both branches to solve; one
+    on every core once a resume has only the valgus branch left (or a scenario of one chain), what
+    ever was asked."""
+    import argparse
+
+    from tiknee import registry
+    from tiknee.cli import _jobs_and_threads
+
+    cores = len(os.sched_getaffinity(0))
+    entry = registry.SCENARIOS["mootanah2014"]
+    sc = SweepScenario(moments_nm=(0.0, 5.0, 10.0, -5.0, -10.0))
+    targets = entry.functions.run_files(sc, tmp_path)
+    assert targets[0].parents == (-1, 0, 1, 0, 3)
+
+    def ask(jobs, done, backend="cpu"):
+        return _jobs_and_threads(argparse.Namespace(jobs=jobs, backend=backend), entry, targets, [done])
+
+    both = (2, max(1, cores // 2)) if cores >= 2 else (1, None)
+    assert ask("auto", 0) == ask("auto", 1) == both  # state 0 missing, or solved and both branches left
+    assert ask("auto", 2) == both                     # 10 N m and the valgus branch left
+    assert ask("auto", 3) == (1, None)                # the valgus branch alone
+    assert ask(2, 3) == (2, None)                     # asked for 2: one is left, so one process on every core
+    assert ask(2, 0) == (2, max(1, cores // 2))
+    assert ask("auto", 0, "cuda") == (1, None)

@@ -44,9 +44,14 @@ def chains(specs: Sequence[StateSpec], start: int) -> list[list[int]]:
     """The states ``start`` on as chains, in order of their first state: within a chain each
     state starts from the one before; a chain's first state starts from a state before it (or
     from the reference state, -1)."""
+    return chains_of([s.parent for s in specs], start)
+
+
+def chains_of(parents: Sequence[int], start: int) -> list[list[int]]:
+    """:func:`chains` from the states' parents alone (a run's plan, before its model is built)."""
     out: list[list[int]] = []
-    for i in range(start, len(specs)):
-        if out and specs[i].parent == i - 1 and out[-1][-1] == i - 1:
+    for i in range(start, len(parents)):
+        if out and parents[i] == i - 1 and out[-1][-1] == i - 1:
             out[-1].append(i)
         else:
             out.append([i])

@@ -141,24 +141,31 @@ def _jobs_value(text: str) -> int | str:
     return n
 
 
-def _jobs_and_threads(args: argparse.Namespace, entry) -> tuple[int, int | None]:
+def _jobs_and_threads(args: argparse.Namespace, entry, targets=(), done=()) -> tuple[int, int | None]:
     """``tiknee run``'s processes side by side and each one's CPU threads (None: Taichi's
     default). 'auto': 2 on the CPU where the scenario has branches to share and this process may
-    use 2 cores or more, else 1. Raises :class:`UsageError` for a number above 1 where the
-    scenario runs in one process."""
+    use 2 cores or more, else 1. The branches counted are those its unfinished run files
+    (``targets``, ``done`` states in each) still lack, so a resume with one branch left runs one
+    process on every core. Raises :class:`UsageError` for a number above 1 where the scenario runs
+    in one process."""
     import inspect
+
+    from .branches import chains_of
 
     jobs = getattr(args, "jobs", "auto")
     branches = "jobs" in inspect.signature(entry.functions.run_scenario).parameters
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    left = [len(chains_of(t.parents, d)) if t.parents else None for t, d in zip(targets, done) if d < t.planned_states]
+    most = None if not left or None in left else max(left)  # None: not known
     if jobs == "auto":
-        jobs = 2 if branches and args.backend == "cpu" and cores >= 2 else 1
+        jobs = 2 if branches and args.backend == "cpu" and cores >= 2 and (most is None or most >= 2) else 1
     elif jobs > 1 and not branches:
         raise UsageError(f"--jobs {jobs}: scenario {entry.name!r} runs its states in one process; expected "
                          "--jobs 1 or auto")
-    if jobs == 1 or args.backend != "cpu":
+    side_by_side = jobs if most is None else min(jobs, most)
+    if side_by_side == 1 or args.backend != "cpu":
         return jobs, None
-    return jobs, max(1, cores // jobs)
+    return jobs, max(1, cores // side_by_side)
 
 
 def run_scenario(args: argparse.Namespace) -> list[Path]:
@@ -179,7 +186,7 @@ def run_scenario(args: argparse.Namespace) -> list[Path]:
         print(f"{out}: all {planned} states are already there; nothing to resume", file=sys.stderr)
         _report_all(entry, scenario, targets, out, failure=None)
         return [t.path for t in targets]
-    jobs, threads = _jobs_and_threads(args, entry)
+    jobs, threads = _jobs_and_threads(args, entry, targets, done)
     try:
         arch = init_taichi(args.backend, args.precision, **({"cpu_max_num_threads": threads} if threads else {}))
     except BackendError as exc:

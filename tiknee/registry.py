@@ -36,11 +36,13 @@ from typing import Any, NamedTuple
 
 class RunTarget(NamedTuple):
     """A run file a scenario writes: its path, the settings stored in it (what ``--resume``
-    compares) and its number of planned states."""
+    compares), its number of planned states and, where the scenario can run its branches side by
+    side, the state each state starts from (-1: the reference; empty where not given)."""
 
     path: Path
     settings: dict
     planned_states: int
+    parents: tuple[int, ...] = ()
 
 
 @dataclass(frozen=True)

@@ -163,7 +163,7 @@ def sweep_targets(sweeps) -> list:
     """The run files of (path, :class:`SweepScenario`) pairs (:class:`tiknee.registry.RunTarget`)."""
     from ..registry import RunTarget
 
-    return [RunTarget(Path(path), sc.as_dict(), len(sc.moments_nm)) for path, sc in sweeps]
+    return [RunTarget(Path(path), sc.as_dict(), len(sc.moments_nm), tuple(sc.parents())) for path, sc in sweeps]
 
 
 def run_sweeps(sweeps, *, resume: bool = False, progress: bool = True, metadata: dict | None = None,
