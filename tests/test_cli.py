@@ -301,8 +301,7 @@ def test_an_unwritable_out_is_refused_before_the_build(tmp_path):
 
 def test_jobs_auto_counts_the_branches_a_resume_has_left(tmp_path):
     """``--jobs``: two processes on cores / 2 threads for a sweep with both branches to solve; one
-    on every core once a resume has only the valgus branch left (or a scenario of one chain), what
-    ever was asked."""
+    on every core once a resume has only the valgus branch left, whatever was asked."""
     import argparse
 
     from tiknee import registry
