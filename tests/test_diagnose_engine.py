@@ -661,3 +661,45 @@ def test_a_forward_pair_is_reported_with_its_gain_over_the_first(tmp_path, patch
     text = (tmp_path / "diagnosis.md").read_text()
     assert "cartilage_modulus was added to sensor_calibration by forward selection: held-out gain " in text
     assert f"alone, its own gain over the baseline was {alone['heldout_gain']:.1f}" in text
+
+
+def test_a_killed_diagnosis_leaves_no_worker_behind(tmp_path):
+    """The local worker processes of an evaluator end once the process that started them is
+    killed (kill -9, its process group spared): none goes on solving or waiting alone."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    script = (  # a pool of coarse-knee workers (those are kept between jobs), each given a job
+        "import sys, time\n"
+        "from tiknee.diagnose.evaluate import Evaluator\n"
+        "ev = Evaluator(sys.argv[1], workers=2)\n"
+        "futs = [ev._submit('not a scenario file', sys.argv[1] + f'/x{i}/run.h5', 8) for i in range(2)]\n"
+        "[f.exception() for f in futs]  # the workers are up: each job failed on its text\n"
+        "print('pids', *ev._pools[8][0]._processes, flush=True)\n"
+        "time.sleep(600)\n")
+    proc = subprocess.Popen([sys.executable, "-c", script, str(tmp_path)], stdout=subprocess.PIPE, text=True)
+    try:
+        line = ""
+        while not line.startswith("pids"):  # past Taichi's banner
+            line = proc.stdout.readline()
+            assert line, "the evaluator's script ended"
+        pids = [int(x) for x in line.split()[1:]]
+        assert len(pids) == 2 and all(_alive(p) for p in pids)
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+    deadline = time.time() + 20.0
+    while time.time() < deadline and any(_alive(p) for p in pids):
+        time.sleep(0.2)
+    assert not any(_alive(p) for p in pids), pids
+
+
+def _alive(pid: int) -> bool:
+    """Whether process ``pid`` runs (a zombie, ended but not reaped, does not)."""
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False

@@ -84,6 +84,26 @@ def _solve(scenario, path: str, threads: int | None) -> str:
     return ""
 
 
+def _end_with_the_diagnosis(parent: int) -> None:
+    """A local worker's start: a thread that ends the worker once its parent, the diagnosis, is
+    gone (killed included), so that no worker goes on solving, or waits for jobs, alone. A
+    sweep cut short so is resumed by the next diagnosis, as after a kill; its lock ends with the
+    process. (Not ``PR_SET_PDEATHSIG``: the pool starts its workers from whichever thread submits,
+    and that signal comes when the starting thread ends.)"""
+    import time
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(WATCH_S)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="parent watch", daemon=True).start()
+
+
+WATCH_S = 1.0
+"""Seconds between a local worker's checks that the diagnosis that started it is alive."""
+
+
 def sweeps_per_worker(scenario) -> int:
     """Sweeps a local worker process runs before it is replaced by a fresh one.
 
@@ -204,7 +224,8 @@ class Evaluator:
                 # (a worker that reached its limit was not replaced while jobs waited).
                 limit = {"max_tasks_per_child": 1} if per_worker == 1 and sys.version_info >= (3, 11) else {}
                 entry = self._pools[per_worker] = [ProcessPoolExecutor(
-                    max_workers=self.workers, mp_context=multiprocessing.get_context("spawn"), **limit), 0, []]
+                    max_workers=self.workers, mp_context=multiprocessing.get_context("spawn"),
+                    initializer=_end_with_the_diagnosis, initargs=(os.getpid(),), **limit), 0, []]
             try:
                 fut = entry[0].submit(solve, text, path)
             except BrokenProcessPool:  # a worker died (memory, a signal): a fresh pool, once
