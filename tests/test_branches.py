@@ -154,3 +154,52 @@ def test_a_worker_that_dies_leaves_its_lost_states_to_this_process(tmp_path, ser
     assert _run(path, setup_args=("dying",)) == len(LOADS)
     pids = _same_files(serial, path, len(LOADS))
     assert pids[3] != os.getpid() and pids[4] == os.getpid()
+
+
+def test_a_worker_whose_parent_died_while_it_started_ends(tmp_path):
+    """A worker's parent killed before the worker asked to end with it (the kernel then sends no
+    signal): the worker ends at once instead of waiting on a job its parent left half-sent (a
+    kill -9 of ``tiknee run --jobs 2`` at that moment had left one for good, holding the run's
+    output pipes)."""
+    import subprocess
+    import sys
+    import time
+
+    script = (
+        "import multiprocessing, sys, time\n"
+        "def child(started):\n"
+        "    started.set()\n"
+        "    time.sleep(1.5)  # the parent is gone by now\n"
+        "    from tiknee.branches import _end_with_the_parent\n"
+        "    _end_with_the_parent()\n"
+        "    time.sleep(600)\n"
+        "if __name__ == '__main__':\n"
+        "    ctx = multiprocessing.get_context('spawn')\n"
+        "    started = ctx.Event()\n"
+        "    p = ctx.Process(target=child, args=(started,))\n"
+        "    p.start()\n"
+        "    assert started.wait(60)\n"
+        "    print(p.pid, flush=True)\n"
+        "    import os; os._exit(0)\n")
+    main = tmp_path / "parent.py"  # a file: a spawned child imports its parent's main module
+    main.write_text(script)
+    out = tmp_path / "out.txt"  # a file, not a pipe: a worker left behind would hold a pipe open
+    with open(out, "w") as fh:
+        subprocess.run([sys.executable, str(main)], stdout=fh, stderr=subprocess.DEVNULL, timeout=60)
+    pid = int(out.read_text().split()[-1])
+    deadline = time.time() + 20.0
+    while time.time() < deadline and _alive(pid):
+        time.sleep(0.2)
+    alive = _alive(pid)
+    if alive:
+        os.kill(pid, 9)
+    assert not alive
+
+
+def _alive(pid: int) -> bool:
+    """Whether process ``pid`` runs (a zombie, ended but not reaped, does not)."""
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False

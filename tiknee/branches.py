@@ -80,16 +80,21 @@ def _failure(exc: BaseException) -> tuple:
 def _end_with_the_parent() -> None:
     """Have the kernel end this process when its parent ends (Linux: ``PR_SET_PDEATHSIG``), so
     that a worker of a main process killed with ``kill -9`` does not go on alone; elsewhere
-    the worker sees its parent gone while it waits for a chain."""
+    the worker sees its parent gone while it waits for a chain. A parent that died before the
+    signal was asked for (while this process started) sends none: this process then ends here,
+    for it would otherwise wait on a job its parent left half-written in the inbox."""
     import ctypes
+    import os
     import sys
 
-    if not sys.platform.startswith("linux"):
-        return
-    try:
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # 1: PR_SET_PDEATHSIG
-    except (OSError, AttributeError):
-        pass
+    parent = multiprocessing.parent_process()
+    if sys.platform.startswith("linux"):
+        try:
+            ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # 1: PR_SET_PDEATHSIG
+        except (OSError, AttributeError):
+            pass
+    if parent is not None and os.getppid() != parent.pid:  # the parent is gone already
+        os._exit(1)
 
 
 class _Sender:
