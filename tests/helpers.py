@@ -36,3 +36,12 @@ def indentation_model(material):
     return Model.from_mesh(mesh, {"layer": material, "indenter": material}, fixed=[FixedDofs("layer_zmin")],
                            bodies=[RigidBody("indenter", part="indenter", fixed_dofs=(0, 1, 3, 4, 5))],
                            contacts=[ContactPair("press", slave="layer_zmax", master="indenter_zmin")])
+
+
+def process_alive(pid: int) -> bool:
+    """Whether process ``pid`` runs (a zombie, ended but not reaped, does not)."""
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False

@@ -13,7 +13,7 @@ import os
 import numpy as np
 import pytest
 
-from helpers import indentation_model
+from helpers import indentation_model, process_alive
 from tiknee.branches import chains, run_states_side_by_side
 from tiknee.io import RunFile, RunWriter
 from tiknee.materials import NeoHookean
@@ -188,18 +188,10 @@ def test_a_worker_whose_parent_died_while_it_started_ends(tmp_path):
         subprocess.run([sys.executable, str(main)], stdout=fh, stderr=subprocess.DEVNULL, timeout=60)
     pid = int(out.read_text().split()[-1])
     deadline = time.time() + 20.0
-    while time.time() < deadline and _alive(pid):
+    while time.time() < deadline and process_alive(pid):
         time.sleep(0.2)
-    alive = _alive(pid)
+    alive = process_alive(pid)
     if alive:
         os.kill(pid, 9)
     assert not alive
 
-
-def _alive(pid: int) -> bool:
-    """Whether process ``pid`` runs (a zombie, ended but not reaped, does not)."""
-    try:
-        with open(f"/proc/{pid}/stat") as fh:
-            return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
-    except FileNotFoundError:
-        return False

@@ -11,6 +11,7 @@ import math
 import numpy as np
 import pytest
 
+from helpers import process_alive
 from tiknee.diagnose import NoiseModel
 from tiknee.diagnose.engine import LEVEL_CAUSE, diagnose
 from tiknee.diagnose.evaluate import scenario_hash
@@ -686,20 +687,12 @@ def test_a_killed_diagnosis_leaves_no_worker_behind(tmp_path):
             line = proc.stdout.readline()
             assert line, "the evaluator's script ended"
         pids = [int(x) for x in line.split()[1:]]
-        assert len(pids) == 2 and all(_alive(p) for p in pids)
+        assert len(pids) == 2 and all(process_alive(p) for p in pids)
     finally:
         proc.send_signal(signal.SIGKILL)
         proc.wait()
     deadline = time.time() + 20.0
-    while time.time() < deadline and any(_alive(p) for p in pids):
+    while time.time() < deadline and any(process_alive(p) for p in pids):
         time.sleep(0.2)
-    assert not any(_alive(p) for p in pids), pids
+    assert not any(process_alive(p) for p in pids), pids
 
-
-def _alive(pid: int) -> bool:
-    """Whether process ``pid`` runs (a zombie, ended but not reaped, does not)."""
-    try:
-        with open(f"/proc/{pid}/stat") as fh:
-            return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
-    except FileNotFoundError:
-        return False
